@@ -1,0 +1,3 @@
+from autonav.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,434 @@
+"""Mesh loading, repair and the lumen's signed-distance field.
+
+Meshes are loaded with ``process=False`` so nothing is merged or reordered
+behind the caller's back; every repair is explicit and reported in words.
+All coordinates are mm in the twin frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from autonav.errors import MeshError, NonWatertightMeshError, SelfIntersectingMeshError
+
+FloatArray = NDArray[np.float64]
+
+# Relative tolerance for merging duplicated STL vertices (fraction of the bbox diagonal).
+_MERGE_DIGITS = 6
+
+
+@dataclass(frozen=True)
+class LumenMesh:
+    """A closed, outward-wound lumen surface and what was done to get it.
+
+    Attributes
+    ----------
+    mesh : trimesh.Trimesh
+        The fluid volume's closed surface, mm, twin frame, outward normals.
+    repairs : tuple of str
+        Repairs applied while loading, in words (empty when none were needed).
+    open_ends_mm : (k, 3) float
+        Centres of holes that were capped (open vessel ends), mm.
+    source : str
+        Where the mesh came from.
+    """
+
+    mesh: trimesh.Trimesh
+    repairs: tuple[str, ...]
+    open_ends_mm: FloatArray
+    source: str
+
+    @property
+    def n_components(self) -> int:
+        """Number of disconnected lumens."""
+        return len(self.mesh.split(only_watertight=False, repair=False))
+
+
+def read_mesh(path: str | Path) -> trimesh.Trimesh:
+    """Read a triangle mesh from disk without processing it.
+
+    Raises
+    ------
+    MeshError
+        When the file is missing, unreadable or holds no triangles.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise MeshError(f"{p}: mesh file not found")
+    try:
+        loaded = trimesh.load(p, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise MeshError(f"{p}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise MeshError(f"{p}: file holds no triangles")
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise MeshError(f"{p}: mesh has non-finite vertex coordinates")
+    return loaded
+
+
+def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
+    repairs: list[str] = []
+    n0 = len(mesh.vertices)
+    m = mesh.copy()
+    m.merge_vertices(digits_vertex=_MERGE_DIGITS)
+    if len(m.vertices) < n0:
+        repairs.append(f"merged duplicated vertices ({n0} -> {len(m.vertices)})")
+    deg = m.nondegenerate_faces()
+    if not deg.all():
+        m.update_faces(deg)
+        repairs.append(f"removed {int((~deg).sum())} degenerate faces")
+    return m, repairs
+
+
+def _cap_holes(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, FloatArray]:
+    """Close every boundary loop with a fan around its centroid."""
+    edges = mesh.edges_sorted
+    groups = trimesh.grouping.group_rows(edges, require_count=1)
+    if len(groups) == 0:
+        return mesh, np.zeros((0, 3))
+    boundary = mesh.edges[groups]
+    import networkx as nx
+
+    g = nx.Graph()
+    g.add_edges_from(boundary.tolist())
+    if any(d != 2 for _, d in g.degree()):
+        raise NonWatertightMeshError("mesh has holes whose edges do not form simple loops; it cannot be capped")
+    verts: list[np.ndarray] = [np.asarray(mesh.vertices)]
+    faces: list[np.ndarray] = [np.asarray(mesh.faces)]
+    centers = []
+    n = len(mesh.vertices)
+    # Orient each fan with the loop direction as the existing faces traverse it.
+    directed = {(int(a), int(b)) for a, b in boundary}
+    for comp in nx.connected_components(g):
+        cyc = [e[0] for e in nx.find_cycle(g.subgraph(comp))]
+        if (cyc[0], cyc[1]) in directed:
+            cyc = cyc[::-1]
+        c = mesh.vertices[cyc].mean(axis=0)
+        centers.append(c)
+        verts.append(c[None])
+        loop = np.array(cyc + [cyc[0]])
+        fan = np.column_stack([loop[:-1], loop[1:], np.full(len(cyc), n)])
+        faces.append(fan)
+        n += 1
+    capped = trimesh.Trimesh(np.vstack(verts), np.vstack(faces), process=False)
+    return capped, np.array(centers)
+
+
+def _inner_shells(shells: list[trimesh.Trimesh]) -> list[int]:
+    """Indices of shells that lie inside another shell (cavities of a block)."""
+    inner = []
+    for i, s in enumerate(shells):
+        probe = s.vertices[:1]
+        for j, o in enumerate(shells):
+            if i == j:
+                continue
+            if np.all(s.bounds[0] >= o.bounds[0]) and np.all(s.bounds[1] <= o.bounds[1]):
+                if o.contains(probe)[0] or _fixed(o).contains(probe)[0]:
+                    inner.append(i)
+                    break
+    return inner
+
+
+def _fixed(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    c = m.copy()
+    if c.volume < 0:
+        c.invert()
+    return c
+
+
+def prepare_lumen(
+    mesh: trimesh.Trimesh, source: str = "<mesh>", *, cavity: bool | None = None, cap_open_ends: bool = True
+) -> LumenMesh:
+    """Turn a user's mesh into a closed, outward-wound lumen surface.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Either the lumen (fluid volume) or a phantom block whose channels are
+        a cavity, mm.
+    source : str
+        Name used in messages.
+    cavity : bool, optional
+        True: take the inner shells; False: the mesh is the lumen; None: decide
+        from the shells (inner shells present -> cavity).
+    cap_open_ends : bool
+        Close holes (open vessel ends) with fans and report their centres; when
+        False a hole is an error.
+
+    Raises
+    ------
+    NonWatertightMeshError
+        Holes that cannot be capped.
+    SelfIntersectingMeshError
+        A surface whose enclosed volume is ill-defined.
+    """
+    m, repairs = _merge(mesh)
+    m.remove_unreferenced_vertices()
+    shells = m.split(only_watertight=False, repair=False)
+    open_ends = np.zeros((0, 3))
+    if cavity is None:
+        inner = _inner_shells(shells) if len(shells) > 1 else []
+        cavity = bool(inner)
+    else:
+        inner = _inner_shells(shells) if cavity else []
+    if cavity:
+        if not inner:
+            raise MeshError(f"{source}: no channel cavity found inside the phantom block")
+        shells = [_fixed(shells[i]) for i in inner]  # a cavity faces inward by nature
+        repairs.append(f"took {len(shells)} inner shell(s) of the phantom block as the lumen")
+    fixed = []
+    for s in shells:
+        if not s.is_watertight and not cap_open_ends:
+            n_open = len(trimesh.grouping.group_rows(s.edges_sorted, require_count=1))
+            raise NonWatertightMeshError(f"{source}: lumen is not watertight ({n_open} open boundary edges)")
+        if not s.is_watertight:
+            s, caps = _cap_holes(s)
+            if len(caps):
+                open_ends = np.vstack([open_ends, caps])
+                repairs.append(f"capped {len(caps)} open end(s)")
+            if not s.is_watertight:
+                raise NonWatertightMeshError(f"{source}: lumen is not closed and cannot be capped")
+        if not s.is_winding_consistent:
+            trimesh.repair.fix_winding(s)
+            repairs.append("made face winding consistent")
+        if s.volume < 0:
+            s.invert()
+            repairs.append("flipped inward-wound faces")
+        fixed.append(s)
+    out: trimesh.Trimesh = trimesh.util.concatenate(fixed) if len(fixed) > 1 else fixed[0]  # type: ignore[assignment]
+    if out.volume <= 0:
+        raise MeshError(f"{source}: lumen has no positive volume")
+    _check_self_intersection(out, source)
+    return LumenMesh(out, tuple(repairs), open_ends, source)
+
+
+def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> None:
+    """Compare the divergence-theorem volume with a coarse voxel fill.
+
+    A self-intersecting surface makes the two disagree, because parity filling
+    and signed volume count the overlap differently.
+    """
+    pitch = (mesh.volume / 20000.0) ** (1 / 3)
+    mask, origin = voxelize(mesh, pitch)
+    voxel_volume = mask.sum() * pitch**3
+    if abs(voxel_volume - mesh.volume) > 0.1 * mesh.volume + 6 * pitch * mesh.area * 0.5:
+        raise SelfIntersectingMeshError(
+            f"{source}: surface intersects itself (enclosed volume {voxel_volume:.1f} mm^3 "
+            f"vs signed volume {mesh.volume:.1f} mm^3)"
+        )
+
+
+def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDArray[np.bool_], FloatArray]:
+    """Inside mask of a closed mesh by ray parity along z.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed surface, mm.
+    pitch_mm : float
+        Voxel edge length, mm.
+    pad : int
+        Empty voxels added on each side.
+
+    Returns
+    -------
+    mask : (nx, ny, nz) bool
+        True at voxel centres inside the surface.
+    origin_mm : (3,) float
+        Centre of voxel (0, 0, 0), mm.
+    """
+    lo, hi = mesh.bounds
+    # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
+    origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
+    shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
+    tri = mesh.triangles  # (m, 3, 3)
+    xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
+    z = (tri[:, :, 2] - origin[2]) / pitch_mm
+    i0 = np.ceil(xy[:, :, 0].min(1)).astype(int)
+    i1 = np.floor(xy[:, :, 0].max(1)).astype(int)
+    j0 = np.ceil(xy[:, :, 1].min(1)).astype(int)
+    j1 = np.floor(xy[:, :, 1].max(1)).astype(int)
+    ni = np.maximum(i1 - i0 + 1, 0)
+    nj = np.maximum(j1 - j0 + 1, 0)
+    cnt = ni * nj
+    keep = cnt > 0
+    t_idx = np.repeat(np.nonzero(keep)[0], cnt[keep])
+    if len(t_idx) == 0:
+        return np.zeros(shape, bool), origin
+    starts = np.cumsum(cnt[keep]) - cnt[keep]
+    local = np.arange(len(t_idx)) - np.repeat(starts, cnt[keep])
+    njr = nj[t_idx]
+    gi = i0[t_idx] + local // njr
+    gj = j0[t_idx] + local % njr
+    a, b, c = xy[t_idx, 0], xy[t_idx, 1], xy[t_idx, 2]
+    px, py = gi.astype(float), gj.astype(float)
+    det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+    ok = np.abs(det) > 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
+        l2 = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
+    l3 = 1 - l1 - l2
+    inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
+    zt = z[t_idx]
+    zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
+    gi, gj, zh = gi[inside], gj[inside], zh[inside]
+    k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
+    toggles = np.zeros((shape[0], shape[1], shape[2] + 1), np.int32)
+    np.add.at(toggles, (gi, gj, k), 1)
+    mask = (np.cumsum(toggles, axis=2)[:, :, :-1] & 1).astype(bool)
+    return mask, origin
+
+
+@dataclass(frozen=True)
+class SignedDistanceField:
+    """Signed distance to the lumen wall on a regular grid, positive inside.
+
+    Attributes
+    ----------
+    values_mm : (nx, ny, nz) float
+        Signed distance at voxel centres, mm (positive inside the lumen).
+    origin_mm : (3,) float
+        Centre of voxel (0, 0, 0), mm, twin frame.
+    pitch_mm : float
+        Voxel edge, mm.
+    """
+
+    values_mm: FloatArray
+    origin_mm: FloatArray
+    pitch_mm: float
+
+    def __post_init__(self) -> None:
+        self.values_mm.setflags(write=False)
+
+    def _coords(self, points_mm: FloatArray) -> FloatArray:
+        return (np.atleast_2d(points_mm) - self.origin_mm) / self.pitch_mm
+
+    def __call__(self, points_mm: FloatArray) -> FloatArray:
+        """Trilinear signed distance at points, (n,) mm; far outside the grid is negative."""
+        q = self._coords(points_mm)
+        return ndimage.map_coordinates(self.values_mm, q.T, order=1, mode="nearest")
+
+    def gradient(self, points_mm: FloatArray) -> FloatArray:
+        """Unit inward wall normal (gradient of the SDF) at points, (n, 3)."""
+        p = np.atleast_2d(points_mm)
+        h = 0.5 * self.pitch_mm
+        g = np.empty_like(p, dtype=float)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = h
+            g[:, k] = (self(p + e) - self(p - e)) / (2 * h)
+        n = np.linalg.norm(g, axis=1, keepdims=True)
+        return g / np.maximum(n, 1e-12)
+
+
+def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float) -> FloatArray:
+    """Points on the surface no farther than about ``spacing_mm`` apart (deterministic)."""
+    m = mesh
+    # Subdivide long edges so vertices alone cover the surface densely.
+    if m.edges_unique_length.max() > spacing_mm:
+        v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=spacing_mm, max_iter=12)
+        return np.asarray(v)
+    return np.asarray(m.vertices)
+
+
+@dataclass(frozen=True)
+class LumenGeometry:
+    """Derived, read-only geometry of a lumen: voxel mask, SDF and exact wall distance.
+
+    Build with :func:`lumen_geometry`; the arrays are never written after construction.
+    """
+
+    lumen: LumenMesh
+    pitch_mm: float
+    mask: NDArray[np.bool_]
+    origin_mm: FloatArray
+    sdf: SignedDistanceField
+    wall_points_mm: FloatArray
+
+    @cached_property
+    def _tree(self) -> cKDTree:
+        return cKDTree(self.wall_points_mm)
+
+    def wall_distance(self, points_mm: FloatArray) -> FloatArray:
+        """Unsigned distance to the wall, (n,) mm, accurate to about the sample spacing squared."""
+        d, _ = self._tree.query(np.atleast_2d(points_mm))
+        return d
+
+    def signed_distance(self, points_mm: FloatArray) -> FloatArray:
+        """Signed distance (positive inside), (n,) mm: exact magnitude, sign from the SDF."""
+        p = np.atleast_2d(points_mm)
+        d = self.wall_distance(p)
+        s = self.sdf(p)
+        return np.where(s >= 0, d, -d)
+
+    def nearest_wall(self, points_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Distance (n,) and nearest wall sample (n, 3), mm."""
+        d, i = self._tree.query(np.atleast_2d(points_mm))
+        return d, self.wall_points_mm[i]
+
+
+def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 3.0e6) -> float:
+    """Voxel pitch that resolves the thinnest channel with about 4 voxels, capped in count."""
+    thin = thinnest_diameter(lumen)
+    pitch = thin / 4.0
+    vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
+    pitch = max(pitch, (vol_box / max_voxels) ** (1 / 3))
+    return float(np.clip(pitch, 0.05, 2.0))
+
+
+def thinnest_diameter(lumen: trimesh.Trimesh) -> float:
+    """Smallest wall-to-opposite-wall distance, mm (sampled; used to pick resolutions)."""
+    diag = float(np.linalg.norm(lumen.extents))
+    pts, fi = trimesh.sample.sample_surface_even(lumen, 6000, radius=None, seed=0)
+    normals = lumen.face_normals[fi]
+    tree = cKDTree(pts)
+    k = min(48, len(pts))
+    d, idx = tree.query(pts, k=k)
+    opp = np.einsum("ij,ikj->ik", normals, normals[idx]) < -0.7
+    d = np.where(opp, d, np.inf)
+    per = d.min(axis=1)
+    per = per[np.isfinite(per)]
+    if len(per) == 0:
+        return diag / 10
+    return float(np.percentile(per, 1))
+
+
+def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeometry:
+    """Voxelize a lumen and build its signed-distance field.
+
+    Parameters
+    ----------
+    lumen : LumenMesh
+        Closed, outward-wound lumen.
+    pitch_mm : float, optional
+        Voxel edge, mm; chosen from the thinnest channel when omitted.
+    """
+    pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh)
+    mask, origin = voxelize(lumen.mesh, pitch, pad=3)
+    if not mask.any():
+        raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
+    d_in = ndimage.distance_transform_edt(mask, sampling=pitch)
+    d_out = ndimage.distance_transform_edt(~mask, sampling=pitch)
+    # Voxel-centre EDT is biased by half a voxel; correct near the wall with exact distances.
+    sdf = np.where(mask, d_in - 0.5 * pitch, -(d_out - 0.5 * pitch))
+    wall = surface_samples(lumen.mesh, spacing_mm=min(pitch, 0.5))
+    tree = cKDTree(wall)
+    band = np.abs(sdf) < 2.5 * pitch
+    idx = np.argwhere(band)
+    if len(idx):
+        dist, _ = tree.query(origin + idx * pitch)
+        sdf[band] = np.where(mask[band], dist, -dist)
+    field = SignedDistanceField(sdf.astype(np.float64), origin, pitch)
+    mask.setflags(write=False)
+    wall.setflags(write=False)
+    geo = LumenGeometry(lumen, pitch, mask, origin, field, wall)
+    geo.__dict__["_tree"] = tree  # reuse the tree built above for wall_distance
+    return geo

@@ -1,0 +1,1 @@
+"""autonav.viz."""
