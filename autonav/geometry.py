@@ -249,7 +249,13 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
     origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
     shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
-    tri = mesh.triangles  # (m, 3, 3)
+    tri = np.asarray(mesh.triangles)  # (m, 3, 3)
+    # Split faces with large xy footprints so each triangle only visits the columns it covers.
+    span = np.ptp(tri[:, :, :2], axis=1).prod(axis=1) / pitch_mm**2
+    big = span > 256
+    if big.any():
+        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces[big], max_edge=12 * pitch_mm, max_iter=10)
+        tri = np.vstack([tri[~big], np.asarray(v)[np.asarray(f)]])
     xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
     z = (tri[:, :, 2] - origin[2]) / pitch_mm
     i0 = np.ceil(xy[:, :, 0].min(1)).astype(int)
@@ -281,9 +287,10 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
     gi, gj, zh = gi[inside], gj[inside], zh[inside]
     k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
-    toggles = np.zeros((shape[0], shape[1], shape[2] + 1), np.int32)
-    np.add.at(toggles, (gi, gj, k), 1)
-    mask = (np.cumsum(toggles, axis=2)[:, :, :-1] & 1).astype(bool)
+    nz = shape[2] + 1
+    lin = (gi * shape[1] + gj) * nz + k
+    toggles = np.bincount(lin, minlength=shape[0] * shape[1] * nz).astype(np.uint8).reshape(shape[0], shape[1], nz)
+    mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
 
 
@@ -294,7 +301,8 @@ class SignedDistanceField:
     Attributes
     ----------
     values_mm : (nx, ny, nz) float
-        Signed distance at voxel centres, mm (positive inside the lumen).
+        Signed distance at voxel centres, mm (positive inside the lumen). Outside, only a
+        band of three voxels is resolved; farther out the value saturates at -3 pitch.
     origin_mm : (3,) float
         Centre of voxel (0, 0, 0), mm, twin frame.
     pitch_mm : float
@@ -330,13 +338,35 @@ class SignedDistanceField:
 
 
 def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float) -> FloatArray:
-    """Points on the surface no farther than about ``spacing_mm`` apart (deterministic)."""
-    m = mesh
-    # Subdivide long edges so vertices alone cover the surface densely.
-    if m.edges_unique_length.max() > spacing_mm:
-        v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=spacing_mm, max_iter=12)
-        return np.asarray(v)
-    return np.asarray(m.vertices)
+    """Deterministic points on the surface, about ``spacing_mm`` apart, (n, 3) mm.
+
+    Each triangle gets a barycentric grid sized by its longest edge and its height,
+    so long sliver faces of CAD meshes are covered without subdividing them.
+    """
+    tri = mesh.triangles
+    e = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
+    el = np.linalg.norm(e, axis=2)
+    k = np.argmax(el, axis=1)
+    # Re-label vertices so edge (a, b) is the longest; c is the apex.
+    order = np.stack([k, (k + 1) % 3, (k + 2) % 3], axis=1)
+    t = np.take_along_axis(tri, order[:, :, None], axis=1)
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    long_ = el[np.arange(len(el)), k]
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    height = area2 / np.maximum(long_, 1e-12)
+    nu = np.maximum(1, np.ceil(long_ / spacing_mm)).astype(int)
+    nv = np.maximum(1, np.ceil(height / spacing_mm)).astype(int)
+    cnt = (nu + 1) * (nv + 1)
+    ti = np.repeat(np.arange(len(tri)), cnt)
+    start = np.cumsum(cnt) - cnt
+    local = np.arange(len(ti)) - np.repeat(start, cnt)
+    i = local % (nu[ti] + 1)
+    j = local // (nu[ti] + 1)
+    v = j / nv[ti]  # towards the apex
+    # Along the base, shrink with height so the points stay inside the triangle.
+    u = (i / nu[ti]) * (1 - v)
+    pts = a[ti] + u[:, None] * (b[ti] - a[ti]) + v[:, None] * (c[ti] - a[ti])
+    return pts
 
 
 @dataclass(frozen=True)
@@ -375,30 +405,26 @@ class LumenGeometry:
         return d, self.wall_points_mm[i]
 
 
-def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 3.0e6) -> float:
-    """Voxel pitch that resolves the thinnest channel with about 4 voxels, capped in count."""
+def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 1.5e6) -> float:
+    """Voxel pitch that resolves the thinnest channel with about 6 voxels, capped in count."""
     thin = thinnest_diameter(lumen)
-    pitch = thin / 4.0
+    pitch = thin / 6.0
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
     pitch = max(pitch, (vol_box / max_voxels) ** (1 / 3))
-    return float(np.clip(pitch, 0.05, 2.0))
+    return float(np.clip(pitch, 0.05, 1.0))
 
 
-def thinnest_diameter(lumen: trimesh.Trimesh) -> float:
-    """Smallest wall-to-opposite-wall distance, mm (sampled; used to pick resolutions)."""
-    diag = float(np.linalg.norm(lumen.extents))
-    pts, fi = trimesh.sample.sample_surface_even(lumen, 6000, radius=None, seed=0)
-    normals = lumen.face_normals[fi]
-    tree = cKDTree(pts)
-    k = min(48, len(pts))
-    d, idx = tree.query(pts, k=k)
-    opp = np.einsum("ij,ikj->ik", normals, normals[idx]) < -0.7
-    d = np.where(opp, d, np.inf)
-    per = d.min(axis=1)
-    per = per[np.isfinite(per)]
-    if len(per) == 0:
-        return diag / 10
-    return float(np.percentile(per, 1))
+def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 1500) -> float:
+    """Smallest wall-to-opposite-wall distance, mm: inward rays from seeded surface samples."""
+    pts, fi = trimesh.sample.sample_surface_even(lumen, samples, seed=0)
+    n = lumen.face_normals[fi]
+    origins = pts - n * 1e-4
+    loc, ri, _ = lumen.ray.intersects_location(origins, -n, multiple_hits=False)
+    d = np.linalg.norm(loc - origins[ri], axis=1)
+    d = d[d > 1e-3]
+    if len(d) == 0:
+        return float(np.min(lumen.extents))
+    return float(np.percentile(d, 0.2))
 
 
 def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeometry:
@@ -416,16 +442,18 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     if not mask.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
     d_in = ndimage.distance_transform_edt(mask, sampling=pitch)
-    d_out = ndimage.distance_transform_edt(~mask, sampling=pitch)
-    # Voxel-centre EDT is biased by half a voxel; correct near the wall with exact distances.
-    sdf = np.where(mask, d_in - 0.5 * pitch, -(d_out - 0.5 * pitch))
+    # Inside: voxel-centre EDT (biased by half a voxel), replaced by exact distances near the wall.
+    # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
+    band_vox = 3
+    sdf = np.where(mask, d_in - 0.5 * pitch, -band_vox * pitch)
     wall = surface_samples(lumen.mesh, spacing_mm=min(pitch, 0.5))
     tree = cKDTree(wall)
-    band = np.abs(sdf) < 2.5 * pitch
+    near_out = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
+    band = near_out | (mask & (sdf < band_vox * pitch))
     idx = np.argwhere(band)
     if len(idx):
         dist, _ = tree.query(origin + idx * pitch)
-        sdf[band] = np.where(mask[band], dist, -dist)
+        sdf[band] = np.where(mask[band], dist, -np.minimum(dist, band_vox * pitch))
     field = SignedDistanceField(sdf.astype(np.float64), origin, pitch)
     mask.setflags(write=False)
     wall.setflags(write=False)

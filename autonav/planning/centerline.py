@@ -1,0 +1,690 @@
+"""Centerline graph of a lumen: branches with the maximal-inscribed-sphere radius along them.
+
+Method (chosen and measured against VMTK, see ``experiments/bench_centerline.py``):
+
+1. close and orient the surface (cap open ends, take a block's inner shells, merge STL
+   vertices, flip inward winding; every repair is reported);
+2. voxelize by ray parity, 3-D thinning (Lee 1994, scikit-image) for the topology;
+3. trace the voxel skeleton into branches between endpoints and junctions, prune spurs
+   shorter than about a local radius, contract junction clusters into single nodes;
+4. refine every point off the voxel grid: gradient ascent of the exact wall distance
+   (a k-d tree of dense wall samples) in the plane normal to the branch, which puts the
+   point on the medial ridge; the radius is the wall distance there (the maximal
+   inscribed sphere). Junction nodes are refined in 3-D (a local maximum of the distance).
+
+All positions are mm in the twin frame (the mesh's own frame).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import networkx as nx
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy import ndimage, sparse
+
+from autonav.errors import MeshError, SettingsError
+from autonav.geometry import LumenGeometry, LumenMesh, auto_pitch, lumen_geometry, prepare_lumen
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CenterlineSettings:
+    """Settings of :func:`extract_centerline`.
+
+    Attributes
+    ----------
+    pitch_mm : float or None
+        Voxel edge, mm. None picks about a quarter of the thinnest channel diameter.
+    max_voxels : float
+        Cap on the voxel count when the pitch is picked automatically.
+    spur_factor : float
+        Terminal branches shorter than ``spur_factor`` x the junction radius are pruned.
+    junction_merge_factor : float
+        Junction-to-junction branches shorter than this x the larger radius are contracted.
+    spacing_mm : float or None
+        Point spacing of the output polylines, mm (default: the pitch, at most 0.5 mm).
+    refine_iterations : int
+        Gradient-ascent steps of the sub-voxel ridge refinement (0 disables it).
+    """
+
+    pitch_mm: float | None = None
+    max_voxels: float = 1.5e6
+    spur_factor: float = 1.5
+    junction_merge_factor: float = 1.2
+    spacing_mm: float | None = None
+    refine_iterations: int = 40
+
+    def __post_init__(self) -> None:
+        if self.pitch_mm is not None and not (0 < self.pitch_mm < 50):
+            raise SettingsError(f"pitch_mm must be in (0, 50) mm, got {self.pitch_mm}")
+        if self.max_voxels < 1e4:
+            raise SettingsError(f"max_voxels must be >= 1e4, got {self.max_voxels}")
+        if self.spur_factor < 0 or self.junction_merge_factor < 0:
+            raise SettingsError("spur_factor and junction_merge_factor must be non-negative")
+        if self.spacing_mm is not None and self.spacing_mm <= 0:
+            raise SettingsError(f"spacing_mm must be positive, got {self.spacing_mm}")
+        if self.refine_iterations < 0:
+            raise SettingsError("refine_iterations must be >= 0")
+
+
+@dataclass(frozen=True)
+class CenterlineGraph:
+    """The lumen's centerline graph.
+
+    Attributes
+    ----------
+    graph : networkx.MultiGraph
+        Nodes are endpoints and junctions with ``position_mm`` (3,), ``radius_mm``,
+        ``kind`` ("end" | "junction" | "loop") and ``open_end`` (bool). Edges are branches
+        with ``points_mm`` (n, 3) (first point at node ``u``), ``radius_mm`` (n,),
+        ``length_mm`` and ``min_radius_mm``.
+    components : int
+        Number of disconnected lumens.
+    repairs : tuple of str
+        Mesh repairs applied before extraction.
+    pitch_mm : float
+        Voxel pitch used.
+    seconds : float
+        Wall time of the extraction.
+    geometry : LumenGeometry
+        The lumen's voxel mask and distance fields (for planning on the same lumen).
+    """
+
+    graph: nx.MultiGraph
+    components: int
+    repairs: tuple[str, ...]
+    pitch_mm: float
+    seconds: float
+    geometry: LumenGeometry = field(repr=False)
+
+    @property
+    def endpoints(self) -> list[int]:
+        return [n for n, d in self.graph.nodes(data=True) if d["kind"] == "end"]
+
+    @property
+    def junctions(self) -> list[int]:
+        return [n for n, d in self.graph.nodes(data=True) if d["kind"] == "junction"]
+
+    def all_points(self) -> tuple[FloatArray, FloatArray]:
+        """Every polyline point and its radius: (n, 3) mm, (n,) mm."""
+        pts = [d["points_mm"] for _, _, d in self.graph.edges(data=True)]
+        rad = [d["radius_mm"] for _, _, d in self.graph.edges(data=True)]
+        if not pts:
+            return np.zeros((0, 3)), np.zeros(0)
+        return np.vstack(pts), np.concatenate(rad)
+
+    def to_json(self) -> dict[str, Any]:
+        """The shape ``autonav centerline --json`` prints."""
+        nodes = [
+            {
+                "id": int(n),
+                "position_mm": np.round(d["position_mm"], 4).tolist(),
+                "radius_mm": round(float(d["radius_mm"]), 4),
+                "degree": int(self.graph.degree(n)),
+                "kind": d["kind"],
+                "open_end": bool(d["open_end"]),
+            }
+            for n, d in self.graph.nodes(data=True)
+        ]
+        edges = [
+            {
+                "u": int(u),
+                "v": int(v),
+                "length_mm": round(float(d["length_mm"]), 4),
+                "min_radius_mm": round(float(d["min_radius_mm"]), 4),
+                "points_mm": np.round(d["points_mm"], 4).tolist(),
+                "radius_mm": np.round(d["radius_mm"], 4).tolist(),
+            }
+            for u, v, d in self.graph.edges(data=True)
+        ]
+        return {
+            "nodes": nodes,
+            "edges": edges,
+            "components": self.components,
+            "repairs": list(self.repairs),
+            "pitch_mm": self.pitch_mm,
+            "seconds": round(self.seconds, 4),
+        }
+
+
+# ----------------------------------------------------------------------------- skeleton
+
+_OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)])
+
+
+def _skeleton(mask: NDArray[np.bool_], edt: FloatArray) -> NDArray[np.bool_]:
+    """Curve skeleton of a voxel mask: 3-D thinning plus recovery of lost branches.
+
+    Lee's thinning can erase a whole dead-end branch whose width is an even number
+    of voxels (scikit-image #3757). Every part of the lumen that the skeleton's
+    inscribed balls leave uncovered, by more than its own depth, gets a path to the
+    skeleton: a minimum-cost path through the voxels with cost 1/depth^2 (TEASAR-like).
+    """
+    from skimage.morphology import skeletonize
+
+    sk = skeletonize(mask).astype(bool)
+    lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3)))
+    for c in range(1, n + 1):
+        if not (sk & (lab == c)).any():
+            sk[np.unravel_index(np.argmax(np.where(lab == c, edt, -1)), mask.shape)] = True
+    for _ in range(8):
+        added = _recover_lost_branches(mask, edt, sk)
+        if not added:
+            break
+    return sk
+
+
+def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray[np.bool_]) -> int:
+    from scipy.spatial import cKDTree
+
+    inside = np.argwhere(mask)
+    sk_idx = np.argwhere(sk)
+    d_near, j = cKDTree(sk_idx).query(inside)
+    dist = np.zeros(mask.shape)
+    r_near = np.zeros(mask.shape)
+    dist[tuple(inside.T)] = d_near
+    r_near[tuple(inside.T)] = edt[tuple(sk_idx[j].T)]
+    excess = np.where(mask, dist - r_near, 0.0)
+    # A lost branch sticks out of the skeleton's balls by more than its own radius.
+    lost = excess > np.maximum(2.0, 0.75 * r_near)
+    if not lost.any():
+        return 0
+    lab, n = ndimage.label(lost, structure=np.ones((3, 3, 3)))
+    added = 0
+    for c in range(1, n + 1):
+        comp = lab == c
+        deep = comp & (edt >= 0.8 * edt[comp].max())
+        # A corner pocket is no branch: a lost branch holds axis voxels as deep as its neighbours.
+        if comp.sum() < 8 or edt[comp].max() < 0.5 * r_near[comp].max():
+            continue
+        # Tip: the deepest-axis voxel farthest from the skeleton.
+        tip = np.unravel_index(np.argmax(np.where(deep, dist, -1)), mask.shape)
+        # Search region: the lost part grown until it touches the skeleton.
+        grow = int(np.ceil(r_near[tip] + 3))
+        sl = tuple(slice(max(0, int(i.min()) - grow), int(i.max()) + grow + 1) for i in np.nonzero(comp))
+        sub_mask = mask[sl]
+        sub_sk = sk[sl]
+        if not sub_sk.any():
+            continue
+        path = _cheapest_path(
+            sub_mask, edt[sl], tuple(int(t - s_.start) for t, s_ in zip(tip, sl, strict=True)), sub_sk
+        )
+        if path is None:
+            continue
+        off = np.array([s_.start for s_ in sl])
+        pts = path + off
+        sk[tuple(pts.T)] = True
+        added += 1
+    return added
+
+
+def _cheapest_path(
+    mask: NDArray[np.bool_], edt: FloatArray, start: tuple[int, ...], targets: NDArray[np.bool_]
+) -> NDArray[np.int64] | None:
+    idx = np.argwhere(mask)
+    lin = np.full(mask.shape, -1, np.int64)
+    lin[tuple(idx.T)] = np.arange(len(idx))
+    shape = np.array(mask.shape)
+    rows, cols, w = [], [], []
+    cost = 1.0 / np.maximum(edt[tuple(idx.T)], 1e-3) ** 2
+    for off in _OFFSETS:
+        nb = idx + off
+        ok = np.all((nb >= 0) & (nb < shape), axis=1)
+        j = np.full(len(idx), -1)
+        j[ok] = lin[tuple(nb[ok].T)]
+        good = j >= 0
+        i_ = np.nonzero(good)[0]
+        rows.append(i_)
+        cols.append(j[good])
+        w.append(np.linalg.norm(off) * 0.5 * (cost[i_] + cost[j[good]]))
+    graph = sparse.csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(len(idx),) * 2)
+    s = lin[start]
+    if s < 0:
+        return None
+    d, pred = sparse.csgraph.dijkstra(graph, indices=int(s), return_predecessors=True)
+    tgt = lin[targets & mask]
+    tgt = tgt[tgt >= 0]
+    if not len(tgt) or not np.isfinite(d[tgt]).any():
+        return None
+    cur = int(tgt[np.argmin(d[tgt])])
+    out = [cur]
+    while cur != s and pred[cur] >= 0:
+        cur = int(pred[cur])
+        out.append(cur)
+    return idx[np.array(out[::-1])]
+
+
+def _voxel_graph(sk: NDArray[np.bool_]) -> tuple[NDArray[np.int64], sparse.csr_matrix]:
+    """Skeleton voxel coordinates (n, 3) and their 26-neighbour adjacency."""
+    idx = np.argwhere(sk)
+    lin = np.full(sk.shape, -1, np.int64)
+    lin[tuple(idx.T)] = np.arange(len(idx))
+    rows, cols = [], []
+    shape = np.array(sk.shape)
+    for off in _OFFSETS:
+        nb = idx + off
+        ok = np.all((nb >= 0) & (nb < shape), axis=1)
+        j = np.full(len(idx), -1)
+        j[ok] = lin[tuple(nb[ok].T)]
+        good = j >= 0
+        rows.append(np.nonzero(good)[0])
+        cols.append(j[good])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    adj = sparse.csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(idx), len(idx)))
+    return idx, adj
+
+
+def _thin_adjacency(idx: NDArray[np.int64], adj: sparse.csr_matrix) -> sparse.csr_matrix:
+    """Drop diagonal links that short-cut a face/edge path, so lines have degree 2."""
+    a = adj.tocoo()
+    d = np.abs(idx[a.row] - idx[a.col]).sum(axis=1)
+    # An edge of L1 length > 1 is redundant when both ends share a neighbour at L1 distance 1.
+    face = sparse.csr_matrix((np.ones(int((d == 1).sum()), np.int8), (a.row[d == 1], a.col[d == 1])), shape=adj.shape)
+    keep = np.ones(len(a.row), bool)
+    for lvl in (2, 3):
+        sel = np.nonzero(d == lvl)[0]
+        if not len(sel):
+            continue
+        closer = sparse.csr_matrix(
+            (np.ones(int((d < lvl).sum()), np.int8), (a.row[d < lvl], a.col[d < lvl])), shape=adj.shape
+        )
+        # Shared neighbour reachable with smaller steps on both sides.
+        common = np.asarray(closer[a.row[sel]].multiply(closer[a.col[sel]]).sum(axis=1)).ravel()
+        keep[sel[common > 0]] = False
+    del face
+    return sparse.csr_matrix((np.ones(int(keep.sum()), np.int8), (a.row[keep], a.col[keep])), shape=adj.shape)
+
+
+def _trace(
+    idx: NDArray[np.int64], adj: sparse.csr_matrix
+) -> tuple[list[NDArray[np.int64]], list[list[int]], NDArray[np.int64]]:
+    """Split the voxel skeleton into node clusters and branches.
+
+    Returns
+    -------
+    clusters : list of (k,) int
+        Voxel indices of each node (endpoint, junction cluster, or a loop anchor).
+    branches : list of list of int
+        Voxel index paths; each starts and ends on a cluster voxel.
+    cluster_of : (n,) int
+        Cluster id per voxel, -1 for line voxels.
+    """
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    is_node = deg != 2
+    cluster_of = np.full(len(idx), -1, np.int64)
+    node_ids = np.nonzero(is_node)[0]
+    clusters: list[NDArray[np.int64]] = []
+    if len(node_ids):
+        sub = adj[node_ids][:, node_ids]
+        n_c, lab = sparse.csgraph.connected_components(sub, directed=False)
+        for c in range(n_c):
+            members = node_ids[lab == c]
+            cluster_of[members] = len(clusters)
+            clusters.append(members)
+    visited = np.zeros(len(idx), bool)
+    visited[node_ids] = True
+    branches: list[list[int]] = []
+    indptr, indices = adj.indptr, adj.indices
+
+    def walk(prev: int, cur: int) -> list[int]:
+        path = [prev, cur]
+        while cluster_of[cur] < 0:
+            visited[cur] = True
+            nxt = [
+                n
+                for n in indices[indptr[cur] : indptr[cur + 1]]
+                if n != prev and (not visited[n] or cluster_of[n] >= 0)
+            ]
+            if not nxt:
+                break
+            # Prefer a node voxel, else the line continues.
+            nn = next((n for n in nxt if cluster_of[n] >= 0), nxt[0])
+            prev, cur = cur, int(nn)
+            path.append(cur)
+        return path
+
+    seen_pairs: set[tuple[int, int]] = set()
+    for c, members in enumerate(clusters):
+        for m in members:
+            for n in indices[indptr[m] : indptr[m + 1]]:
+                n = int(n)
+                if cluster_of[n] == c:
+                    continue
+                if cluster_of[n] >= 0:
+                    # Two clusters touching directly: a zero-length branch.
+                    key = (min(int(m), n), max(int(m), n))
+                    if key not in seen_pairs:
+                        seen_pairs.add(key)
+                        branches.append([int(m), n])
+                    continue
+                if visited[n]:
+                    continue
+                branches.append(walk(int(m), n))
+    # Closed loops with no node at all (a torus): anchor one voxel as a node.
+    for start in np.nonzero(~visited)[0]:
+        if visited[start]:
+            continue
+        cluster_of[start] = len(clusters)
+        clusters.append(np.array([start]))
+        visited[start] = True
+        nbs = indices[indptr[start] : indptr[start + 1]]
+        if len(nbs):
+            branches.append(walk(int(start), int(nbs[0])))
+    return clusters, branches, cluster_of
+
+
+# ----------------------------------------------------------------------------- refinement
+
+
+def _resample(points: FloatArray, spacing: float) -> FloatArray:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return points[[0, -1]] if len(points) > 1 else points
+    n = max(2, int(np.ceil(s[-1] / spacing)) + 1)
+    t = np.linspace(0, s[-1], n)
+    return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)])
+
+
+def _smooth(points: FloatArray, passes: int) -> FloatArray:
+    p = points.copy()
+    for _ in range(passes):
+        p[1:-1] = 0.25 * p[:-2] + 0.5 * p[1:-1] + 0.25 * p[2:]
+    return p
+
+
+def _tangents(points: FloatArray) -> FloatArray:
+    t = np.gradient(points, axis=0) if len(points) > 1 else np.zeros_like(points)
+    n = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.maximum(n, 1e-12)
+
+
+def _ridge_ascent(
+    geo: LumenGeometry, pts: FloatArray, tangents: FloatArray | None, step0: float, iters: int
+) -> FloatArray:
+    """Move points uphill on the wall-distance field, in the normal plane when tangents are given.
+
+    Each point keeps its own step, halved when a step does not increase the distance;
+    points whose step fell below 1e-3 of the first step stop.
+    """
+    p = pts.copy()
+    if iters == 0 or len(p) == 0:
+        return p
+    alpha = np.full(len(p), step0)
+    d, q = geo.nearest_wall(p)
+    active = np.arange(len(p))
+    for _ in range(iters):
+        g = p[active] - q[active]
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+        if tangents is not None:
+            t = tangents[active]
+            g -= np.einsum("ij,ij->i", g, t)[:, None] * t
+        trial = p[active] + alpha[active, None] * g
+        d2, q2 = geo.nearest_wall(trial)
+        better = d2 > d[active]
+        ib = active[better]
+        p[ib], d[ib], q[ib] = trial[better], d2[better], q2[better]
+        alpha[active[~better]] *= 0.5
+        active = active[alpha[active] > 1e-3 * step0]
+        if len(active) == 0:
+            break
+    return p
+
+
+# ----------------------------------------------------------------------------- graph surgery
+
+
+def _polyline_length(p: FloatArray) -> float:
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def _oriented(data: dict[str, Any], u: int, first: int) -> FloatArray:
+    pts = data["points_mm"]
+    return pts if data["u0"] == first else pts[::-1]
+
+
+def _merge_degree2(g: nx.MultiGraph) -> None:
+    """Join the two branches meeting at every degree-2 junction node."""
+    changed = True
+    while changed:
+        changed = False
+        for n in list(g.nodes):
+            if g.nodes[n]["kind"] == "loop" or g.degree(n) != 2:
+                continue
+            inc = list(g.edges(n, keys=True, data=True))
+            if len(inc) != 2 or any(u == v for u, v, _, _ in inc):
+                continue
+            (_, a, ka, da), (_, b, kb, db) = inc
+            pa = _oriented(da, n, a)  # from a to n
+            pb = _oriented(db, n, n)  # from n to b
+            pts = np.vstack([pa, pb[1:]])
+            g.remove_node(n)
+            g.add_edge(a, b, points_mm=pts, u0=a)
+            changed = True
+            break
+
+
+def _prune_spurs(g: nx.MultiGraph, factor: float) -> int:
+    removed = 0
+    changed = True
+    while changed:
+        changed = False
+        for u, v, k, d in list(g.edges(keys=True, data=True)):
+            if u == v:
+                continue
+            du, dv = g.degree(u), g.degree(v)
+            if (du == 1) == (dv == 1):
+                continue
+            end, junc = (u, v) if du == 1 else (v, u)
+            if g.degree(junc) < 3:
+                continue
+            length = _polyline_length(d["points_mm"])
+            if length < factor * g.nodes[junc]["radius_mm"]:
+                g.remove_edge(u, v, k)
+                g.remove_node(end)
+                removed += 1
+                changed = True
+                break
+        if changed:
+            _merge_degree2(g)
+    return removed
+
+
+def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
+    merged = 0
+    changed = True
+    while changed:
+        changed = False
+        for u, v, k, d in list(g.edges(keys=True, data=True)):
+            if u == v or g.degree(u) < 3 or g.degree(v) < 3:
+                continue
+            r = max(g.nodes[u]["radius_mm"], g.nodes[v]["radius_mm"])
+            if _polyline_length(d["points_mm"]) <= factor * r:
+                g.remove_edge(u, v, k)
+                # Re-attach v's branches to u; their polylines get u's position later.
+                for _, w, _, dw in list(g.edges(v, keys=True, data=True)):
+                    pts = _oriented(dw, v, v)
+                    g.add_edge(u, u if w == v else w, points_mm=pts, u0=u)
+                wu, wv = g.nodes[u]["weight"], g.nodes[v]["weight"]
+                g.nodes[u]["position_mm"] = (wu * g.nodes[u]["position_mm"] + wv * g.nodes[v]["position_mm"]) / (
+                    wu + wv
+                )
+                g.nodes[u]["weight"] = wu + wv
+                g.remove_node(v)
+                merged += 1
+                changed = True
+                break
+    return merged
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def extract_centerline(
+    mesh: trimesh.Trimesh | LumenMesh, settings: CenterlineSettings | None = None
+) -> CenterlineGraph:
+    """Extract the centerline graph of a lumen.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh or LumenMesh
+        Lumen surface, phantom block with a cavity, or open vessel surface, mm.
+        A ``LumenMesh`` (already repaired, e.g. ``world.lumen``) is used as is.
+    settings : CenterlineSettings, optional
+
+    Returns
+    -------
+    CenterlineGraph
+
+    Raises
+    ------
+    NonWatertightMeshError, SelfIntersectingMeshError, MeshError
+        When the mesh cannot be closed or has no inside.
+    """
+    s = settings or CenterlineSettings()
+    t0 = time.perf_counter()
+    lumen = mesh if isinstance(mesh, LumenMesh) else prepare_lumen(mesh)
+    geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels))
+    pitch = geo.pitch_mm
+    spacing = s.spacing_mm or min(pitch, 0.5)
+    # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
+    depth = np.where(geo.mask, np.asarray(geo.sdf.values_mm) / pitch + 0.5, 0.0)
+    sk = _skeleton(np.asarray(geo.mask), depth)
+    idx, adj = _voxel_graph(sk)
+    if len(idx) == 0:
+        raise MeshError(f"{lumen.source}: the lumen is too thin for a {pitch:.3f} mm voxel grid")
+    adj = _thin_adjacency(idx, adj)
+    clusters, branches, cluster_of = _trace(idx, adj)
+    xyz = geo.origin_mm + idx * pitch
+    edt_r = geo.sdf(xyz)
+
+    g = nx.MultiGraph()
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    for c, members in enumerate(clusters):
+        kind = (
+            "loop"
+            if len(members) == 1 and deg[members[0]] == 2
+            else ("end" if len(members) == 1 and deg[members[0]] <= 1 else "junction")
+        )
+        g.add_node(
+            c,
+            position_mm=xyz[members].mean(axis=0),
+            radius_mm=float(edt_r[members].max()),
+            kind=kind,
+            weight=float(len(members)),
+            open_end=False,
+        )
+    for path in branches:
+        a, b = int(cluster_of[path[0]]), int(cluster_of[path[-1]])
+        if b < 0:  # dangling trace (should not happen); attach as a new end
+            b = g.number_of_nodes() + 10_000
+            g.add_node(
+                b, position_mm=xyz[path[-1]], radius_mm=float(edt_r[path[-1]]), kind="end", weight=1.0, open_end=False
+            )
+        if a == b and len(path) <= 3:
+            continue
+        g.add_edge(a, b, points_mm=xyz[path], u0=a)
+    # Isolated single voxels (a component that thinned to one point) stay as end nodes.
+    n_spurs = _prune_spurs(g, s.spur_factor)
+    n_merged = _contract_junctions(g, s.junction_merge_factor)
+    _prune_spurs(g, s.spur_factor)
+    _merge_degree2(g)
+    del n_spurs, n_merged
+
+    # Classify and refine node positions.
+    for n, d in g.nodes(data=True):
+        dg = g.degree(n)
+        d["kind"] = "end" if dg <= 1 else ("junction" if dg >= 3 else ("loop" if d["kind"] == "loop" else "junction"))
+    junc = [n for n in g.nodes if g.nodes[n]["kind"] == "junction"]
+    if junc:
+        jp = np.array([g.nodes[n]["position_mm"] for n in junc])
+        jp = _ridge_ascent(geo, jp, None, 0.5 * pitch, s.refine_iterations)
+        for n, p in zip(junc, jp, strict=True):
+            g.nodes[n]["position_mm"] = p
+
+    # Resample, smooth and refine every branch; pin ends to node positions.
+    for u, v, _k, d in list(g.edges(keys=True, data=True)):
+        pts = _oriented(d, u, u).astype(float)
+        pu, pv = g.nodes[u]["position_mm"], g.nodes[v]["position_mm"]
+        if g.nodes[u]["kind"] == "junction":
+            pts = np.vstack([pu, pts[1:]])
+        if g.nodes[v]["kind"] == "junction":
+            pts = np.vstack([pts[:-1], pv])
+        pts = _resample(pts, spacing)
+        if len(pts) > 4:
+            inner = _smooth(pts, passes=max(1, int(round(2 * pitch / spacing))))
+            pts = np.vstack([pts[0], inner[1:-1], pts[-1]])
+        tang = _tangents(pts)
+        fixed = np.zeros(len(pts), bool)
+        fixed[0] = g.nodes[u]["kind"] == "junction"
+        fixed[-1] = g.nodes[v]["kind"] == "junction"
+        free = ~fixed
+        pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
+        d["points_mm"] = pts
+        d["u0"] = u
+    # End nodes sit where their branch ends.
+    for u, v, _k, d in g.edges(keys=True, data=True):
+        for node, p in ((u, d["points_mm"][0]), (v, d["points_mm"][-1])):
+            if g.nodes[node]["kind"] != "junction":
+                g.nodes[node]["position_mm"] = p
+
+    # Open vessel ends: mark the nearest end node and extend its branch to the cap centre.
+    ends = [n for n in g.nodes if g.nodes[n]["kind"] == "end"]
+    for cap in lumen.open_ends_mm:
+        if not ends:
+            break
+        dist = [np.linalg.norm(g.nodes[n]["position_mm"] - cap) for n in ends]
+        n = ends[int(np.argmin(dist))]
+        g.nodes[n]["open_end"] = True
+        for u, v, _k, d in g.edges(n, keys=True, data=True):
+            pts = d["points_mm"]
+            at_start = u == n if d["u0"] == u else v == n
+            at_start = bool(
+                np.linalg.norm(pts[0] - g.nodes[n]["position_mm"]) < np.linalg.norm(pts[-1] - g.nodes[n]["position_mm"])
+            )
+            ext = _resample(np.array([cap, g.nodes[n]["position_mm"]]), spacing)
+            d["points_mm"] = np.vstack([ext[:-1], pts]) if at_start else np.vstack([pts, ext[::-1][1:]])
+        g.nodes[n]["position_mm"] = cap
+
+    # Radii and summary attributes.
+    for n, d in g.nodes(data=True):
+        d["radius_mm"] = float(geo.wall_distance(d["position_mm"][None])[0])
+        d.pop("weight", None)
+    for _u, _v, d in g.edges(data=True):
+        r = geo.wall_distance(d["points_mm"])
+        d["radius_mm"] = r
+        d["length_mm"] = _polyline_length(d["points_mm"])
+        d["min_radius_mm"] = float(r.min())
+    # Canonical edge orientation: points_mm starts at node u as networkx reports it.
+    h = nx.MultiGraph()
+    h.add_nodes_from(g.nodes(data=True))
+    for u, v, d in g.edges(data=True):
+        pts, rad = d["points_mm"], d["radius_mm"]
+        if d["u0"] != u:
+            pts, rad = pts[::-1], rad[::-1]
+        pts.setflags(write=False) if pts.flags.owndata else None
+        h.add_edge(
+            u,
+            v,
+            points_mm=np.ascontiguousarray(pts),
+            radius_mm=np.ascontiguousarray(rad),
+            length_mm=d["length_mm"],
+            min_radius_mm=d["min_radius_mm"],
+        )
+    h = nx.convert_node_labels_to_integers(h, ordering="sorted")
+    comps = nx.number_connected_components(h) if h.number_of_nodes() else 0
+    return CenterlineGraph(
+        graph=h,
+        components=int(comps),
+        repairs=lumen.repairs,
+        pitch_mm=pitch,
+        seconds=time.perf_counter() - t0,
+        geometry=geo,
+    )
