@@ -113,7 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-_EXTRA_COMMANDS: list[Callable[[Any], None]] = []
+def _extra_commands() -> list[Callable[[Any], None]]:
+    from autonav.planning import cli as planning_cli
+
+    return [planning_cli.register]
+
+
+_EXTRA_COMMANDS: list[Callable[[Any], None]] = _extra_commands()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

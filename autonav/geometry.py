@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -219,7 +220,8 @@ def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> None:
     pitch = (mesh.volume / 20000.0) ** (1 / 3)
     mask, origin = voxelize(mesh, pitch)
     voxel_volume = mask.sum() * pitch**3
-    if abs(voxel_volume - mesh.volume) > 0.1 * mesh.volume + 6 * pitch * mesh.area * 0.5:
+    # Parity sampling errs by well under 0.1 x pitch x area on valid meshes (measured 0.01-0.045).
+    if abs(voxel_volume - mesh.volume) > 0.02 * mesh.volume + 0.15 * pitch * mesh.area:
         raise SelfIntersectingMeshError(
             f"{source}: surface intersects itself (enclosed volume {voxel_volume:.1f} mm^3 "
             f"vs signed volume {mesh.volume:.1f} mm^3)"
@@ -337,7 +339,7 @@ class SignedDistanceField:
         return g / np.maximum(n, 1e-12)
 
 
-def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float) -> FloatArray:
+def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool = False) -> Any:
     """Deterministic points on the surface, about ``spacing_mm`` apart, (n, 3) mm.
 
     Each triangle gets a barycentric grid sized by its longest edge and its height,
@@ -366,7 +368,7 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float) -> FloatArray:
     # Along the base, shrink with height so the points stay inside the triangle.
     u = (i / nu[ti]) * (1 - v)
     pts = a[ti] + u[:, None] * (b[ti] - a[ti]) + v[:, None] * (c[ti] - a[ti])
-    return pts
+    return (pts, ti) if return_faces else pts
 
 
 @dataclass(frozen=True)
@@ -387,9 +389,13 @@ class LumenGeometry:
     def _tree(self) -> cKDTree:
         return cKDTree(self.wall_points_mm)
 
-    def wall_distance(self, points_mm: FloatArray) -> FloatArray:
-        """Unsigned distance to the wall, (n,) mm, accurate to about the sample spacing squared."""
-        d, _ = self._tree.query(np.atleast_2d(points_mm))
+    def wall_distance(self, points_mm: FloatArray, rel_tol: float = 0.0) -> FloatArray:
+        """Unsigned distance to the wall, (n,) mm, accurate to about the sample spacing squared.
+
+        ``rel_tol`` > 0 allows that relative error for speed (points on the axis of a round
+        channel are equidistant from a whole ring of wall samples, the k-d tree's worst case).
+        """
+        d, _ = self._tree.query(np.atleast_2d(points_mm), eps=rel_tol)
         return d
 
     def signed_distance(self, points_mm: FloatArray) -> FloatArray:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import networkx as nx
 import numpy as np
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from scipy import ndimage, sparse
 
 from autonav.errors import MeshError, SettingsError
-from autonav.geometry import LumenGeometry, LumenMesh, auto_pitch, lumen_geometry, prepare_lumen
+from autonav.geometry import LumenGeometry, LumenMesh, auto_pitch, lumen_geometry, prepare_lumen, surface_samples
 
 FloatArray = NDArray[np.float64]
 
@@ -177,6 +177,74 @@ def _skeleton(mask: NDArray[np.bool_], edt: FloatArray) -> NDArray[np.bool_]:
         added = _recover_lost_branches(mask, edt, sk)
         if not added:
             break
+    return sk
+
+
+class _SideWalls:
+    """Nearest side-wall sample in the x-y plane (for centring in flat channels)."""
+
+    def __init__(self, mesh: trimesh.Trimesh, spacing: float) -> None:
+        from scipy.spatial import cKDTree
+
+        pts, fi = surface_samples(mesh, spacing, return_faces=True)
+        side = np.abs(mesh.face_normals[fi][:, 2]) < 0.5
+        self.xy = pts[side][:, :2]
+        self.tree = cKDTree(self.xy)
+
+    def nearest_wall(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        d, i = self.tree.query(p[:, :2])
+        q = np.column_stack([self.xy[i], p[:, 2]])
+        return d, q
+
+
+class _AlongZ:
+    """Wall distance restricted to moves along z (floor/ceiling centring)."""
+
+    def __init__(self, geo: LumenGeometry) -> None:
+        self.geo = geo
+
+    def nearest_wall(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        d, q = self.geo.nearest_wall(p)
+        q = q.copy()
+        q[:, :2] = p[:, :2]  # only the vertical component of the gradient moves the point
+        return d, q
+
+
+def _is_flat(mask: NDArray[np.bool_], depth: FloatArray) -> bool:
+    """True for a 2-D phantom: thin channels in the x-y plane, much wider than deep.
+
+    Compares, along the footprint's 2-D skeleton, the 3-D depth of each column with the
+    in-plane depth of the footprint: about 1 for round or square channels, small for flat ones.
+    """
+    from skimage.morphology import skeletonize
+
+    proj = mask.any(axis=2)
+    d2 = ndimage.distance_transform_edt(proj)
+    sk2 = skeletonize(proj)
+    if not sk2.any():
+        return False
+    ratio = depth.max(axis=2)[sk2] / np.maximum(d2[sk2], 1e-9)
+    return bool(np.median(ratio) < 0.6)
+
+
+def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray) -> NDArray[np.bool_] | None:
+    """Skeleton of a flat phantom from its x-y footprint (one channel layer along z).
+
+    A thin flat channel's medial surface is a sheet that 3-D thinning leaves as a comb of
+    hairs; the footprint's 2-D skeleton is the curve wanted. Each pixel is put at the depth
+    maximum of its column. Returns None when the footprint's columns hold several layers.
+    """
+    from skimage.morphology import skeletonize
+
+    # Several runs of inside voxels in one column: not a single layer.
+    runs = (np.diff(mask.astype(np.int8), axis=2) == 1).sum(axis=2) + mask[:, :, 0]
+    if runs.max() > 1:
+        return None
+    sk2 = skeletonize(mask.any(axis=2))
+    k = np.argmax(np.where(mask, depth, -1), axis=2)
+    sk = np.zeros_like(mask)
+    i, j = np.nonzero(sk2)
+    sk[i, j, k[i, j]] = True
     return sk
 
 
@@ -471,12 +539,29 @@ def _merge_degree2(g: nx.MultiGraph) -> None:
             break
 
 
-def _prune_spurs(g: nx.MultiGraph, factor: float) -> int:
+def _ray_to_wall(geo: LumenGeometry, p: FloatArray, d: FloatArray, max_mm: float) -> float:
+    """Distance from p along unit d to the wall (SDF sign change), capped at max_mm."""
+    step = 0.5 * geo.pitch_mm
+    t = np.arange(step, max_mm + step, step)
+    inside = geo.sdf(p[None] + t[:, None] * d[None]) > 0
+    return float(t[int(np.argmin(inside))]) if not inside.all() else float(max_mm)
+
+
+def _prune_spurs(g: nx.MultiGraph, factor: float, geo: LumenGeometry | None = None) -> int:
+    """Remove terminal branches that are no real ends.
+
+    A spur goes when it is shorter than ``factor`` x the junction radius, or, in a flat
+    channel (whose medial surface thins into hairs across its width), when it is no longer
+    than the channel is wide behind it: the wall opposite the spur is within 6 junction
+    radii (voxel radii, which underestimate a thin channel's) and the spur reaches at most
+    1.2 x that far.
+    """
     removed = 0
-    changed = True
-    while changed:
-        changed = False
-        for u, v, k, d in list(g.edges(keys=True, data=True)):
+    while True:
+        # Remove the shortest qualifying spur first, so where a hair and a real end share a
+        # junction the hair goes and the end grows by the merge that follows.
+        best: tuple[float, int, int, int, int] | None = None
+        for u, v, k, d in g.edges(keys=True, data=True):
             if u == v:
                 continue
             du, dv = g.degree(u), g.degree(v)
@@ -486,15 +571,26 @@ def _prune_spurs(g: nx.MultiGraph, factor: float) -> int:
             if g.degree(junc) < 3:
                 continue
             length = _polyline_length(d["points_mm"])
-            if length < factor * g.nodes[junc]["radius_mm"]:
-                g.remove_edge(u, v, k)
-                g.remove_node(end)
-                removed += 1
-                changed = True
-                break
-        if changed:
-            _merge_degree2(g)
-    return removed
+            if best is not None and length >= best[0]:
+                continue
+            rj = g.nodes[junc]["radius_mm"]
+            prune = length < factor * rj
+            if not prune and geo is not None and length < 8 * rj:
+                q = g.nodes[junc]["position_mm"]
+                dirv = g.nodes[end]["position_mm"] - q
+                nrm = float(np.linalg.norm(dirv))
+                if nrm > 0:
+                    back = _ray_to_wall(geo, q, -dirv / nrm, 6 * rj + geo.pitch_mm)
+                    prune = back <= 6 * rj and length <= 1.2 * back
+            if prune:
+                best = (length, u, v, k, end)
+        if best is None:
+            return removed
+        _, u, v, k, end = best
+        g.remove_edge(u, v, k)
+        g.remove_node(end)
+        removed += 1
+        _merge_degree2(g)
 
 
 def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
@@ -522,6 +618,42 @@ def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
                 changed = True
                 break
     return merged
+
+
+def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> None:
+    """Cut branch tips where the radius grows faster than ``max_slope`` per mm inward.
+
+    Near a closed end the skeleton runs into the end wall or one of its corners with
+    dr/ds close to 1; a real branch (even a steep cone) has a much smaller slope. So a
+    branch ends where its medial axis does, about one radius before a closed end.
+    """
+    for u, v, _k, d in g.edges(keys=True, data=True):
+        if u == v:
+            continue
+        pts = d["points_mm"]
+        for node in (u, v):
+            if g.degree(node) != 1:
+                continue
+            starts_here = (d["u0"] == u) == (node == u)
+            p = pts if starts_here else pts[::-1]
+            m = min(len(p), 400)
+            if m < 4:
+                continue
+            r = geo.wall_distance(p[:m])
+            ds = np.linalg.norm(np.diff(p[:m], axis=0), axis=1)
+            slope = np.diff(r) / np.maximum(ds, 1e-9)
+            steep = slope > max_slope
+            cut = int(np.argmin(steep)) if not steep.all() else m - 2
+            cut = min(cut, len(p) - 2)
+            if cut:
+                p = p[cut:]
+                pts = p if starts_here else p[::-1]
+        d["points_mm"] = pts
+    for u, v, _k, d in g.edges(keys=True, data=True):
+        first, last = (u, v) if d["u0"] == u else (v, u)
+        for node, q in ((first, d["points_mm"][0]), (last, d["points_mm"][-1])):
+            if g.degree(node) == 1:
+                g.nodes[node]["position_mm"] = q
 
 
 # ----------------------------------------------------------------------------- public API
@@ -556,7 +688,11 @@ def extract_centerline(
     spacing = s.spacing_mm or min(pitch, 0.5)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
     depth = np.where(geo.mask, np.asarray(geo.sdf.values_mm) / pitch + 0.5, 0.0)
-    sk = _skeleton(np.asarray(geo.mask), depth)
+    flat = _is_flat(np.asarray(geo.mask), depth)
+    sk = _skeleton_flat(np.asarray(geo.mask), depth) if flat else None
+    side = _SideWalls(lumen.mesh, min(pitch, 0.5)) if sk is not None else None
+    if sk is None:
+        sk = _skeleton(np.asarray(geo.mask), depth)
     idx, adj = _voxel_graph(sk)
     if len(idx) == 0:
         raise MeshError(f"{lumen.source}: the lumen is too thin for a {pitch:.3f} mm voxel grid")
@@ -592,9 +728,9 @@ def extract_centerline(
             continue
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes.
-    n_spurs = _prune_spurs(g, s.spur_factor)
+    n_spurs = _prune_spurs(g, s.spur_factor, geo)
     n_merged = _contract_junctions(g, s.junction_merge_factor)
-    _prune_spurs(g, s.spur_factor)
+    _prune_spurs(g, s.spur_factor, geo)
     _merge_degree2(g)
     del n_spurs, n_merged
 
@@ -626,7 +762,12 @@ def extract_centerline(
         fixed[0] = g.nodes[u]["kind"] == "junction"
         fixed[-1] = g.nodes[v]["kind"] == "junction"
         free = ~fixed
-        pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
+        if side is not None:
+            # Flat channel: centre between the side walls in the x-y plane, then between floor and ceiling.
+            pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
+            pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations)
+        else:
+            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
         d["points_mm"] = pts
         d["u0"] = u
     # End nodes sit where their branch ends.
@@ -634,6 +775,8 @@ def extract_centerline(
         for node, p in ((u, d["points_mm"][0]), (v, d["points_mm"][-1])):
             if g.nodes[node]["kind"] != "junction":
                 g.nodes[node]["position_mm"] = p
+
+    _trim_tips(g, geo)
 
     # Open vessel ends: mark the nearest end node and extend its branch to the cap centre.
     ends = [n for n in g.nodes if g.nodes[n]["kind"] == "end"]
@@ -654,7 +797,7 @@ def extract_centerline(
         g.nodes[n]["position_mm"] = cap
 
     # Radii and summary attributes.
-    for n, d in g.nodes(data=True):
+    for _n, d in g.nodes(data=True):
         d["radius_mm"] = float(geo.wall_distance(d["position_mm"][None])[0])
         d.pop("weight", None)
     for _u, _v, d in g.edges(data=True):

@@ -63,8 +63,18 @@ def truth_nodes(pieces: Sequence[TruthPiece]) -> tuple[nx.Graph, dict[tuple[floa
     return g, rad
 
 
-def score_against_pieces(cl: CenterlineGraph, pieces: Sequence[TruthPiece]) -> CenterlineScore:
-    """Compare with analytic straight/conical pieces (a generated world's truth)."""
+def score_against_pieces(
+    cl: CenterlineGraph, pieces: Sequence[TruthPiece], junction_zone: str = "radius"
+) -> CenterlineScore:
+    """Compare with analytic straight/conical pieces (a generated world's truth).
+
+    Parameters
+    ----------
+    junction_zone : {"radius", "overlap"}
+        How much around a junction is excluded: one radius, or the whole zone where the
+        branches' tubes still overlap (r / sin(theta / 2) for the smallest angle theta between
+        branches), inside which the medial axis is not the pieces' axes.
+    """
     pts, rad = cl.all_points()
     a = np.array([p.start_mm for p in pieces], float)
     b = np.array([p.end_mm for p in pieces], float)
@@ -87,7 +97,12 @@ def score_against_pieces(cl: CenterlineGraph, pieces: Sequence[TruthPiece]) -> C
                 special.append(n)
     keep = np.ones(len(pts), bool)
     for n in special:
-        keep &= np.linalg.norm(pts - np.array(n), axis=1) > node_r[n]
+        zone = node_r[n]
+        if junction_zone == "overlap" and g.degree(n) >= 3:
+            dirs = [np.subtract(m, n) / np.linalg.norm(np.subtract(m, n)) for m in g.neighbors(n)]
+            ang = min(np.arccos(np.clip(np.dot(a_, b_), -1, 1)) for i, a_ in enumerate(dirs) for b_ in dirs[i + 1 :])
+            zone = node_r[n] / max(np.sin(ang / 2), 1e-3)
+        keep &= np.linalg.norm(pts - np.array(n), axis=1) > zone
     ends = sum(1 for n in g.nodes if g.degree(n) == 1)
     juncs = sum(1 for n in g.nodes if g.degree(n) >= 3)
     # Coverage: fraction of the true length within one radius of an extracted point.
@@ -124,12 +139,13 @@ def score_against_polylines(
     cl: CenterlineGraph,
     ref_points: Sequence[FloatArray],
     ref_radius: Sequence[FloatArray],
-    exclude_end_radii: float = 1.0,
+    exclude_end_radii: float = 2.0,
 ) -> CenterlineScore:
     """Compare with reference polylines carrying a radius per point (e.g. VMTK's centerlines).
 
     Points of ``cl`` within ``exclude_end_radii`` x radius of a reference line's first or last
-    point, or of the graph's own endpoints, are left out.
+    point, or of the graph's own endpoints, are left out (VMTK's lines run to the cap centres,
+    a medial axis stops about a radius inside; nothing is excluded at the junction).
     """
     ref = np.vstack(ref_points)
     rr = np.concatenate(ref_radius)
@@ -152,12 +168,12 @@ def score_against_polylines(
             best = min(best, float(dd[0, 0]))
         dev[i] = best if np.isfinite(best) else float(np.linalg.norm(p - ref[j]))
     keep = np.ones(len(pts), bool)
-    for line in ref_points:
-        for q, rq in ((line[0], None), (line[-1], None)):
+    for ref_line in ref_points:
+        for q in (ref_line[0], ref_line[-1]):
             _, jq = tree.query(q)
-            keep &= np.linalg.norm(pts - q, axis=1) > exclude_end_radii * rr[jq] * 2
+            keep &= np.linalg.norm(pts - q, axis=1) > exclude_end_radii * rr[jq]
     for n in cl.endpoints:
         p = cl.graph.nodes[n]["position_mm"]
-        keep &= np.linalg.norm(pts - p, axis=1) > exclude_end_radii * 2 * cl.graph.nodes[n]["radius_mm"] + 1e-9
+        keep &= np.linalg.norm(pts - p, axis=1) > exclude_end_radii * cl.graph.nodes[n]["radius_mm"] + 1e-9
     dc, _ = cKDTree(pts).query(ref)
     return _score(dev[keep], rad[keep], r_true[keep], cl, 0, 0, float(np.mean(dc < rr)))

@@ -1,0 +1,149 @@
+"""``autonav centerline`` and ``autonav plan``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autonav.errors import InfeasibleRouteError, NoRouteError, WorldError
+
+MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
+
+
+def load_target(arg: str) -> tuple[Any, Any]:
+    """(world or None, LumenMesh) from a world id/path or a mesh file (mm)."""
+    from autonav.geometry import prepare_lumen, read_mesh
+    from autonav.world import resolve_world
+
+    p = Path(arg)
+    if p.suffix.lower() in MESH_SUFFIXES:
+        return None, prepare_lumen(read_mesh(p), source=p.name)
+    w = resolve_world(arg)
+    return w, w.lumen
+
+
+def _graph(lumen: Any) -> Any:
+    from autonav.planning.centerline import extract_centerline
+
+    return extract_centerline(lumen)
+
+
+def cmd_centerline(a: argparse.Namespace) -> int:
+    from autonav.cli import _emit
+
+    world, lumen = load_target(a.target)
+    cl = _graph(lumen)
+    out = cl.to_json()
+    if a.html:
+        from autonav.viz.meshcat_twin import TwinView
+
+        if world is None:
+            raise WorldError(a.target, "", "--html needs a world (a bare mesh has no twin to draw)")
+        with TwinView(world) as view:
+            for i, (_u, _v, d) in enumerate(cl.graph.edges(data=True)):
+                view.polyline(f"centerline/{i}", d["points_mm"], 0x000000)
+            Path(a.html).write_text(view.static_html(), encoding="utf-8")
+    if a.json:
+        _emit(out)
+    else:
+        print(
+            f"{len(cl.endpoints)} endpoints, {len(cl.junctions)} junctions, {cl.graph.number_of_edges()} branches, "
+            f"{cl.components} component(s), pitch {cl.pitch_mm:.3f} mm, {cl.seconds:.2f} s"
+        )
+        for rep in cl.repairs:
+            print(f"  repaired: {rep}")
+        for e in out["edges"]:
+            print(f"  branch {e['u']}-{e['v']}: {e['length_mm']:.1f} mm, min radius {e['min_radius_mm']:.2f} mm")
+    return 0
+
+
+def _point(world: Any, text: str, what: str) -> np.ndarray:
+    parts = text.split(",")
+    if len(parts) == 3:
+        try:
+            v = np.array([float(x) for x in parts])
+        except ValueError:
+            raise ValueError(f"--{what} {text!r}: expected X,Y,Z in mm or a point name") from None
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"--{what} {text!r}: coordinates must be finite")
+        return v
+    if world is None:
+        raise ValueError(f"--{what} {text!r}: named points need a world; give X,Y,Z in mm for a bare mesh")
+    return np.array(world.point(text).position_mm, float)
+
+
+def cmd_plan(a: argparse.Namespace) -> int:
+    from autonav.cli import EXIT_INFEASIBLE, _emit
+    from autonav.planning.route import RouteSettings, plan_route
+
+    world, lumen = load_target(a.target)
+    start = _point(world, a.start, "start")
+    goal = _point(world, a.goal, "goal")
+    if a.robot_diameter is not None:
+        if not (a.robot_diameter >= 0 and np.isfinite(a.robot_diameter)):
+            raise ValueError(f"--robot-diameter must be a non-negative number of mm, got {a.robot_diameter}")
+        radius = 0.5 * a.robot_diameter
+    else:
+        radius = world.robot.radius_mm if world is not None else 0.0
+    cl = _graph(lumen)
+    out: dict[str, Any] = {
+        "feasible": False,
+        "length_mm": None,
+        "points_mm": [],
+        "radius_mm": [],
+        "moves_mm": [],
+        "reason": "",
+        "robot_radius_mm": radius,
+    }
+    try:
+        r = plan_route(cl, start, goal, radius, RouteSettings(margin_mm=a.margin))
+    except (InfeasibleRouteError, NoRouteError) as exc:
+        out["reason"] = str(exc)
+        if isinstance(exc, InfeasibleRouteError):
+            out["narrowest_mm"] = list(exc.position_mm)
+            out["narrowest_radius_mm"] = exc.radius_mm
+            out["blocked_at_mm"] = list(getattr(exc, "blocked_at_mm", exc.position_mm))
+        if a.json:
+            _emit(out)
+        else:
+            print(f"no feasible route: {exc}")
+        return EXIT_INFEASIBLE
+    out.update(
+        feasible=True,
+        length_mm=round(r.length_mm, 4),
+        points_mm=np.round(r.points_mm, 4).tolist(),
+        radius_mm=np.round(r.radius_mm, 4).tolist(),
+        moves_mm=np.round(r.moves_mm, 4).tolist(),
+        reason="route found",
+        n_moves=r.n_moves,
+        min_radius_mm=round(r.min_radius_mm, 4),
+    )
+    if a.json:
+        _emit(out)
+    else:
+        print(
+            f"route: {r.length_mm:.1f} mm, {r.n_moves} straight move(s), narrowest lumen radius {r.min_radius_mm:.2f} mm"
+        )
+        for i, m in enumerate(r.moves_mm):
+            print(f"  waypoint {i}: {np.round(m, 2).tolist()} mm")
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("centerline", help="centerline graph of a world's lumen or a mesh file (mm)")
+    p.add_argument("target", metavar="WORLD_OR_MESH")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--html", metavar="FILE", help="write the twin with its centerline as a static meshcat page")
+    p.set_defaults(func=cmd_centerline)
+
+    p = sub.add_parser("plan", help="plan a route; exit 0 found, 3 infeasible, 2 bad input")
+    p.add_argument("target", metavar="WORLD_OR_MESH")
+    p.add_argument("--start", required=True, help="X,Y,Z in mm or a point name")
+    p.add_argument("--goal", required=True, help="X,Y,Z in mm or a point name")
+    p.add_argument("--robot-diameter", type=float, default=None, metavar="MM")
+    p.add_argument("--margin", type=float, default=0.1, metavar="MM", help="clearance beyond the robot radius")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_plan)

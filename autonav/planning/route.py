@@ -1,0 +1,299 @@
+"""Route planning on the centerline graph, with feasibility by robot size.
+
+Start and goal are snapped to the nearest centerline *point* (never to the nearest node,
+which gives wrong routes in long branches). A branch is passable only where the lumen
+radius is at least the robot radius plus a margin; the route's straight-move
+decomposition keeps the robot's clearance to the wall.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import networkx as nx
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError, SettingsError
+from autonav.messages import Route
+from autonav.planning.centerline import CenterlineGraph
+
+FloatArray = NDArray[np.float64]
+
+
+class HasRadius(Protocol):
+    @property
+    def radius_mm(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class RouteSettings:
+    """Settings of :func:`plan_route`.
+
+    Attributes
+    ----------
+    margin_mm : float
+        Clearance beyond the robot radius, mm.
+    spacing_mm : float
+        Point spacing of the route polyline, mm.
+    check_step_mm : float
+        Sampling step when checking that a straight move stays inside the lumen, mm
+        (the SDF is trilinear between voxel centres, so about half a voxel suffices).
+    """
+
+    margin_mm: float = 0.1
+    spacing_mm: float = 0.5
+    check_step_mm: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.margin_mm < 0:
+            raise SettingsError(f"margin_mm must be >= 0, got {self.margin_mm}")
+        if self.spacing_mm <= 0 or self.check_step_mm <= 0:
+            raise SettingsError("spacing_mm and check_step_mm must be positive")
+
+
+@dataclass(frozen=True)
+class _Index:
+    """Point-level index of the centerline polylines and shortest node-to-node distances (cached per graph)."""
+
+    tree: cKDTree
+    edge_of: NDArray[np.int64]
+    pos_of: NDArray[np.int64]
+    edges: list[tuple[int, int, int]]
+    apsp: dict[float, tuple[dict, dict]]
+
+
+_INDEX_CACHE: dict[int, tuple[CenterlineGraph, _Index]] = {}
+
+
+def _index(cl: CenterlineGraph) -> _Index:
+    hit = _INDEX_CACHE.get(id(cl))
+    if hit is not None and hit[0] is cl:
+        return hit[1]
+    edges = list(cl.graph.edges(keys=True))
+    pts, eo, po = [], [], []
+    for e, (u, v, k) in enumerate(edges):
+        p = cl.graph.edges[u, v, k]["points_mm"]
+        pts.append(p)
+        eo.append(np.full(len(p), e))
+        po.append(np.arange(len(p)))
+    idx = _Index(cKDTree(np.vstack(pts)), np.concatenate(eo), np.concatenate(po), edges, {})
+    _INDEX_CACHE.clear()  # keep one graph: planning runs on one world at a time
+    _INDEX_CACHE[id(cl)] = (cl, idx)
+    return idx
+
+
+def _shortest(cl: CenterlineGraph, ix: _Index, need: float) -> tuple[dict, dict]:
+    """All-pairs shortest paths over branches whose radius stays >= need (cached per need)."""
+    key = round(need, 6)
+    if key not in ix.apsp:
+        g = nx.Graph()
+        g.add_nodes_from(cl.graph.nodes)
+        for e, (u, v, k) in enumerate(ix.edges):
+            d = cl.graph.edges[u, v, k]
+            if u == v or d["min_radius_mm"] < need:
+                continue
+            if not g.has_edge(u, v) or g[u][v]["weight"] > d["length_mm"]:
+                g.add_edge(u, v, weight=d["length_mm"], e=e)
+        dist, paths = {}, {}
+        for n, (dd, pp) in nx.all_pairs_dijkstra(g, weight="weight"):
+            dist[n], paths[n] = dd, pp
+        ix.apsp[key] = (dist, {"paths": paths, "graph": g})
+    return ix.apsp[key]
+
+
+def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance: float, step: float) -> bool:
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    pts = a + s * (b - a)
+    # The SDF grid is exact within three voxels of the wall and a half-voxel-conservative EDT beyond.
+    return bool(np.all(cl.geometry.sdf(pts) >= clearance))
+
+
+def _snap(cl: CenterlineGraph, name: str, p: FloatArray, ix: _Index) -> tuple[int, int, FloatArray]:
+    """Edge index and point index of the nearest visible centerline point."""
+    if float(cl.geometry.sdf(p[None])[0]) <= 0:
+        raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
+    k = min(16, ix.tree.n)
+    dist, cand = ix.tree.query(p, k=k)
+    for c in np.atleast_1d(cand):
+        q = ix.tree.data[c]
+        if _segment_clear(cl, p, q, 0.0, 0.2):
+            return int(ix.edge_of[c]), int(ix.pos_of[c]), q
+    c = int(np.atleast_1d(cand)[0])
+    return int(ix.edge_of[c]), int(ix.pos_of[c]), ix.tree.data[c]
+
+
+def _resample(points: FloatArray, values: FloatArray, spacing: float) -> tuple[FloatArray, FloatArray]:
+    """Resample a polyline (n, 3) and a per-point value (n,) at even arc-length spacing."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    points, values = points[keep], values[keep]
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if len(points) < 2 or s[-1] <= 0:
+        return points[:1].repeat(2, axis=0), values[:1].repeat(2)
+    n = max(2, int(np.ceil(s[-1] / spacing)) + 1)
+    t = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)]), np.interp(t, s, values)
+
+
+def straight_moves(cl: CenterlineGraph, points: FloatArray, clearance_mm: float, step_mm: float) -> FloatArray:
+    """Greedy decomposition of a polyline into straight moves that keep ``clearance_mm`` to the wall.
+
+    From each waypoint, the farthest later polyline point that can be reached in a straight
+    line is found by doubling then bisection; every returned move is checked.
+    """
+    n = len(points)
+    out = [0]
+    i = 0
+    while i < n - 1:
+        lo, step = i + 1, 8
+        # Doubling: find an unreachable index beyond the reachable one.
+        hi = None
+        while True:
+            j = min(i + step, n - 1)
+            if _segment_clear(cl, points[i], points[j], clearance_mm, step_mm):
+                lo = j
+                if j == n - 1:
+                    break
+                step *= 2
+            else:
+                hi = j
+                break
+        if hi is not None:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if _segment_clear(cl, points[i], points[mid], clearance_mm, step_mm):
+                    lo = mid
+                else:
+                    hi = mid
+        i = lo
+        out.append(i)
+    return points[out]
+
+
+def _best_path(
+    cl: CenterlineGraph, ix: _Index, snap_s: tuple[int, int], snap_g: tuple[int, int], need: float
+) -> tuple[FloatArray, FloatArray] | None:
+    """Shortest centerline polyline (points, radius) between two snap points, or None."""
+    g = cl.graph
+    (es, ps), (eg, pg) = snap_s, snap_g
+    us, vs, ks = ix.edges[es]
+    ug, vg, kg = ix.edges[eg]
+    Ps, Rs = g.edges[us, vs, ks]["points_mm"], g.edges[us, vs, ks]["radius_mm"]
+    Pg, Rg = g.edges[ug, vg, kg]["points_mm"], g.edges[ug, vg, kg]["radius_mm"]
+
+    def length(p: FloatArray) -> float:
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+    options: list[tuple[float, FloatArray, FloatArray]] = []
+    if es == eg:
+        lo, hi = sorted((ps, pg))
+        seg_p, seg_r = Ps[lo : hi + 1], Rs[lo : hi + 1]
+        if seg_r.min() >= need:
+            if ps > pg:
+                seg_p, seg_r = seg_p[::-1], seg_r[::-1]
+            options.append((length(seg_p), seg_p, seg_r))
+    # Start leg to either end of its branch, goal leg from either end of its branch.
+    legs_s = [(us, Ps[ps::-1], Rs[ps::-1]), (vs, Ps[ps:], Rs[ps:])]
+    legs_g = [(ug, Pg[: pg + 1], Rg[: pg + 1]), (vg, Pg[pg:][::-1], Rg[pg:][::-1])]
+    dist, extra = _shortest(cl, ix, need)
+    paths, sg = extra["paths"], extra["graph"]
+    for a, pa, ra in legs_s:
+        if ra.min() < need:
+            continue
+        for b, pb, rb in legs_g:
+            if rb.min() < need or b not in dist.get(a, {}):
+                continue
+            options.append((length(pa) + dist[a][b] + length(pb), (a, pa, ra), (b, pb, rb)))  # type: ignore[arg-type]
+    if not options:
+        return None
+    best = min(options, key=lambda o: o[0])
+    if isinstance(best[1], np.ndarray):
+        return best[1], best[2]  # type: ignore[return-value]
+    (a, pa, ra), (b, pb, rb) = best[1], best[2]  # type: ignore[misc]
+    pts, rad = [pa], [ra]
+    node_path = paths[a][b]
+    for x, y in zip(node_path[:-1], node_path[1:], strict=True):
+        u, v, k = ix.edges[sg[x][y]["e"]]
+        P, R = g.edges[u, v, k]["points_mm"], g.edges[u, v, k]["radius_mm"]
+        if u != x:
+            P, R = P[::-1], R[::-1]
+        pts.append(P[1:])
+        rad.append(R[1:])
+    pts.append(pb[1:])
+    rad.append(rb[1:])
+    return np.vstack(pts), np.concatenate(rad)
+
+
+def plan_route(
+    cl: CenterlineGraph,
+    start_mm: FloatArray,
+    goal_mm: FloatArray,
+    robot: HasRadius | float,
+    settings: RouteSettings | None = None,
+) -> Route:
+    """Plan the shortest feasible route from ``start_mm`` to ``goal_mm``.
+
+    Parameters
+    ----------
+    cl : CenterlineGraph
+        Centerline graph of the lumen (with its geometry).
+    start_mm, goal_mm : (3,) float
+        Points inside the lumen, mm, twin frame.
+    robot : object with ``radius_mm``, or float
+        The robot (or its radius, mm).
+    settings : RouteSettings, optional
+
+    Raises
+    ------
+    PointOutsideLumenError
+        Start or goal outside the lumen (with the distance to the wall).
+    NoRouteError
+        Start and goal in lumens that are not connected.
+    InfeasibleRouteError
+        The robot does not fit; names the narrowest place, its radius and the robot size.
+    """
+    s = settings or RouteSettings()
+    r_robot = float(robot) if isinstance(robot, (int, float)) else float(robot.radius_mm)
+    need = r_robot + s.margin_mm
+    start = np.asarray(start_mm, float)
+    goal = np.asarray(goal_mm, float)
+    ix = _index(cl)
+    es, ps, qs = _snap(cl, "start", start, ix)
+    eg, pg, qg = _snap(cl, "goal", goal, ix)
+    best = _best_path(cl, ix, (es, ps), (eg, pg), need)
+    if best is None:
+        free = _best_path(cl, ix, (es, ps), (eg, pg), 0.0)
+        if free is None:
+            raise NoRouteError("start and goal lie in lumens that are not connected")
+        pts, rad = free
+        i = int(np.argmin(rad))
+        err = InfeasibleRouteError(pts[i], float(rad[i]), r_robot, need)
+        first = int(np.argmax(rad < need))
+        err.blocked_at_mm = tuple(float(x) for x in pts[first])  # type: ignore[attr-defined]
+        raise err
+    cpts, crad = best
+    # The ends: the actual start/goal joined to their snap points (radius: wall clearance there).
+    full = np.vstack([start[None], cpts, goal[None]])
+    ends_r = cl.geometry.wall_distance(np.array([start, goal]), rel_tol=0.02)
+    pts, radius = _resample(full, np.concatenate([[ends_r[0]], crad, [ends_r[1]]]), s.spacing_mm)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    tan = np.gradient(pts, arc, axis=0) if len(pts) > 2 else np.repeat((pts[-1] - pts[0])[None], len(pts), 0)
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
+    curv = np.linalg.norm(np.gradient(tan, arc, axis=0), axis=1) if len(pts) > 2 else np.zeros(len(pts))
+    moves = straight_moves(cl, pts, need, s.check_step_mm)
+    return Route(
+        points_mm=pts,
+        radius_mm=radius,
+        arc_length_mm=arc,
+        tangent=tan,
+        curvature_per_mm=curv,
+        moves_mm=moves,
+        robot_radius_mm=r_robot,
+        margin_mm=s.margin_mm,
+    )

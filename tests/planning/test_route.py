@@ -1,0 +1,163 @@
+"""Route planning: snapping, feasibility by robot size, straight moves."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError
+from autonav.planning.centerline import extract_centerline
+from autonav.planning.route import plan_route
+
+
+@pytest.fixture(scope="module")
+def branch(worlds):
+    w = worlds["branch-v1"]
+    return w, extract_centerline(w.lumen)
+
+
+@pytest.fixture(scope="module")
+def maze(worlds):
+    w = worlds["maze-v1"]
+    return w, extract_centerline(w.lumen)
+
+
+def test_helix_reaches_the_branches_it_fits(branch):
+    w, cl = branch
+    for name in ("END_B2", "END_B3"):
+        r = plan_route(cl, w.start.position_mm, w.goal(name).position_mm, w.robot)
+        assert np.allclose(r.points_mm[0], w.start.position_mm) and np.allclose(
+            r.points_mm[-1], w.goal(name).position_mm
+        )
+        assert r.min_radius_mm >= w.robot.radius_mm + r.margin_mm
+        # Main channel (60 mm, minus the 5 mm start offset) + branch to 4 mm before its end;
+        # the medial axis passes the fork's inscribed sphere, ~4 mm downstream: up to 2.5 mm more.
+        assert 111.0 - 0.5 <= r.length_mm <= 111.0 + 2.5
+
+
+def test_helix_refused_the_1mm_branch_at_a_definite_point(branch):
+    w, cl = branch
+    with pytest.raises(InfeasibleRouteError) as e:
+        plan_route(cl, w.start.position_mm, w.goal("END_B1").position_mm, w.robot)
+    need = w.robot.radius_mm + 0.1
+    assert e.value.required_radius_mm == pytest.approx(need)
+    assert e.value.robot_radius_mm == w.robot.radius_mm
+    assert e.value.radius_mm < need
+    assert "does not fit" in str(e.value)
+    # The cone narrows 3 -> 0.5 mm over 60 mm: radius == need at s = (3 - need) / 2.5 * 60.
+    b1 = w.truth_centerline[1]
+    j, tip = np.array(b1.start_mm), np.array(b1.end_mm)
+    s = (3.0 - need) / 2.5 * 60.0
+    expect = j + s * (tip - j) / np.linalg.norm(tip - j)
+    assert np.linalg.norm(np.array(e.value.blocked_at_mm) - expect) < 1.0
+
+
+def test_smaller_robot_fits_the_1mm_branch(branch):
+    w, cl = branch
+    r = plan_route(cl, w.start.position_mm, w.goal("END_B1").position_mm, 0.3)
+    assert r.min_radius_mm >= 0.4
+
+
+def test_maze_route_is_the_solution_in_seven_straight_moves(maze):
+    w, cl = maze
+    r = plan_route(cl, w.start.position_mm, w.goals[0].position_mm, w.robot)
+    assert r.n_moves == 7
+    # Unique solution: 36 + 24 + 24 + 24 + 48 + 36 + 24 mm between the grid points.
+    assert r.length_mm == pytest.approx(216.0, rel=0.03)
+    clearance = w.robot.radius_mm + r.margin_mm
+    for a, b in zip(r.moves_mm[:-1], r.moves_mm[1:], strict=True):
+        t = np.linspace(0, 1, 200)[:, None]
+        seg = a + t * (b - a)
+        assert cl.geometry.signed_distance(seg).min() >= clearance - 0.05
+        assert w.lumen.mesh.contains(seg).all()
+    # Every waypoint is near a corner of the solution (grid pitch 12 mm).
+    corners = np.array([[0, 0], [3, 0], [3, 2], [1, 2], [1, 4], [5, 4], [5, 1], [7, 1]]) * 12.0
+    for m, c in zip(r.moves_mm, corners, strict=True):
+        assert np.linalg.norm(m[:2] - c) < 3.5
+
+
+def test_route_fields_are_consistent(maze):
+    w, cl = maze
+    r = plan_route(cl, w.start.position_mm, w.goals[0].position_mm, w.robot)
+    assert np.all(np.diff(r.arc_length_mm) > 0)
+    assert np.allclose(np.linalg.norm(r.tangent, axis=1), 1.0)
+    straight = (r.arc_length_mm > 5) & (r.arc_length_mm < 18)  # first corridor, before the T at x = 24 mm
+    assert np.all(r.curvature_per_mm[straight] < 0.02)
+    assert r.curvature_per_mm.max() > 0.2  # the corners
+    assert not r.points_mm.flags.writeable
+
+
+def test_point_outside_is_refused_with_distance(maze):
+    w, cl = maze
+    with pytest.raises(PointOutsideLumenError) as e:
+        plan_route(cl, (6.0, 6.0, 0.0), w.goals[0].position_mm, w.robot)
+    assert e.value.distance_mm == pytest.approx(2.5, abs=0.05)
+
+
+def test_disconnected_lumens_have_no_route(straight_tube):
+    other = straight_tube.copy()
+    other.apply_translation([0, 20, 0])
+    cl = extract_centerline(trimesh.util.concatenate([straight_tube, other]))
+    with pytest.raises(NoRouteError):
+        plan_route(cl, (20, 0, 0), (20, 20, 0), 0.5)
+
+
+def test_goal_on_the_same_branch_goes_backwards(worlds):
+    w = worlds["straight-v1"]
+    cl = extract_centerline(w.lumen)
+    r = plan_route(cl, (100, 0, 0), (50, 0, 0), w.robot)
+    assert r.length_mm == pytest.approx(50.0, abs=0.5)
+    assert r.tangent[len(r.tangent) // 2][0] < -0.99
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "autonav", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_cli_plan_exit_codes_and_json():
+    ok = run("plan", "branch-v1", "--start", "START", "--goal", "END_B3", "--json")
+    assert ok.returncode == 0, ok.stderr
+    out = json.loads(ok.stdout)
+    assert {"feasible", "length_mm", "points_mm", "radius_mm", "moves_mm", "reason"} <= set(out)
+    assert out["feasible"] is True and len(out["points_mm"]) == len(out["radius_mm"])
+    no = run("plan", "branch-v1", "--start", "START", "--goal", "END_B1", "--json")
+    assert no.returncode == 3
+    out = json.loads(no.stdout)
+    assert out["feasible"] is False and "does not fit" in out["reason"]
+    bad = run("plan", "branch-v1", "--start", "START", "--goal", "500,0,0")
+    assert bad.returncode == 2 and "outside the lumen" in bad.stderr
+    bad = run("plan", "branch-v1", "--start", "nowhere", "--goal", "END_B2")
+    assert bad.returncode == 2 and "no point named 'nowhere'" in bad.stderr
+
+
+def test_cli_plan_on_a_bare_mesh(tmp_path, straight_tube):
+    path = tmp_path / "tube.stl"
+    straight_tube.export(path)
+    r = run("plan", str(path), "--start", "5,0,0", "--goal", "35,0,0", "--robot-diameter", "1", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["length_mm"] == pytest.approx(30.0, abs=0.3)
+    r = run("plan", str(path), "--start", "5,0,0", "--goal", "35,0,0", "--robot-diameter", "5", "--json")
+    assert r.returncode == 3
+
+
+def test_cli_centerline_json_shape(tmp_path):
+    r = run("centerline", "maze-v1", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert {"nodes", "edges", "seconds"} <= set(out)
+    assert {"id", "position_mm", "radius_mm", "degree"} <= set(out["nodes"][0])
+    assert {"u", "v", "length_mm", "min_radius_mm", "points_mm", "radius_mm"} <= set(out["edges"][0])
+    ends = sum(1 for n in out["nodes"] if n["degree"] == 1)
+    assert ends == 9
+    html = tmp_path / "cl.html"
+    r = run("centerline", "branch-v1", "--html", str(html))
+    assert r.returncode == 0 and html.stat().st_size > 100_000
+    bad = tmp_path / "bad.stl"
+    bad.write_bytes(b"not a mesh at all")
+    r = run("centerline", str(bad))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
