@@ -474,8 +474,12 @@ def _tangents(points: FloatArray) -> FloatArray:
     return t / np.maximum(n, 1e-12)
 
 
+class _WallField(Protocol):
+    def nearest_wall(self, p: FloatArray) -> tuple[FloatArray, FloatArray]: ...
+
+
 def _ridge_ascent(
-    geo: LumenGeometry, pts: FloatArray, tangents: FloatArray | None, step0: float, iters: int
+    geo: _WallField, pts: FloatArray, tangents: FloatArray | None, step0: float, iters: int
 ) -> FloatArray:
     """Move points uphill on the wall-distance field, in the normal plane when tangents are given.
 
