@@ -76,3 +76,38 @@ class Route:
         d = np.linalg.norm(self.points_mm - np.asarray(p_mm, float), axis=1)
         i = int(np.argmin(d))
         return i, float(d[i])
+
+
+@dataclass(frozen=True)
+class MagnetCommand:
+    """What the arm is asked to do with the magnet, twin frame.
+
+    Attributes
+    ----------
+    position_mm : (3,) float
+        Magnet centre, mm.
+    axis : (3,) float
+        Unit spin axis (the magnet's moment turns about it, right-handed).
+    frequency_hz : float
+        Signed spin frequency, Hz (negative turns the other way: reverses a helix).
+    timestamp_s : float
+        When the command was issued, s.
+    """
+
+    position_mm: FloatArray
+    axis: FloatArray
+    frequency_hz: float
+    timestamp_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _freeze(self)
+        object.__setattr__(self, "frequency_hz", float(self.frequency_hz))
+        object.__setattr__(self, "timestamp_s", float(self.timestamp_s))
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "position_mm": [float(x) for x in self.position_mm],
+            "axis": [float(x) for x in self.axis],
+            "frequency_hz": self.frequency_hz,
+            "timestamp_s": self.timestamp_s,
+        }

@@ -1,0 +1,391 @@
+"""Closed-loop simulator: arm, spinning magnet, robot in the lumen (the hardware stand-in).
+
+Gymnasium-shaped: ``reset(*, seed)`` returns the first state, ``step(command)`` advances one
+control period and returns a :class:`StepResult`. The only randomness is the generator made
+from the seed, so two runs with one seed match exactly. The physics is the cycle-averaged
+model of shared/reference/physics.md (L1): the field axis and weakest field from the
+spinning magnet (finite-cylinder truth or the MPC's dipole model), step-out, propulsion,
+rolling, gradient pull, weight, wall friction, and confinement by the lumen's signed-distance
+field. Positions mm (twin frame), physics SI inside.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, workspace_clip
+from autonav.control.magnetics import mean_spin_frequency
+from autonav.control.robots import RobotParams, params_from_spec
+from autonav.errors import SettingsError
+from autonav.messages import MagnetCommand
+from autonav.sim.field import CylinderField, FieldAtRobot, FieldModel
+from autonav.world import World
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Settings of :class:`Simulator`.
+
+    Attributes
+    ----------
+    dt_s : float
+        Physics step, s (the cycle-averaged model holds for 5-20 ms).
+    step_s : float
+        One ``step()``: a control period, s (independent of the imaging rate).
+    field_model : {"cylinder", "dipole"}
+        Truth model of the magnet: finite cylinder (magpylib) or point dipole.
+    noise_mm_per_sqrt_s : float
+        Random walk of the robot, mm/sqrt(s) (unmodelled disturbances).
+    start_jitter_mm : float
+        Standard deviation of the start position around the world's start, mm.
+    goal_mm : (3,) float or None
+        Episode ends (terminated) when the robot is within ``goal_tolerance_mm`` of it.
+    max_time_s : float
+        Episode is truncated after this simulated time, s.
+    flow_mean_mm_s : float
+        Mean background flow along the lumen (Poiseuille profile), mm/s; 0 = still fluid.
+    flow_pulse_hz, flow_pulse_amplitude : float
+        Pulsatile flow: mean x (1 + amplitude sin(2 pi f t)).
+    gravity : (3,) float
+        Unit direction of gravity in the twin frame.
+    """
+
+    dt_s: float = 1.0 / 60.0
+    step_s: float = 1.0 / 30.0
+    field_model: str = "cylinder"
+    noise_mm_per_sqrt_s: float = 0.02
+    start_jitter_mm: float = 0.0
+    goal_mm: tuple[float, float, float] | None = None
+    goal_tolerance_mm: float = 2.0
+    max_time_s: float = 120.0
+    flow_mean_mm_s: float = 0.0
+    flow_pulse_hz: float = 0.0
+    flow_pulse_amplitude: float = 0.0
+    gravity: tuple[float, float, float] = (0.0, 0.0, -1.0)
+
+    def __post_init__(self) -> None:
+        if not (0 < self.dt_s <= 0.05):
+            raise SettingsError(f"dt_s must be in (0, 0.05] s, got {self.dt_s}")
+        if self.step_s < self.dt_s:
+            raise SettingsError("step_s must be at least dt_s")
+        if self.field_model not in ("cylinder", "dipole"):
+            raise SettingsError(f"field_model must be 'cylinder' or 'dipole', got {self.field_model!r}")
+        if self.noise_mm_per_sqrt_s < 0 or self.start_jitter_mm < 0 or self.max_time_s <= 0:
+            raise SettingsError("noise, jitter must be >= 0 and max_time_s > 0")
+        if abs(float(np.linalg.norm(self.gravity)) - 1.0) > 1e-6:
+            raise SettingsError("gravity must be a unit vector")
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Truth state of the rig (twin frame).
+
+    Attributes
+    ----------
+    time_s : float
+    robot_position_mm : (3,) float
+    robot_heading : (3,) float
+        Unit axis of the helix (the field's rotation axis) or the bead's moment direction.
+    arm : ArmState
+        Magnet position, spin axis, frequency and phase.
+    wall_contact : bool
+    wall_normal : (3,) float
+        Inward wall normal at the robot (zero when not in contact).
+    b_min_mT : float
+        Weakest field of the cycle at the robot, mT.
+    step_out_hz : float
+        Step-out frequency at the robot now, Hz (inf for the bead).
+    speed_mm_s : float
+        Robot speed over the last physics step, mm/s.
+    """
+
+    time_s: float
+    robot_position_mm: FloatArray
+    robot_heading: FloatArray
+    arm: ArmState
+    wall_contact: bool
+    wall_normal: FloatArray
+    b_min_mT: float
+    step_out_hz: float
+    speed_mm_s: float
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one ``step()`` returns."""
+
+    state: SimState
+    contact_s: float
+    events: tuple[str, ...]
+    clips: tuple[Clip, ...]
+    terminated: bool
+    truncated: bool
+    command: MagnetCommand = field(repr=False, default=None)  # type: ignore[assignment]
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    # np.cross costs ~20 us on 3-vectors; this is the hot loop.
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@lru_cache(maxsize=8)
+def _table(moment: float, diameter_m: float, length_m: float, source: str) -> CylinderField:
+    return CylinderField(moment, diameter_m, length_m, source=source)
+
+
+class _FastSDF:
+    """Trilinear signed distance and its gradient at one point (hot loop: plain floats, no SciPy)."""
+
+    def __init__(self, values: FloatArray, origin: FloatArray, pitch: float) -> None:
+        self.v = np.ascontiguousarray(values)
+        self.ox, self.oy, self.oz = (float(x) for x in origin)
+        self.h = float(pitch)
+        self.nx, self.ny, self.nz = (int(n) - 2 for n in values.shape)
+
+    def __call__(self, p: FloatArray) -> tuple[float, FloatArray]:
+        h = self.h
+        x, y, z = (p[0] - self.ox) / h, (p[1] - self.oy) / h, (p[2] - self.oz) / h
+        i = min(max(int(math.floor(x)), 0), self.nx)
+        j = min(max(int(math.floor(y)), 0), self.ny)
+        k = min(max(int(math.floor(z)), 0), self.nz)
+        fx = min(max(x - i, 0.0), 1.0)
+        fy = min(max(y - j, 0.0), 1.0)
+        fz = min(max(z - k, 0.0), 1.0)
+        c = self.v[i : i + 2, j : j + 2, k : k + 2].ravel().tolist()
+        c000, c001, c010, c011, c100, c101, c110, c111 = c
+        gx_ = 1 - fx
+        gy_ = 1 - fy
+        gz_ = 1 - fz
+        c00 = c000 * gx_ + c100 * fx
+        c01 = c001 * gx_ + c101 * fx
+        c10 = c010 * gx_ + c110 * fx
+        c11 = c011 * gx_ + c111 * fx
+        c0 = c00 * gy_ + c10 * fy
+        c1 = c01 * gy_ + c11 * fy
+        d = c0 * gz_ + c1 * fz
+        dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
+        dy = (c10 - c00) * gz_ + (c11 - c01) * fz
+        dz = c1 - c0
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if n > 0:
+            return d, np.array([dx / n, dy / n, dz / n])
+        return d, np.zeros(3)
+
+
+class Simulator:
+    """The rig: world, arm, magnet and robot.
+
+    Parameters
+    ----------
+    world : World
+    settings : SimSettings, optional
+    """
+
+    def __init__(self, world: World, settings: SimSettings | None = None) -> None:
+        self.world = world
+        self.settings = settings or SimSettings()
+        self.limits = ArmLimits.from_world(world)
+        self.robot: RobotParams = params_from_spec(world.robot, world.fluid.viscosity_Pa_s)
+        m = world.magnet
+        self.field: FieldModel = _table(
+            m.moment_A_m2, m.diameter_mm * 1e-3, m.length_mm * 1e-3, self.settings.field_model
+        )
+        geo = world.geometry
+        self._sdf = _FastSDF(np.asarray(geo.sdf.values_mm), np.asarray(geo.sdf.origin_mm), geo.sdf.pitch_mm)
+        self._max_step_mm = 0.5 * geo.pitch_mm
+        self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
+        self._gravity = np.asarray(self.settings.gravity, float)
+        self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
+        self._flow: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        if self.settings.flow_mean_mm_s:
+            from autonav.planning.centerline import extract_centerline
+
+            cl = extract_centerline(world.lumen)
+            pts, rad = cl.all_points()
+            tang = np.vstack([np.gradient(d["points_mm"], axis=0) for _, _, d in cl.graph.edges(data=True)])
+            tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+            self._flow = (pts, rad, tang)
+        self._rng = np.random.default_rng(0)
+        self._state: SimState | None = None
+        self._sliding = False
+        self._stepped_out = False
+        self._last_sdf: tuple[FloatArray, float, FloatArray] | None = None
+        self._last_field: FieldAtRobot | None = None
+
+    # -- Gymnasium-like API ---------------------------------------------------
+
+    def reset(self, *, seed: int | None = None) -> SimState:
+        """Start an episode: the robot at the world's start (plus jitter), the arm at home."""
+        self._rng = np.random.default_rng(seed)
+        s = self.settings
+        p = np.array(self.world.start.position_mm, float)
+        if s.start_jitter_mm:
+            for _ in range(100):
+                q = p + self._rng.normal(0.0, s.start_jitter_mm, 3)
+                if self._sdf(q)[0] > 0:
+                    p = q
+                    break
+        home = self.limits.project_workspace(np.array(self.world.arm.home_mm, float))
+        axis = np.array([0.0, 0.0, 1.0])
+        arm = ArmState(home, axis, 0.0, 0.0)
+        self._sliding = False
+        self._stepped_out = False
+        self._last_sdf = None
+        self._last_field = None
+        self._state = self._make_state(0.0, p, axis, arm, 0.0)
+        return self._state
+
+    @property
+    def state(self) -> SimState:
+        if self._state is None:
+            raise RuntimeError("call reset() before using the simulator")
+        return self._state
+
+    def step(self, command: MagnetCommand) -> StepResult:
+        """Advance one control period under ``command``."""
+        st = self.state
+        s = self.settings
+        n = max(1, int(round(s.step_s / s.dt_s)))
+        dt = s.step_s / n
+        t, p, arm, heading = st.time_s, st.robot_position_mm.copy(), st.arm, st.robot_heading
+        clips: list[Clip] = []
+        events: list[str] = []
+        contact_s = 0.0
+        speed = 0.0
+        target = np.asarray(command.position_mm, float)
+        allowed = self.limits.project_workspace(target)
+        clips.extend(workspace_clip(target, allowed, self.limits, t))
+        for _ in range(n):
+            arm, c = arm_step(arm, command, self.limits, dt, t, allowed)
+            clips.extend(c)
+            p_new, heading, contact, ev = self._robot_step(p, arm, dt, t)
+            events.extend(ev)
+            dp = p_new - p
+            speed = math.sqrt(float(dp @ dp)) / dt
+            p = p_new
+            t += dt
+            if contact:
+                contact_s += dt
+        state = self._make_state(t, p, heading, arm, speed)
+        self._state = state
+        terminated = bool(s.goal_mm is not None and np.linalg.norm(p - np.asarray(s.goal_mm)) <= s.goal_tolerance_mm)
+        if terminated:
+            events.append("goal reached")
+        truncated = bool(t >= s.max_time_s and not terminated)
+        return StepResult(state, contact_s, tuple(events), tuple(clips), terminated, truncated, command)
+
+    # -- physics --------------------------------------------------------------
+
+    def _make_state(self, t: float, p: FloatArray, heading: FloatArray, arm: ArmState, speed: float) -> SimState:
+        d, g = self._sdf(p)
+        contact = d <= self.robot.radius_m * 1e3 + 0.05
+        fa = self.field.at((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
+        f_so = self.robot.step_out_hz(fa.b_min_T)
+        return SimState(
+            time_s=float(t),
+            robot_position_mm=np.asarray(p, float).copy(),
+            robot_heading=np.asarray(heading, float).copy(),
+            arm=arm,
+            wall_contact=bool(contact),
+            wall_normal=g if contact else np.zeros(3),
+            b_min_mT=fa.b_min_T * 1e3,
+            step_out_hz=f_so,
+            speed_mm_s=speed,
+        )
+
+    def _flow_velocity(self, p: FloatArray, t: float) -> FloatArray:
+        if self._flow is None:
+            return np.zeros(3)
+        pts, rad, tang = self._flow
+        i = int(np.argmin(np.einsum("ij,ij->i", pts - p, pts - p)))
+        r = float(rad[i])
+        off = float(np.linalg.norm(p - pts[i]))
+        s = self.settings
+        mean = s.flow_mean_mm_s * (1 + s.flow_pulse_amplitude * math.sin(2 * math.pi * s.flow_pulse_hz * t))
+        return tang[i] * 2.0 * mean * max(0.0, 1.0 - (off / r) ** 2)
+
+    def _robot_step(
+        self, p: FloatArray, arm: ArmState, dt: float, t: float
+    ) -> tuple[FloatArray, FloatArray, bool, list[str]]:
+        rb = self.robot
+        events: list[str] = []
+        fa = self.field.at((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
+        spinning = abs(arm.frequency_hz) > 0.05
+        load = self._weight_N * self._gravity
+        v = np.zeros(3)  # m/s
+        heading = fa.n_h
+        if rb.kind == "helix":
+            f_so = rb.step_out_hz(fa.b_min_T)
+            f_bar = mean_spin_frequency(arm.frequency_hz, f_so)
+            out = abs(arm.frequency_hz) > f_so
+            if out != self._stepped_out:
+                events.append(
+                    f"step-out at {t:.2f} s (f = {arm.frequency_hz:.1f} Hz > f_so = {f_so:.1f} Hz)"
+                    if out
+                    else f"back in step at {t:.2f} s"
+                )
+                self._stepped_out = out
+            v = v + rb.handedness * rb.m_per_rev * f_bar * fa.n_h
+        # Gradient pull: cycle-averaged when spinning, the static field's otherwise (the moment aligns with B).
+        if spinning:
+            load = load + rb.moment_A_m2 * fa.force_per_moment
+        else:
+            fs = self.field.static_force_per_moment((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
+            load = load + rb.moment_A_m2 * fs
+        cached = self._last_sdf
+        if cached is not None and cached[0] is p:
+            d, n_in = cached[1], cached[2]  # computed at the end of the previous physics step
+        else:
+            d, n_in = self._sdf(p)
+        r_mm = rb.radius_m * 1e3
+        contact = d <= r_mm + 0.05
+        if contact:
+            f_n = float(load @ n_in)
+            normal = max(0.0, -f_n)
+            f_t = load - f_n * n_in
+            ft = math.sqrt(float(f_t @ f_t))
+            mu = rb.mu_kinetic if self._sliding else rb.mu_static
+            excess = ft - mu * normal
+            self._sliding = excess > 0
+            if excess > 0 and ft > 0:
+                v = v + f_t / ft * excess / rb.slide_drag_N_s_m
+            if f_n > 0:
+                v = v + f_n * n_in / self._free_drag
+            if spinning and normal > 0:
+                # Rolling on the wall: v = eta R (omega x n_in), omega = 2 pi f n_h.
+                omega = 2 * math.pi * arm.frequency_hz * fa.n_h
+                v = v + rb.roll_efficiency * rb.radius_m * _cross(omega, n_in)
+        else:
+            self._sliding = False
+            v = v + load / self._free_drag
+        step_mm = v * (1e3 * dt)
+        if self._flow is not None:
+            step_mm = step_mm + self._flow_velocity(p, t) * dt
+        if self.settings.noise_mm_per_sqrt_s:
+            step_mm = step_mm + self._rng.normal(0.0, self.settings.noise_mm_per_sqrt_s * math.sqrt(dt), 3)
+        ln = math.sqrt(float(step_mm @ step_mm))
+        if ln > self._max_step_mm:
+            step_mm = step_mm * (self._max_step_mm / ln)  # no tunnelling through thin walls
+        q = p + step_mm
+        dq, nq = self._sdf(q)
+        for _ in range(3):
+            if dq >= r_mm:
+                break
+            q = q + (r_mm - dq + 1e-3) * nq  # a micrometre beyond, so one push usually suffices
+            dq, nq = self._sdf(q)
+        # Invariant: clearance never drops below min(robot radius, where it already was); the centre stays inside.
+        if dq < min(r_mm, d) - 1e-6 or dq <= 0:
+            q, dq, nq = p, d, n_in
+        self._last_sdf = (q, dq, nq)
+        self._last_field = fa
+        if rb.kind == "bead" and not spinning:
+            b_dir = fa.n_h
+            heading = b_dir
+        return q, heading, contact, events
