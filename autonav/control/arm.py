@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Protocol
+from typing import IO, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -264,7 +264,7 @@ class ZmqSink:
         import zmq
 
         self.limits = limits
-        self._ctx = zmq.Context.instance()
+        self._ctx: Any = zmq.Context.instance()
         self._sock = self._ctx.socket(zmq.PUB)
         self._sock.bind(f"tcp://127.0.0.1:{int(port)}")
         self.endpoint = f"tcp://127.0.0.1:{int(port)}"

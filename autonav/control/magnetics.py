@@ -141,15 +141,16 @@ def rotating_field(m_norm: float, p: Vec, n_a: Vec, theta: float | Any) -> Vec:
 def perpendicular_basis(n: Vec) -> tuple[Vec, Vec]:
     """Unit u, v with (u, v, n) right-handed; smooth away from n = +-y."""
     if _is_casadi(n):
-        a = ca.DM([0.0, 1.0, 0.0])
-        u = ca.cross(a, n)
-        u = u / ca.norm_2(u)
-        return u, ca.cross(n, u)
-    n = np.asarray(n, float)
-    a = np.array([0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = np.cross(a, n)
+        # Symbolic: a fixed reference (y) keeps the expression smooth; singular only for n = +-y.
+        ref = ca.DM([0.0, 1.0, 0.0])
+        uc = ca.cross(ref, n)
+        uc = uc / ca.norm_2(uc)
+        return uc, ca.cross(n, uc)
+    nn = np.asarray(n, float)
+    a = np.array([0.0, 1.0, 0.0]) if abs(nn[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(a, nn)
     u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
+    return u, np.cross(nn, u)
 
 
 def mean_attractive_force(m_magnet_norm: float, m_robot_norm: float, p: Vec, n_a: Vec, samples: int = 16) -> Vec:

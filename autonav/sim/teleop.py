@@ -132,9 +132,10 @@ def replay(sim: Simulator, moves: list[Move], out: IO[str], seed: int = 0) -> di
         p0 = st.robot_position_mm
         pos = np.array(mv.position_mm if mv.position_mm is not None else p0 + np.array(mv.offset_mm))
         if mv.axis is not None:
-            axis = np.array(mv.axis) / np.linalg.norm(mv.axis)
+            axis = np.array(mv.axis) / np.linalg.norm(np.array(mv.axis))
         else:
-            fax = np.array(mv.field_axis) / np.linalg.norm(mv.field_axis)
+            fax = np.array(mv.field_axis, float)
+            fax = fax / np.linalg.norm(fax)
             axis = np.asarray(magnet_axis_for_field_axis((p0 - pos) * 1e-3, fax))
         cmd = MagnetCommand(pos, axis, mv.frequency_hz, st.time_s)
         steps = max(1, int(round(mv.duration_s / sim.settings.step_s)))
