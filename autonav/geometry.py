@@ -389,6 +389,11 @@ class LumenGeometry:
     def _tree(self) -> cKDTree:
         return cKDTree(self.wall_points_mm)
 
+    @property
+    def wall_tree(self) -> cKDTree:
+        """k-d tree of ``wall_points_mm`` (built once, shared read-only)."""
+        return self._tree
+
     def wall_distance(self, points_mm: FloatArray, rel_tol: float = 0.0) -> FloatArray:
         """Unsigned distance to the wall, (n,) mm, accurate to about the sample spacing squared.
 

@@ -199,7 +199,12 @@ class Simulator:
         )
         geo = world.geometry
         self._sdf = _FastSDF(np.asarray(geo.sdf.values_mm), np.asarray(geo.sdf.origin_mm), geo.sdf.pitch_mm)
-        self._max_step_mm = 0.5 * geo.pitch_mm
+        # Per physics step the robot moves at most one radius (plus half a radius settling), less
+        # than a wall plus a robot diameter: it cannot tunnel into a neighbouring channel.
+        self._max_step_mm = self.robot.radius_m * 1e3
+        self._wall = np.asarray(geo.wall_points_mm)
+        self._wall_tree = geo.wall_tree
+        self._near_mm = self.robot.radius_m * 1e3 + 2 * geo.pitch_mm
         self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
         self._gravity = np.asarray(self.settings.gravity, float)
         self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
@@ -311,6 +316,32 @@ class Simulator:
         mean = s.flow_mean_mm_s * (1 + s.flow_pulse_amplitude * math.sin(2 * math.pi * s.flow_pulse_hz * t))
         return tang[i] * 2.0 * mean * max(0.0, 1.0 - (off / r) ** 2)
 
+    def _dist(self, q: FloatArray) -> tuple[float, FloatArray]:
+        """Signed wall distance and inward normal: trilinear far from the wall, exact near it.
+
+        The trilinear field rounds concave corners (floor meets wall) by up to a quarter
+        voxel; within a radius plus two voxels of the wall the nearest wall sample is used.
+        """
+        d, n = self._sdf(q)
+        if d < self._near_mm:
+            dist, idx = self._wall_tree.query(q)
+            w = self._wall[idx]
+            v = q - w if d >= 0 else w - q
+            nv = math.sqrt(float(v @ v))
+            if nv > 1e-12:
+                return (dist if d >= 0 else -dist), v / nv
+        return d, n
+
+    def _confine(self, q: FloatArray, r_mm: float) -> tuple[FloatArray, float, FloatArray]:
+        """Push a point out of the wall until its clearance is the robot radius (a few iterations)."""
+        dq, nq = self._dist(q)
+        for _ in range(4):
+            if dq >= r_mm:
+                break
+            q = q + (r_mm - dq + 1e-3) * nq  # a micrometre beyond, so one push usually suffices
+            dq, nq = self._dist(q)
+        return q, dq, nq
+
     def _robot_step(
         self, p: FloatArray, arm: ArmState, dt: float, t: float
     ) -> tuple[FloatArray, FloatArray, bool, list[str]]:
@@ -319,7 +350,8 @@ class Simulator:
         fa = self.field.at((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
         spinning = abs(arm.frequency_hz) > 0.05
         load = self._weight_N * self._gravity
-        v = np.zeros(3)  # m/s
+        v = np.zeros(3)  # m/s: propulsion, rolling, sliding
+        v_settle = np.zeros(3)  # m/s: moving through the fluid toward or away from a wall
         heading = fa.n_h
         if rb.kind == "helix":
             f_so = rb.step_out_hz(fa.b_min_T)
@@ -343,7 +375,7 @@ class Simulator:
         if cached is not None and cached[0] is p:
             d, n_in = cached[1], cached[2]  # computed at the end of the previous physics step
         else:
-            d, n_in = self._sdf(p)
+            d, n_in = self._dist(p)
         r_mm = rb.radius_m * 1e3
         contact = d <= r_mm + 0.05
         if contact:
@@ -357,32 +389,34 @@ class Simulator:
             if excess > 0 and ft > 0:
                 v = v + f_t / ft * excess / rb.slide_drag_N_s_m
             if f_n > 0:
-                v = v + f_n * n_in / self._free_drag
+                v_settle = v_settle + f_n * n_in / self._free_drag
             if spinning and normal > 0:
                 # Rolling on the wall: v = eta R (omega x n_in), omega = 2 pi f n_h.
                 omega = 2 * math.pi * arm.frequency_hz * fa.n_h
                 v = v + rb.roll_efficiency * rb.radius_m * _cross(omega, n_in)
         else:
             self._sliding = False
-            v = v + load / self._free_drag
+            v_settle = v_settle + load / self._free_drag
         step_mm = v * (1e3 * dt)
+        # Settling across the fluid onto a wall is fast (free drag is tiny): it is capped on its
+        # own, so it cannot scale down propulsion.
+        settle_mm = v_settle * (1e3 * dt)
+        ls = math.sqrt(float(settle_mm @ settle_mm))
+        if ls > 0.5 * self._max_step_mm:
+            settle_mm = settle_mm * (0.5 * self._max_step_mm / ls)
         if self._flow is not None:
             step_mm = step_mm + self._flow_velocity(p, t) * dt
         if self.settings.noise_mm_per_sqrt_s:
             step_mm = step_mm + self._rng.normal(0.0, self.settings.noise_mm_per_sqrt_s * math.sqrt(dt), 3)
         ln = math.sqrt(float(step_mm @ step_mm))
         if ln > self._max_step_mm:
-            step_mm = step_mm * (self._max_step_mm / ln)  # no tunnelling through thin walls
-        q = p + step_mm
-        dq, nq = self._sdf(q)
-        for _ in range(3):
-            if dq >= r_mm:
-                break
-            q = q + (r_mm - dq + 1e-3) * nq  # a micrometre beyond, so one push usually suffices
-            dq, nq = self._sdf(q)
+            step_mm = step_mm * (self._max_step_mm / ln)
+        q, dq, nq = self._confine(p + step_mm + settle_mm, r_mm)
         # Invariant: clearance never drops below min(robot radius, where it already was); the centre stays inside.
-        if dq < min(r_mm, d) - 1e-6 or dq <= 0:
-            q, dq, nq = p, d, n_in
+        if dq < min(r_mm, d) - 1e-3 or dq <= 0:
+            q, dq, nq = self._confine(p + step_mm, r_mm)  # without settling into the wall
+            if dq < min(r_mm, d) - 1e-3 or dq <= 0:
+                q, dq, nq = p, d, n_in
         self._last_sdf = (q, dq, nq)
         self._last_field = fa
         if rb.kind == "bead" and not spinning:
