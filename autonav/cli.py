@@ -175,3 +175,55 @@ def _register_sim(sub: Any) -> None:
 
 
 _EXTRA_COMMANDS.append(_register_sim)
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from autonav.runner import RunSettings, run_episode
+    from autonav.world import resolve_world
+
+    w = resolve_world(a.world)
+    rs = RunSettings(goal=a.goal, controller=a.controller, seed=a.seed, max_time_s=a.max_time, pps=a.pps)
+    if a.goal:
+        w.goal(a.goal)  # named error before anything runs
+    summary, _ = run_episode(w, rs, perception=a.perception)
+    if a.json:
+        _emit(summary)
+    else:
+        s = summary
+        print(
+            f"{s['world']} -> {s['goal']} ({s['controller']}, perception {s['perception']}, seed {s['seed']}): "
+            f"{'SUCCESS' if s['success'] else 'FAILED'} - {s['reason']}"
+        )
+        if s["success"]:
+            print(
+                f"  time to goal {s['time_to_goal_s']:.1f} s, path {s['path_length_mm']:.1f} mm (route {s['route_length_mm']:.1f} mm)"
+            )
+        print(
+            f"  lateral error rms {s['lateral_error_rms_mm']:.3f} mm, max {s['lateral_error_max_mm']:.3f} mm (image plane)"
+        )
+        if s["moves"] is not None:
+            print(f"  straight moves: {s['moves']} (route: {s['route_moves']})")
+        print(
+            f"  clipped commands {s['clipped_commands']}, solver failures {s['solver_failures']}, wall contact {s['wall_contact_s']:.1f} s"
+        )
+        lat = s["latency_ms"]["control"]
+        print(f"  control latency p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms")
+        for e in s["safety_events"][:5]:
+            print(f"  safety: {e}")
+    return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
+
+
+def _register_run(sub: Any) -> None:
+    p = sub.add_parser("run", help="closed-loop navigation run on the simulator; exit 0 success, 4 goal not reached")
+    p.add_argument("world")
+    p.add_argument("--goal", default=None, help="goal name (default: the world's first goal)")
+    p.add_argument("--controller", choices=["mpc", "nmpc", "pursuit"], default="mpc")
+    p.add_argument("--perception", choices=["truth"], default="truth")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pps", type=float, default=None, help="imaging/control rate (default: the world's)")
+    p.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before giving up")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+
+_EXTRA_COMMANDS.append(_register_run)

@@ -111,3 +111,32 @@ class MagnetCommand:
             "frequency_hz": self.frequency_hz,
             "timestamp_s": self.timestamp_s,
         }
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The robot's estimated state, twin frame.
+
+    Attributes
+    ----------
+    time_s : float
+        Time the estimate refers to, s.
+    position_mm : (3,) float
+    velocity_mm_s : (3,) float
+    covariance_mm2 : (3, 3) float
+        Position covariance, mm^2.
+    valid : bool
+        False when the robot is lost (no usable measurement for too long).
+    source : str
+        "truth", "xray", ... (what produced it).
+    """
+
+    time_s: float
+    position_mm: FloatArray
+    velocity_mm_s: FloatArray
+    covariance_mm2: FloatArray
+    valid: bool = True
+    source: str = "truth"
+
+    def __post_init__(self) -> None:
+        _freeze(self)

@@ -115,7 +115,7 @@ def arm_for(center: tuple[float, float]) -> dict[str, object]:
         "max_axis_rate_rad_s": 1.5,
         "min_magnet_distance_mm": 60.0,
         "lag_s": 0.03,
-        "home_mm": [cx, cy, 150.0],
+        "home_mm": [cx, cy, -150.0],  # below the phantom: the pull presses the robot on the floor
     }
 
 

@@ -170,52 +170,63 @@ def _rotate_towards(a: FloatArray, b: FloatArray, max_angle: float) -> FloatArra
     return out / math.sqrt(float(out @ out))
 
 
-def workspace_clip(target: FloatArray, allowed: FloatArray, limits: ArmLimits, t_s: float) -> list[Clip]:
-    """The clip record when a commanded position had to be moved into the workspace."""
+def command_clips(state: ArmState, cmd: MagnetCommand, limits: ArmLimits, period_s: float, t_s: float) -> list[Clip]:
+    """What of a command the arm cannot do within one control period (each is a clipped command).
+
+    A pose command every ``period_s`` asks for the speed (cmd - pose) / period; beyond the
+    Cartesian speed or axis rate limit the arm saturates, and that is reported, as are
+    frequencies beyond the motor limit and positions outside the workspace.
+    """
+    clips: list[Clip] = []
+    target = np.asarray(cmd.position_mm, float)
+    allowed = limits.project_workspace(target)
     moved = float(np.linalg.norm(allowed - target))
-    if moved <= 1e-6:
-        return []
-    return [Clip("position_mm (workspace)", moved, 0.0, t_s)]
+    if moved > 1e-6:
+        clips.append(Clip("position_mm (workspace)", moved, 0.0, t_s))
+    v = float(np.linalg.norm(allowed - state.position_mm)) / period_s
+    if v > limits.max_speed_mm_s * (1 + 1e-6):
+        clips.append(Clip("speed_mm_s", v, limits.max_speed_mm_s, t_s))
+    ax = np.asarray(cmd.axis, float)
+    ax = ax / math.sqrt(float(ax @ ax))
+    w = math.acos(min(1.0, max(-1.0, float(state.axis @ ax)))) / period_s
+    if w > limits.max_axis_rate_rad_s * (1 + 1e-6):
+        clips.append(Clip("axis_rate_rad_s", w, limits.max_axis_rate_rad_s, t_s))
+    if abs(cmd.frequency_hz) > limits.max_frequency_hz:
+        clips.append(
+            Clip("frequency_hz", cmd.frequency_hz, math.copysign(limits.max_frequency_hz, cmd.frequency_hz), t_s)
+        )
+    return clips
 
 
 def arm_step(
-    state: ArmState, cmd: MagnetCommand, limits: ArmLimits, dt_s: float, t_s: float, allowed: FloatArray | None = None
-) -> tuple[ArmState, list[Clip]]:
-    """Advance the simulated arm by ``dt_s`` toward ``cmd``: lag, then speed/rate/workspace limits.
+    state: ArmState, cmd: MagnetCommand, limits: ArmLimits, dt_s: float, allowed: FloatArray | None = None
+) -> ArmState:
+    """Advance the simulated arm by ``dt_s`` toward ``cmd``.
 
-    ``allowed`` is the command's position projected into the workspace, when the caller
-    already has it (it is the same for every physics step of one command).
+    First-order lag (time constant ``lag_s``) with the Cartesian speed and axis rate
+    saturated at their limits, the position kept in the workspace, the spin frequency
+    following the motor's lag within +-f_max. ``allowed`` is the command's position already
+    projected into the workspace, when the caller has it.
     """
-    clips: list[Clip] = []
     if allowed is None:
-        target = np.asarray(cmd.position_mm, float)
-        allowed = limits.project_workspace(target)
-        clips.extend(workspace_clip(target, allowed, limits, t_s))
+        allowed = limits.project_workspace(np.asarray(cmd.position_mm, float))
     alpha = 1.0 if limits.lag_s <= 0 else 1.0 - math.exp(-dt_s / limits.lag_s)
-    want = state.position_mm + alpha * (allowed - state.position_mm)
-    step = want - state.position_mm
+    step = alpha * (allowed - state.position_mm)
     vmax = limits.max_speed_mm_s * dt_s
     n = math.sqrt(float(step @ step))
-    if n > vmax:
-        clips.append(Clip("speed_mm_s", n / dt_s, limits.max_speed_mm_s, t_s))
-        want = state.position_mm + step * (vmax / n)
+    want = state.position_mm + (step * (vmax / n) if n > vmax else step)
     axis_cmd = np.asarray(cmd.axis, float)
     axis_cmd = axis_cmd / math.sqrt(float(axis_cmd @ axis_cmd))
     ang_want = math.acos(min(1.0, max(-1.0, float(state.axis @ axis_cmd)))) * alpha
     max_ang = limits.max_axis_rate_rad_s * dt_s
-    if ang_want > max_ang + 1e-12:
-        clips.append(Clip("axis_rate_rad_s", ang_want / dt_s, limits.max_axis_rate_rad_s, t_s))
     axis = _rotate_towards(state.axis, axis_cmd, min(ang_want, max_ang)) if ang_want > 0 else state.axis
-    f_cmd = float(cmd.frequency_hz)
-    if abs(f_cmd) > limits.max_frequency_hz:
-        clips.append(Clip("frequency_hz", f_cmd, math.copysign(limits.max_frequency_hz, f_cmd), t_s))
-        f_cmd = math.copysign(limits.max_frequency_hz, f_cmd)
+    f_cmd = max(-limits.max_frequency_hz, min(limits.max_frequency_hz, float(cmd.frequency_hz)))
     beta = 1.0 if limits.spin_lag_s <= 0 else 1.0 - math.exp(-dt_s / limits.spin_lag_s)
     f = state.frequency_hz + beta * (f_cmd - state.frequency_hz)
     if f_cmd == 0.0 and abs(f) < 0.05:
         f = 0.0  # the motor brakes to a stop
     phase = (state.phase_rad + 2 * math.pi * f * dt_s) % (2 * math.pi)
-    return ArmState(want, axis, f, phase), clips
+    return ArmState(want, axis, f, phase)
 
 
 # --------------------------------------------------------------------------- sinks

@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, workspace_clip
+from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, command_clips
 from autonav.control.magnetics import mean_spin_frequency
 from autonav.control.robots import RobotParams, params_from_spec
 from autonav.errors import SettingsError
@@ -264,12 +264,10 @@ class Simulator:
         events: list[str] = []
         contact_s = 0.0
         speed = 0.0
-        target = np.asarray(command.position_mm, float)
-        allowed = self.limits.project_workspace(target)
-        clips.extend(workspace_clip(target, allowed, self.limits, t))
+        allowed = self.limits.project_workspace(np.asarray(command.position_mm, float))
+        clips.extend(command_clips(arm, command, self.limits, s.step_s, t))
         for _ in range(n):
-            arm, c = arm_step(arm, command, self.limits, dt, t, allowed)
-            clips.extend(c)
+            arm = arm_step(arm, command, self.limits, dt, allowed)
             p_new, heading, contact, ev = self._robot_step(p, arm, dt, t)
             events.extend(ev)
             dp = p_new - p
@@ -379,6 +377,13 @@ class Simulator:
         r_mm = rb.radius_m * 1e3
         contact = d <= r_mm + 0.05
         if contact:
+            # The supporting wall is the one the load presses on: in a corner the nearest wall
+            # can be a side wall while the weight and pull rest on the floor.
+            lmag = math.sqrt(float(load @ load))
+            if lmag > 0:
+                ld = load / lmag
+                if float(ld @ n_in) > -0.7 and self._dist(p + ld * (r_mm + 0.1))[0] <= 0.05:
+                    n_in = -ld
             f_n = float(load @ n_in)
             normal = max(0.0, -f_n)
             f_t = load - f_n * n_in

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from autonav.control.arm import ArmLimits, ArmState, JsonLinesSink, ZmqSink, arm_step, validate_command
+from autonav.control.arm import ArmLimits, ArmState, JsonLinesSink, ZmqSink, arm_step, command_clips, validate_command
 from autonav.errors import CommandLimitError
 from autonav.messages import MagnetCommand
 
@@ -71,7 +71,8 @@ def test_arm_step_clips_speed_axis_rate_and_frequency(limits):
     s = ArmState(c + [0, 0, 150.0], np.array([0, 0, 1.0]), 0.0, 0.0)
     cmd = MagnetCommand(c + [200.0, 0, 150.0], np.array([1.0, 0, 0]), 500.0)
     dt = 0.01
-    s2, clips = arm_step(s, cmd, limits, dt, 0.0)
+    clips = command_clips(s, cmd, limits, 1.0 / 15.0, 0.0)
+    s2 = arm_step(s, cmd, limits, dt)
     kinds = {c_.what for c_ in clips}
     assert {"speed_mm_s", "axis_rate_rad_s", "frequency_hz"} <= kinds
     assert np.linalg.norm(s2.position_mm - s.position_mm) == pytest.approx(limits.max_speed_mm_s * dt)
@@ -84,8 +85,8 @@ def test_arm_converges_with_first_order_lag(limits):
     c = 0.5 * (limits.keepout_lo_mm + limits.keepout_hi_mm)
     s = ArmState(c + [0, 0, 150.0], np.array([0, 0, 1.0]), 0.0, 0.0)
     cmd = MagnetCommand(c + [1.0, 0, 150.0], np.array([0, 0, 1.0]), 10.0)
-    s1, clips = arm_step(s, cmd, limits, limits.lag_s, 0.0)
-    assert not clips
+    assert not command_clips(s, cmd, limits, 1.0 / 15.0, 0.0)
+    s1 = arm_step(s, cmd, limits, limits.lag_s)
     assert s1.position_mm[0] - s.position_mm[0] == pytest.approx(1 - np.exp(-1), rel=1e-9)
 
 
