@@ -7,7 +7,6 @@ issue); the X-ray loop plugs a detector and tracker in the same place.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -154,7 +153,7 @@ def run_episode(
     t0 = time.perf_counter()
     cl = centerline_for(world)
     state = sim.reset(seed=rs.seed)
-    route = plan_route(cl, state.robot_position_mm, goal.position_mm, world.robot)
+    route = plan_route(cl, state.robot_position_mm, np.asarray(goal.position_mm), world.robot)
     timings["planning"].append(1e3 * (time.perf_counter() - t0))
     ctrl.reset()
     log = RunLog()
@@ -241,6 +240,4 @@ def run_episode(
             float(np.linalg.norm(state.robot_position_mm - np.asarray(goal.position_mm))), 4
         ),
     }
-    if not math.isfinite(summary["lateral_error_rms_mm"]):
-        summary["lateral_error_rms_mm"] = None
     return summary, log

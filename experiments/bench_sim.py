@@ -3,7 +3,7 @@
 Run: ``python experiments/bench_sim.py [--seconds 20]``
 
 The magnet is driven open-loop-but-sensible (no planner in the timing): it hovers 120 mm
-above the robot's truth position and spins so the field axis points along the route 5 mm
+below the robot's truth position and spins so the field axis points along the route 5 mm
 ahead (Mahoney-Abbott inverse), at 20 Hz. Only ``step()`` is timed. Prints real-time factors for the cylinder truth
 model and for the dipole model, measured side by side in one run.
 """
@@ -33,7 +33,7 @@ def drive(sim: Simulator, route_pts: np.ndarray, seconds: float, f_hz: float = 2
         ahead = route_pts[min(i + 10, len(route_pts) - 1)]
         d = ahead - p
         d = d / max(np.linalg.norm(d), 1e-9)
-        mpos = p + np.array([0.0, 0.0, 120.0])
+        mpos = p + np.array([0.0, 0.0, -120.0])
         na = magnet_axis_for_field_axis((p - mpos) * 1e-3, d)
         cmd = MagnetCommand(mpos, np.asarray(na), f_hz, st.time_s)
         t0 = time.perf_counter()

@@ -4,7 +4,7 @@ Run: ``python experiments/physics_swimmer_speed.py`` -> table on stdout and
 ``experiments/out/physics/swimmer_speed.png``.
 
 Each point is the simulator's steady speed along the channel with the magnet kept 120 mm
-above the robot and the field axis along the channel (the same closed loop a user runs in
+below the robot and the field axis along the channel (the same closed loop a user runs in
 ``autonav sim``), so arm lag, wall friction and the truth (finite-cylinder) field are in it.
 """
 
@@ -27,12 +27,12 @@ OUT = Path(__file__).resolve().parent / "out" / "physics"
 def steady_speed(sim: Simulator, f_hz: float) -> tuple[float, float]:
     s = sim.reset(seed=0)
     xs = []
-    for k in range(75):
+    for k in range(90):  # the arm turns the axis and the robot settles on the floor first
         p = s.robot_position_mm
-        mpos = p + np.array([0.0, 0.0, 120.0])
+        mpos = p + np.array([0.0, 0.0, -120.0])
         na = magnet_axis_for_field_axis((p - mpos) * 1e-3, np.array([1.0, 0.0, 0.0]))
         s = sim.step(MagnetCommand(mpos, np.asarray(na), f_hz, s.time_s)).state
-        if k >= 45:
+        if k >= 50:
             xs.append(s.robot_position_mm[0])
     return (xs[-1] - xs[0]) / (sim.settings.step_s * (len(xs) - 1)), s.step_out_hz
 
@@ -43,7 +43,7 @@ def main() -> None:
     freqs = np.array([2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100], float)
     series = []
     print(
-        f"helix {w.robot.diameter_mm:g} mm x {w.robot.length_mm:g} mm, k_v = {w.robot.mm_per_rev} mm/rev, magnet 120 mm above"
+        f"helix {w.robot.diameter_mm:g} mm x {w.robot.length_mm:g} mm, k_v = {w.robot.mm_per_rev} mm/rev, magnet 120 mm below"
     )
     for name, fluid in fluids.items():
         sim = Simulator(dataclasses.replace(w, fluid=fluid), SimSettings(noise_mm_per_sqrt_s=0.0))

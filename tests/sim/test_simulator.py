@@ -19,7 +19,7 @@ from autonav.sim.simulator import SimSettings, Simulator
 from autonav.world import FluidSpec
 
 
-def follow_cmd(state, field_axis, f_hz, offset=(0.0, 0.0, 120.0)):
+def follow_cmd(state, field_axis, f_hz, offset=(0.0, 0.0, -120.0)):
     p = state.robot_position_mm
     mpos = p + np.asarray(offset)
     na = magnet_axis_for_field_axis((p - mpos) * 1e-3, np.asarray(field_axis, float))
@@ -62,9 +62,9 @@ def test_reversal_with_negative_frequency(worlds):
 def _steady_speed(sim, f_hz):
     s = sim.reset(seed=0)
     xs = []
-    for k in range(45):
+    for k in range(90):  # the arm turns the axis and the robot settles on the floor first
         s = sim.step(follow_cmd(s, (1.0, 0, 0), f_hz)).state
-        if k >= 15:
+        if k >= 50:
             xs.append(s.robot_position_mm[0])
     return (xs[-1] - xs[0]) / (sim.settings.step_s * (len(xs) - 1)), s.step_out_hz
 
@@ -166,7 +166,7 @@ def test_robot_never_leaves_the_lumen(worlds, wid, data):
 def test_teleop_cli_writes_the_trajectory(tmp_path):
     script = tmp_path / "moves.toml"
     script.write_text(
-        "[[moves]]\nduration_s = 3.0\noffset_mm = [0, 0, 120]\nfield_axis = [1, 0, 0]\nfrequency_hz = 20.0\n"
+        "[[moves]]\nduration_s = 3.0\noffset_mm = [0, 0, -120]\nfield_axis = [1, 0, 0]\nfrequency_hz = 20.0\n"
     )
     out = tmp_path / "traj.csv"
     r = subprocess.run(
