@@ -186,6 +186,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     if a.goal:
         w.goal(a.goal)  # named error before anything runs
     summary, _ = run_episode(w, rs, perception=a.perception)
+    summary.pop("_control_ms", None)
     if a.json:
         _emit(summary)
     else:

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from autonav.control.arm import ArmLimits
 from autonav.control.controller import Controller, ControlSettings, MPCSettings, make_controller
 from autonav.control.robots import params_from_spec
-from autonav.errors import CommandLimitError, SettingsError
+from autonav.errors import CommandLimitError, InfeasibleRouteError, NoRouteError, SettingsError
 from autonav.messages import Estimate, Route
 from autonav.planning.centerline import CenterlineGraph, extract_centerline
 from autonav.planning.route import plan_route
@@ -115,6 +115,36 @@ class RunLog:
     status: list[str] = field(default_factory=list)
 
 
+def _no_route_summary(
+    world: World, goal: str, rs: RunSettings, ctrl: Controller, perception: str, reason: str
+) -> dict[str, Any]:
+    """The summary of a run that cannot start: no feasible route (same keys as a real run)."""
+    return {
+        "world": world.id,
+        "goal": goal,
+        "controller": ctrl.name,
+        "perception": perception,
+        "seed": rs.seed,
+        "success": False,
+        "reason": f"no feasible route: {reason}",
+        "time_to_goal_s": None,
+        "path_length_mm": 0.0,
+        "route_length_mm": None,
+        "lateral_error_rms_mm": None,
+        "lateral_error_max_mm": None,
+        "lateral_error_3d_rms_mm": None,
+        "wall_contact_s": 0.0,
+        "clipped_commands": 0,
+        "moves": None,
+        "route_moves": None,
+        "solver_failures": 0,
+        "latency_ms": {k: _stats([]) for k in STAGES},
+        "safety_events": [],
+        "frames": 0,
+        "_control_ms": [],
+    }
+
+
 def run_episode(
     world: World,
     settings: RunSettings | None = None,
@@ -153,7 +183,10 @@ def run_episode(
     t0 = time.perf_counter()
     cl = centerline_for(world)
     state = sim.reset(seed=rs.seed)
-    route = plan_route(cl, state.robot_position_mm, np.asarray(goal.position_mm), world.robot)
+    try:
+        route = plan_route(cl, state.robot_position_mm, np.asarray(goal.position_mm), world.robot)
+    except (InfeasibleRouteError, NoRouteError) as exc:
+        return _no_route_summary(world, goal.name, rs, ctrl, perception, str(exc)), RunLog()
     timings["planning"].append(1e3 * (time.perf_counter() - t0))
     ctrl.reset()
     log = RunLog()
@@ -240,4 +273,6 @@ def run_episode(
             float(np.linalg.norm(state.robot_position_mm - np.asarray(goal.position_mm))), 4
         ),
     }
+    # Raw per-frame control times for benchmarks (not part of the JSON contract: underscored).
+    summary["_control_ms"] = list(timings["control"])
     return summary, log

@@ -339,11 +339,17 @@ class CascadedMPC:
         D = np.eye(nv) - np.eye(nv, k=-3)
         H = np.zeros((nz, nz))
         H[:nv, :nv] = 2 * (c.r_vel * np.eye(nv) + c.s_dvel * D.T @ D)
-        H[nv : nv + npos, nv : nv + npos] = 2 * c.q_track * np.eye(npos)
+        # The robot rests on the wall the load presses it on (floor normal n): its offset along
+        # n is set by gravity and the pull, not by the controller, so tracking is in the plane
+        # normal to n, and the lateral corridor is the in-plane one.
+        self._n_floor = floor_normal(actuation.settings.magnet_offset_mm)
+        Pn = np.eye(3) - np.outer(self._n_floor, self._n_floor)
+        self._Pn = Pn
+        H[nv : nv + npos, nv : nv + npos] = 2 * c.q_track * np.kron(np.eye(N), Pn)
         H[nv + npos :, nv + npos :] = 2 * c.rho_slack * np.eye(N)
         self._H = ca.sparsify(ca.DM(H))
-        # Constraint matrix: dynamics (3N), speed polytope (14N), lateral (4N).
-        rows = 3 * N + 14 * N + 4 * N
+        # Constraint matrix: dynamics (3N), speed polytope (14N), lateral (2N).
+        rows = 3 * N + 14 * N + 2 * N
         A = np.zeros((rows, nz))
         for k in range(N):
             for j in range(3):
@@ -355,8 +361,8 @@ class CascadedMPC:
         A[3 * N : 3 * N + 14 * N, :nv] = np.kron(np.eye(N), _DIRS)
         self._lat0 = 3 * N + 14 * N
         for k in range(N):
-            for m in range(4):
-                r = self._lat0 + 4 * k + m
+            for m in range(2):
+                r = self._lat0 + 2 * k + m
                 A[r, nv + 3 * k : nv + 3 * k + 3] = 1.0  # pattern; values set per solve
                 A[r, nv + npos + k] = -1.0
         self._A_base = A
@@ -406,7 +412,7 @@ class CascadedMPC:
         )
         c = self.cfg
         g = np.zeros(self._nz)
-        g[nv : nv + npos] = -2 * c.q_track * R.ravel()
+        g[nv : nv + npos] = -2 * c.q_track * (R @ self._Pn).ravel()
         v_prev = self._prev[:3] if self._prev is not None else est.velocity_mm_s
         g[:3] = -2 * c.s_dvel * v_prev
         A = self._A_base.copy()
@@ -415,14 +421,14 @@ class CascadedMPC:
         lba[: 3 * N] = uba[: 3 * N] = 0.0
         lba[:3] = uba[:3] = p0  # p_1 - dt v_0 = p_0
         uba[3 * N : 3 * N + 14 * N] = v_cap
-        # Two unit normals to the tangent at each reference point.
-        ref_up = np.where(np.abs(T[:, 2:3]) < 0.95, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
-        n1 = np.cross(T, ref_up)
+        # In-plane unit normal to the tangent at each reference point (plane normal to the floor normal).
+        n1 = np.cross(self._n_floor[None, :], T)
+        bad = np.linalg.norm(n1, axis=1) < 1e-6
+        n1[bad] = np.cross(T[bad], [1.0, 0.0, 0.0])
         n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
-        n2 = np.cross(T, n1)
         for k in range(N):
-            base = self._lat0 + 4 * k
-            for m, n in enumerate((n1[k], -n1[k], n2[k], -n2[k])):
+            base = self._lat0 + 2 * k
+            for m, n in enumerate((n1[k], -n1[k])):
                 A[base + m, nv + 3 * k : nv + 3 * k + 3] = n
                 uba[base + m] = W[k] + float(n @ R[k])
         lbx = np.concatenate([np.full(nv, -v_cap), np.full(npos, -np.inf), np.zeros(N)])
@@ -440,9 +446,12 @@ class CascadedMPC:
         else:
             x0 = np.concatenate([np.zeros(nv), np.tile(p0, N), np.zeros(N)])
         A_dm = ca.DM(self._A_sp, A[self._A_rows, self._A_cols])
-        sol = self._qp(h=self._H, g=g, a=A_dm, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
-        stats = self._qp.stats()
-        ok = bool(stats.get("success", False))
+        try:
+            sol = self._qp(h=self._H, g=g, a=A_dm, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+            stats = self._qp.stats()
+        except RuntimeError as exc:  # CasADi raises on ill-posed input: a failure, never a crash
+            sol, stats = None, {"success": False, "return_status": str(exc).strip().splitlines()[-1][:120]}
+        ok = bool(stats.get("success", False)) and sol is not None
         if not ok:
             self.failures += 1
             self._prev = None
@@ -451,7 +460,7 @@ class CascadedMPC:
                 1e3 * (time.perf_counter() - t0),
                 f"fallback: QP {stats.get('return_status', 'failed')}, magnet held, rotation stopped",
             )
-        x = np.array(sol["x"]).ravel()
+        x = np.array(sol["x"]).ravel()  # type: ignore[index]
         self._prev = x[: nv + npos].copy()
         v = x[:3]
         n_h, f = self.act.field_for_velocity(v, current_field_axis(p0, arm), floor_normal(s.magnet_offset_mm))

@@ -205,6 +205,8 @@ class Simulator:
         self._wall = np.asarray(geo.wall_points_mm)
         self._wall_tree = geo.wall_tree
         self._near_mm = self.robot.radius_m * 1e3 + 2 * geo.pitch_mm
+        # Wall samples lie up to about their spacing apart: a probe that far from one is on the wall.
+        self._probe_mm = 0.1 + min(geo.pitch_mm, 0.5)
         self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
         self._gravity = np.asarray(self.settings.gravity, float)
         self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
@@ -382,8 +384,15 @@ class Simulator:
             lmag = math.sqrt(float(load @ load))
             if lmag > 0:
                 ld = load / lmag
-                if float(ld @ n_in) > -0.7 and self._dist(p + ld * (r_mm + 0.1))[0] <= 0.05:
-                    n_in = -ld
+                # Probe where the robot would touch a wall along the load; if a wall is there, its
+                # own normal (centre minus the wall point) is the support normal.
+                if float(ld @ n_in) > -0.7:
+                    dist_p, j = self._wall_tree.query(p + ld * r_mm)
+                    if dist_p <= self._probe_mm:
+                        sn = p - self._wall[j]
+                        sn_n = math.sqrt(float(sn @ sn))
+                        if sn_n > 1e-9:
+                            n_in = sn / sn_n
             f_n = float(load @ n_in)
             normal = max(0.0, -f_n)
             f_t = load - f_n * n_in

@@ -1,0 +1,152 @@
+"""Controllers: limits on random states, solver-failure fallback, reversal, closed-loop runs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from autonav.control.arm import ArmLimits, ArmState, command_clips
+from autonav.control.controller import CascadedMPC, ControlSettings, current_field_axis, make_controller
+from autonav.control.robots import params_from_spec
+from autonav.messages import Estimate
+from autonav.planning.route import plan_route
+from autonav.runner import RunSettings, centerline_for, run_episode
+
+
+@pytest.fixture(scope="module")
+def branch_setup(worlds):
+    w = worlds["branch-v1"]
+    cl = centerline_for(w)
+    route = plan_route(cl, np.array(w.start.position_mm), np.array(w.goal("END_B3").position_mm), w.robot)
+    return w, route, ArmLimits.from_world(w), params_from_spec(w.robot)
+
+
+@pytest.mark.parametrize("name", ["mpc", "pursuit"])
+def test_commands_stay_within_limits_on_random_states(branch_setup, name):
+    w, route, limits, robot = branch_setup
+    ctrl = make_controller(name, robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    rng = np.random.default_rng(5)
+    period = ControlSettings().period_s
+    for _ in range(60):
+        i = rng.integers(0, len(route.points_mm))
+        p = route.points_mm[i] + rng.normal(0, 0.3, 3)
+        arm_pos = limits.project_workspace(p + rng.normal(0, 80, 3) + [0, 0, -150])
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        arm = ArmState(arm_pos, axis, float(rng.uniform(-50, 50)), 0.0)
+        est = Estimate(0.0, p, rng.normal(0, 3, 3), np.eye(3) * 0.01)
+        out = ctrl(est, route, arm, 0.0)
+        assert limits.violations(out.command) == [], out.status
+        assert command_clips(arm, out.command, limits, period, 0.0) == [], out.status
+
+
+def test_solver_failure_falls_back_to_a_safe_command(branch_setup, monkeypatch):
+    w, route, limits, robot = branch_setup
+    ctrl = make_controller("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    assert isinstance(ctrl, CascadedMPC)
+    arm = ArmState(np.array([20.0, 0.0, -150.0]), np.array([0.0, 0.0, 1.0]), 10.0, 0.0)
+    est = Estimate(0.0, route.points_mm[20], np.zeros(3), np.eye(3))
+    real = ctrl._qp
+
+    class Failing:
+        def __call__(self, **kw):
+            return real(**{**kw, "lbx": kw["ubx"] + 1.0})  # infeasible bounds
+
+        def stats(self):
+            return {"success": False, "return_status": "infeasible (injected)"}
+
+    ctrl._qp = Failing()
+    out = ctrl(est, route, arm, 1.0)
+    assert out.status.startswith("fallback") and "rotation stopped" in out.status
+    assert out.command.frequency_hz == 0.0 and np.allclose(out.command.position_mm, arm.position_mm)
+    assert ctrl.failures == 1
+    ctrl._qp = real
+    out = ctrl(est, route, arm, 1.1)
+    assert out.status == "ok" and out.command.frequency_hz != 0.0
+
+
+def test_reversal_uses_negative_frequency_not_an_axis_flip(branch_setup):
+    w, route, limits, robot = branch_setup
+    ctrl = make_controller("pursuit", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    p = route.points_mm[40]
+    tangent = route.tangent[40]
+    # An arm axis whose field at the robot points backwards along the route.
+    from autonav.control.magnetics import magnet_axis_for_field_axis
+
+    pos = p + np.array([0, 0, -150.0])
+    n_h_back = -tangent
+    axis = np.asarray(magnet_axis_for_field_axis((p - pos) * 1e-3, n_h_back))
+    arm = ArmState(pos, axis, 0.0, 0.0)
+    out = ctrl(Estimate(0.0, p, np.zeros(3), np.eye(3)), route, arm, 0.0)
+    assert out.command.frequency_hz < 0
+    # The field axis stays roughly where it was (no 180-degree flip).
+    new_field = current_field_axis(p, ArmState(out.command.position_mm, out.command.axis, 0.0, 0.0))
+    assert float(new_field @ n_h_back) > 0.5
+
+
+def test_runs_are_deterministic(worlds):
+    w = worlds["branch-v1"]
+    a, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0))
+    b, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0))
+    for s in (a, b):
+        s.pop("_control_ms")
+        s.pop("latency_ms")
+    assert a == b
+
+
+def test_helix_reaches_b2_and_bead_solves_the_maze(worlds):
+    s, _ = run_episode(worlds["branch-v1"], RunSettings(goal="END_B2", seed=1))
+    assert s["success"] and s["clipped_commands"] == 0 and s["solver_failures"] == 0
+    assert s["lateral_error_rms_mm"] <= 0.5
+    m, _ = run_episode(worlds["maze-v1"], RunSettings(seed=1))
+    assert m["success"] and m["moves"] <= 7 and m["clipped_commands"] == 0
+
+
+def test_infeasible_goal_is_reported_not_run(worlds):
+    s, _ = run_episode(worlds["branch-v1"], RunSettings(goal="END_B1"))
+    assert s["success"] is False and s["reason"].startswith("no feasible route") and "does not fit" in s["reason"]
+
+
+def test_cli_run_json_contract():
+    r = subprocess.run(
+        [sys.executable, "-m", "autonav", "run", "branch-v1", "--goal", "END_B2", "--perception", "truth", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    keys = {
+        "success",
+        "reason",
+        "time_to_goal_s",
+        "path_length_mm",
+        "lateral_error_rms_mm",
+        "lateral_error_max_mm",
+        "wall_contact_s",
+        "clipped_commands",
+        "moves",
+        "solver_failures",
+        "latency_ms",
+        "safety_events",
+    }
+    assert keys <= set(s)
+    assert {"p50", "p99", "max"} <= set(s["latency_ms"]["control"])
+    bad = subprocess.run(
+        [sys.executable, "-m", "autonav", "run", "branch-v1", "--goal", "END_B1", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert bad.returncode == 4 and json.loads(bad.stdout)["success"] is False
+    bad = subprocess.run(
+        [sys.executable, "-m", "autonav", "run", "branch-v1", "--goal", "NOPE"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert bad.returncode == 2 and "no goal named 'NOPE'" in bad.stderr
