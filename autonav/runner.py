@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonav.control.arm import ArmLimits
-from autonav.control.controller import Controller, ControlSettings, MPCSettings, make_controller
+from autonav.control.controller import Controller, ControlSettings, MPCSettings, floor_normal, make_controller
 from autonav.control.robots import params_from_spec
 from autonav.errors import CommandLimitError, InfeasibleRouteError, NoRouteError, SettingsError
 from autonav.messages import Estimate, Route
@@ -176,6 +176,7 @@ def run_episode(
             noise_mm_per_sqrt_s=rs.noise_mm_per_sqrt_s,
             goal_mm=goal.position_mm,
             goal_tolerance_mm=cs.goal_tolerance_mm,
+            goal_plane_normal=tuple(float(x) for x in floor_normal(cs.magnet_offset_mm)),  # type: ignore[arg-type]
             max_time_s=rs.max_time_s,
         ),
     )

@@ -408,7 +408,7 @@ def generate(out_root: Path, shared: Path | None = None) -> list[str]:
         made.append(spec.id)
     src = shared or (HERE.parent.parent / "shared" / "data" / "vmtk-aorta")
     if not src.is_dir():
-        src = out_root / "aorta-v1"  # already copied in: regenerate the TOML from it
+        src = HERE / "aorta-v1"  # no shared/ beside the checkout: the copy committed here
     spec, cl = aorta_spec(src)
     out = out_root / spec.id
     out.mkdir(parents=True, exist_ok=True)

@@ -230,10 +230,31 @@ def floor_normal(offset_mm: tuple[float, float, float]) -> FloatArray:
     return -_unit(np.asarray(offset_mm, float))
 
 
-def _progress(route: Route, p: FloatArray) -> tuple[int, float, float]:
-    """Nearest route index, its arc length and the distance to the route, mm."""
-    i, d = route.closest(p)
-    return i, float(route.arc_length_mm[i]), d
+def _progress(route: Route, p: FloatArray, plane_normal: FloatArray | None = None) -> tuple[int, float, float]:
+    """Nearest route index, its arc length and the distance to the route, mm.
+
+    With ``plane_normal`` the distance ignores the offset along it: a robot resting on the
+    floor is several mm below the centerline of a wide channel, which must not make the
+    route's first (higher) points look nearer than the ones beside it.
+    """
+    if plane_normal is None:
+        i, d = route.closest(p)
+        return i, float(route.arc_length_mm[i]), d
+    diff = route.points_mm - p
+    diff = diff - np.outer(diff @ plane_normal, plane_normal)
+    d2 = np.einsum("ij,ij->i", diff, diff)
+    i = int(np.argmin(d2))
+    return i, float(route.arc_length_mm[i]), float(math.sqrt(d2[i]))
+
+
+def _plane_distance(e: FloatArray, plane_normal: FloatArray) -> float:
+    """|e| without its component along the unit ``plane_normal``, mm."""
+    return float(np.linalg.norm(e - float(e @ plane_normal) * plane_normal))
+
+
+def _goal_distance(route: Route, p: FloatArray, plane_normal: FloatArray) -> float:
+    """Distance to the route's end, ignoring the offset along the floor normal, mm."""
+    return _plane_distance(route.points_mm[-1] - p, plane_normal)
 
 
 def _target_speed(s: ControlSettings, remaining_mm: float, v_cap: float) -> float:
@@ -264,9 +285,9 @@ class PurePursuit:
             return _hold(arm, t_s, "robot lost")
         s = self.act.settings
         p = est.position_mm
-        i, s_here, _ = _progress(route, p)
+        i, s_here, _ = _progress(route, p, floor_normal(s.magnet_offset_mm))
         remaining = route.length_mm - s_here
-        if float(np.linalg.norm(route.points_mm[-1] - p)) <= s.goal_tolerance_mm:
+        if _goal_distance(route, p, floor_normal(s.magnet_offset_mm)) <= s.goal_tolerance_mm:
             return _hold(arm, t_s, "at goal")
         j = int(np.searchsorted(route.arc_length_mm, s_here + s.lookahead_mm))
         target = route.points_mm[min(j, len(route.points_mm) - 1)]
@@ -393,10 +414,10 @@ class CascadedMPC:
             return _hold(arm, t_s, "robot lost")
         s = self.act.settings
         p0 = est.position_mm
-        if float(np.linalg.norm(route.points_mm[-1] - p0)) <= s.goal_tolerance_mm:
+        if _goal_distance(route, p0, self._n_floor) <= s.goal_tolerance_mm:
             return _hold(arm, t_s, "at goal")
         N, dt, nv, npos = self.N, s.period_s, self._nv, self._npos
-        _, s_here, _ = _progress(route, p0)
+        _, s_here, _ = _progress(route, p0, self._n_floor)
         v_cap = self.act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
         # Reference: route points spaced by the planned speed profile (slows into the goal).
         sk, refs = s_here, []

@@ -27,6 +27,7 @@ from autonav.control.controller import (
     Actuation,
     ControlOutput,
     MPCSettings,
+    _goal_distance,
     _hold,
     _progress,
     _target_speed,
@@ -215,7 +216,7 @@ class NonlinearMPC:
         s = self.act.settings
         N, dt = self.N, s.period_s
         p0 = est.position_mm
-        _, s_here, _ = _progress(route, p0)
+        _, s_here, _ = _progress(route, p0, floor_normal(s.magnet_offset_mm))
         v_cap = self.act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
         sk, refs, vref = s_here, [], []
         for _ in range(N):
@@ -249,7 +250,7 @@ class NonlinearMPC:
         if not est.valid:
             return _hold(arm, t_s, "robot lost")
         s = self.act.settings
-        if float(np.linalg.norm(route.points_mm[-1] - est.position_mm)) <= s.goal_tolerance_mm:
+        if _goal_distance(route, est.position_mm, floor_normal(s.magnet_offset_mm)) <= s.goal_tolerance_mm:
             return _hold(arm, t_s, "at goal")
         p, x0, _ = self._params(est, route, arm)
         ubg = np.array(self._ubg_p(p)).ravel()

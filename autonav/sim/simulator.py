@@ -47,6 +47,9 @@ class SimSettings:
         Standard deviation of the start position around the world's start, mm.
     goal_mm : (3,) float or None
         Episode ends (terminated) when the robot is within ``goal_tolerance_mm`` of it.
+    goal_plane_normal : (3,) float or None
+        When given, the goal distance ignores the offset along this unit normal (a robot
+        resting on the floor of a wide channel is below the goal point on the centerline).
     max_time_s : float
         Episode is truncated after this simulated time, s.
     flow_mean_mm_s : float
@@ -64,6 +67,7 @@ class SimSettings:
     start_jitter_mm: float = 0.0
     goal_mm: tuple[float, float, float] | None = None
     goal_tolerance_mm: float = 2.0
+    goal_plane_normal: tuple[float, float, float] | None = None
     max_time_s: float = 120.0
     flow_mean_mm_s: float = 0.0
     flow_pulse_hz: float = 0.0
@@ -280,7 +284,13 @@ class Simulator:
                 contact_s += dt
         state = self._make_state(t, p, heading, arm, speed)
         self._state = state
-        terminated = bool(s.goal_mm is not None and np.linalg.norm(p - np.asarray(s.goal_mm)) <= s.goal_tolerance_mm)
+        terminated = False
+        if s.goal_mm is not None:
+            e: FloatArray = p - np.asarray(s.goal_mm)
+            if s.goal_plane_normal is not None:
+                gn = np.asarray(s.goal_plane_normal, float)
+                e = e - float(e @ gn) * gn
+            terminated = bool(np.linalg.norm(e) <= s.goal_tolerance_mm)
         if terminated:
             events.append("goal reached")
         truncated = bool(t >= s.max_time_s and not terminated)
