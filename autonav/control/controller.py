@@ -261,6 +261,31 @@ def _target_speed(s: ControlSettings, remaining_mm: float, v_cap: float) -> floa
     return max(0.0, min(s.speed_mm_s, v_cap, math.sqrt(2 * s.accel_mm_s2 * max(remaining_mm, 0.0))))
 
 
+def horizon_reference(
+    act: Actuation, route: Route, p0: FloatArray, N: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """Reference for an N-step horizon: route points spaced by the planned speed profile.
+
+    Returns arc lengths (N,), points (N, 3), unit tangents (N, 3), corridor half-widths
+    (lumen radius - robot radius - margin, N), planned speeds (N,) and the speed bound, mm, mm/s.
+    """
+    s = act.settings
+    _, s_here, _ = _progress(route, p0, floor_normal(s.magnet_offset_mm))
+    v_cap = act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
+    sk, refs, vref = s_here, [], []
+    for _ in range(N):
+        v = _target_speed(s, route.length_mm - sk, v_cap)
+        sk = min(route.length_mm, sk + s.period_s * v)
+        refs.append(sk)
+        vref.append(v)
+    ra = np.array(refs)
+    R = np.column_stack([np.interp(ra, route.arc_length_mm, route.points_mm[:, k]) for k in range(3)])
+    T = np.column_stack([np.interp(ra, route.arc_length_mm, route.tangent[:, k]) for k in range(3)])
+    T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
+    W = np.maximum(np.interp(ra, route.arc_length_mm, route.radius_mm) - route.robot_radius_mm - route.margin_mm, 0.05)
+    return ra, R, T, W, np.array(vref), v_cap
+
+
 def _hold(arm: ArmState, t_s: float, why: str) -> ControlOutput:
     return ControlOutput(MagnetCommand(arm.position_mm, arm.axis, 0.0, t_s), 0.0, f"hold: {why}")
 
@@ -416,21 +441,8 @@ class CascadedMPC:
         p0 = est.position_mm
         if _goal_distance(route, p0, self._n_floor) <= s.goal_tolerance_mm:
             return _hold(arm, t_s, "at goal")
-        N, dt, nv, npos = self.N, s.period_s, self._nv, self._npos
-        _, s_here, _ = _progress(route, p0, self._n_floor)
-        v_cap = self.act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
-        # Reference: route points spaced by the planned speed profile (slows into the goal).
-        sk, refs = s_here, []
-        for _ in range(N):
-            sk = min(route.length_mm, sk + dt * _target_speed(s, route.length_mm - sk, v_cap))
-            refs.append(sk)
-        ra = np.array(refs)
-        R = np.column_stack([np.interp(ra, route.arc_length_mm, route.points_mm[:, k]) for k in range(3)])
-        T = np.column_stack([np.interp(ra, route.arc_length_mm, route.tangent[:, k]) for k in range(3)])
-        T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
-        W = np.maximum(
-            np.interp(ra, route.arc_length_mm, route.radius_mm) - route.robot_radius_mm - route.margin_mm, 0.05
-        )
+        N, nv, npos = self.N, self._nv, self._npos
+        ra, R, T, W, _, v_cap = horizon_reference(self.act, route, p0, N)
         c = self.cfg
         g = np.zeros(self._nz)
         g[nv : nv + npos] = -2 * c.q_track * (R @ self._Pn).ravel()

@@ -30,9 +30,9 @@ from autonav.control.controller import (
     _goal_distance,
     _hold,
     _progress,
-    _target_speed,
     _unit,
     floor_normal,
+    horizon_reference,
 )
 from autonav.messages import Estimate, MagnetCommand, Route
 
@@ -214,25 +214,11 @@ class NonlinearMPC:
 
     def _params(self, est: Estimate, route: Route, arm: ArmState) -> tuple[FloatArray, FloatArray, float]:
         s = self.act.settings
-        N, dt = self.N, s.period_s
         p0 = est.position_mm
         _, s_here, _ = _progress(route, p0, floor_normal(s.magnet_offset_mm))
-        v_cap = self.act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
-        sk, refs, vref = s_here, [], []
-        for _ in range(N):
-            v = _target_speed(s, route.length_mm - sk, v_cap)
-            sk = min(route.length_mm, sk + dt * v)
-            refs.append(sk)
-            vref.append(v)
-        ra = np.array(refs)
-        R = np.column_stack([np.interp(ra, route.arc_length_mm, route.points_mm[:, k]) for k in range(3)])
-        T = np.column_stack([np.interp(ra, route.arc_length_mm, route.tangent[:, k]) for k in range(3)])
-        T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
-        W = np.maximum(
-            np.interp(ra, route.arc_length_mm, route.radius_mm) - route.robot_radius_mm - route.margin_mm, 0.05
-        )
+        ra, R, T, W, vref, _ = horizon_reference(self.act, route, p0, self.N)
         x0 = np.concatenate([p0, arm.position_mm, arm.axis, [s_here]])
-        p = np.concatenate([x0, R.T.ravel(order="F"), T.T.ravel(order="F"), ra, W, np.array(vref), [self._f_last]])
+        p = np.concatenate([x0, R.T.ravel(order="F"), T.T.ravel(order="F"), ra, W, vref, [self._f_last]])
         return p, x0, s_here
 
     def _initial_guess(self, x0: FloatArray, p: FloatArray) -> FloatArray:

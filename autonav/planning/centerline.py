@@ -298,20 +298,9 @@ def _cheapest_path(
     idx = np.argwhere(mask)
     lin = np.full(mask.shape, -1, np.int64)
     lin[tuple(idx.T)] = np.arange(len(idx))
-    shape = np.array(mask.shape)
-    rows, cols, w = [], [], []
     cost = 1.0 / np.maximum(edt[tuple(idx.T)], 1e-3) ** 2
-    for off in _OFFSETS:
-        nb = idx + off
-        ok = np.all((nb >= 0) & (nb < shape), axis=1)
-        j = np.full(len(idx), -1)
-        j[ok] = lin[tuple(nb[ok].T)]
-        good = j >= 0
-        i_ = np.nonzero(good)[0]
-        rows.append(i_)
-        cols.append(j[good])
-        w.append(np.linalg.norm(off) * 0.5 * (cost[i_] + cost[j[good]]))
-    graph = sparse.csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(len(idx),) * 2)
+    r, c, step = _neighbour_pairs(idx, lin)
+    graph = sparse.csr_matrix((step * 0.5 * (cost[r] + cost[c]), (r, c)), shape=(len(idx),) * 2)
     s = lin[start]
     if s < 0:
         return None
@@ -328,13 +317,12 @@ def _cheapest_path(
     return idx[np.array(out[::-1])]
 
 
-def _voxel_graph(sk: NDArray[np.bool_]) -> tuple[NDArray[np.int64], sparse.csr_matrix]:
-    """Skeleton voxel coordinates (n, 3) and their 26-neighbour adjacency."""
-    idx = np.argwhere(sk)
-    lin = np.full(sk.shape, -1, np.int64)
-    lin[tuple(idx.T)] = np.arange(len(idx))
-    rows, cols = [], []
-    shape = np.array(sk.shape)
+def _neighbour_pairs(
+    idx: NDArray[np.int64], lin: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
+    """All 26-neighbour pairs (i, j) among voxels ``idx`` (lin: voxel -> index or -1) and their step lengths."""
+    shape = np.array(lin.shape)
+    rows, cols, steps = [], [], []
     for off in _OFFSETS:
         nb = idx + off
         ok = np.all((nb >= 0) & (nb < shape), axis=1)
@@ -343,8 +331,16 @@ def _voxel_graph(sk: NDArray[np.bool_]) -> tuple[NDArray[np.int64], sparse.csr_m
         good = j >= 0
         rows.append(np.nonzero(good)[0])
         cols.append(j[good])
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
+        steps.append(np.full(int(good.sum()), float(np.linalg.norm(off))))
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(steps)
+
+
+def _voxel_graph(sk: NDArray[np.bool_]) -> tuple[NDArray[np.int64], sparse.csr_matrix]:
+    """Skeleton voxel coordinates (n, 3) and their 26-neighbour adjacency."""
+    idx = np.argwhere(sk)
+    lin = np.full(sk.shape, -1, np.int64)
+    lin[tuple(idx.T)] = np.arange(len(idx))
+    r, c, _ = _neighbour_pairs(idx, lin)
     adj = sparse.csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(idx), len(idx)))
     return idx, adj
 
