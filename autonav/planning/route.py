@@ -109,7 +109,11 @@ def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance:
     s = np.linspace(0.0, 1.0, n)[:, None]
     pts = a + s * (b - a)
     # The SDF grid is exact within three voxels of the wall and a half-voxel-conservative EDT beyond.
-    return bool(np.all(cl.geometry.sdf(pts) >= clearance))
+    d = cl.geometry.sdf(pts)
+    # A robot resting on a wall starts (or ends) with less clearance than a move needs: the
+    # segment may not get closer to the wall than its own ends already are.
+    need = min(clearance, float(d[0]) - 1e-6, float(d[-1]) - 1e-6) if clearance > 0 else clearance
+    return bool(np.all(d >= need))
 
 
 def _snap(cl: CenterlineGraph, name: str, p: FloatArray, ix: _Index) -> tuple[int, int, FloatArray]:
