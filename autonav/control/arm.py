@@ -170,7 +170,14 @@ def _rotate_towards(a: FloatArray, b: FloatArray, max_angle: float) -> FloatArra
     return out / math.sqrt(float(out @ out))
 
 
-def command_clips(state: ArmState, cmd: MagnetCommand, limits: ArmLimits, period_s: float, t_s: float) -> list[Clip]:
+def command_clips(
+    state: ArmState,
+    cmd: MagnetCommand,
+    limits: ArmLimits,
+    period_s: float,
+    t_s: float,
+    allowed: FloatArray | None = None,
+) -> list[Clip]:
     """What of a command the arm cannot do within one control period (each is a clipped command).
 
     A pose command every ``period_s`` asks for the speed (cmd - pose) / period; beyond the
@@ -179,7 +186,8 @@ def command_clips(state: ArmState, cmd: MagnetCommand, limits: ArmLimits, period
     """
     clips: list[Clip] = []
     target = np.asarray(cmd.position_mm, float)
-    allowed = limits.project_workspace(target)
+    if allowed is None:
+        allowed = limits.project_workspace(target)
     moved = float(np.linalg.norm(allowed - target))
     if moved > 1e-6:
         clips.append(Clip("position_mm (workspace)", moved, 0.0, t_s))

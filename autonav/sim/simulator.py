@@ -208,7 +208,8 @@ class Simulator:
         self._max_step_mm = self.robot.radius_m * 1e3
         self._wall = np.asarray(geo.wall_points_mm)
         self._wall_tree = geo.wall_tree
-        self._near_mm = self.robot.radius_m * 1e3 + 2 * geo.pitch_mm
+        # Trilinear error is below a quarter voxel: beyond half a voxel of contact it is exact enough.
+        self._near_mm = self.robot.radius_m * 1e3 + 0.5 * geo.pitch_mm
         # Wall samples lie up to about their spacing apart: a probe that far from one is on the wall.
         self._probe_mm = 0.1 + min(geo.pitch_mm, 0.5)
         self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
@@ -271,7 +272,7 @@ class Simulator:
         contact_s = 0.0
         speed = 0.0
         allowed = self.limits.project_workspace(np.asarray(command.position_mm, float))
-        clips.extend(command_clips(arm, command, self.limits, s.step_s, t))
+        clips.extend(command_clips(arm, command, self.limits, s.step_s, t, allowed))
         for _ in range(n):
             arm = arm_step(arm, command, self.limits, dt, allowed)
             p_new, heading, contact, ev = self._robot_step(p, arm, dt, t)
@@ -330,7 +331,7 @@ class Simulator:
         """Signed wall distance and inward normal: trilinear far from the wall, exact near it.
 
         The trilinear field rounds concave corners (floor meets wall) by up to a quarter
-        voxel; within a radius plus two voxels of the wall the nearest wall sample is used.
+        voxel; within a radius plus half a voxel of the wall the nearest wall sample is used.
         """
         d, n = self._sdf(q)
         if d < self._near_mm:
