@@ -19,7 +19,7 @@ from autonav.control.arm import ArmLimits
 from autonav.control.controller import Controller, ControlSettings, MPCSettings, floor_normal, make_controller
 from autonav.control.robots import params_from_spec
 from autonav.errors import CommandLimitError, InfeasibleRouteError, NoRouteError, SettingsError
-from autonav.messages import Estimate, Route
+from autonav.messages import Estimate, MagnetCommand, Route
 from autonav.planning.centerline import CenterlineGraph, extract_centerline
 from autonav.planning.route import plan_route
 from autonav.sim.simulator import SimSettings, Simulator
@@ -216,8 +216,6 @@ def run_episode(
         bad = limits.violations(out.command)
         if bad:  # never reaches the arm: hold instead
             safety.append(f"{state.time_s:.2f} s: command refused ({'; '.join(bad)}), magnet held")
-            from autonav.messages import MagnetCommand
-
             cmd = MagnetCommand(state.arm.position_mm, state.arm.axis, 0.0, state.time_s)
             if limits.violations(cmd):
                 raise CommandLimitError("the arm's own pose is outside the limits")

@@ -728,11 +728,10 @@ def extract_centerline(
             continue
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes.
-    n_spurs = _prune_spurs(g, s.spur_factor, geo)
-    n_merged = _contract_junctions(g, s.junction_merge_factor)
+    _prune_spurs(g, s.spur_factor, geo)
+    _contract_junctions(g, s.junction_merge_factor)
     _prune_spurs(g, s.spur_factor, geo)
     _merge_degree2(g)
-    del n_spurs, n_merged
 
     # Classify and refine node positions.
     for n, d in g.nodes(data=True):
@@ -788,7 +787,7 @@ def extract_centerline(
         g.nodes[n]["open_end"] = True
         for u, v, _k, d in g.edges(n, keys=True, data=True):
             pts = d["points_mm"]
-            at_start = u == n if d["u0"] == u else v == n
+            # Which end of the polyline touches the node (the stored orientation may be either).
             at_start = bool(
                 np.linalg.norm(pts[0] - g.nodes[n]["position_mm"]) < np.linalg.norm(pts[-1] - g.nodes[n]["position_mm"])
             )
