@@ -785,7 +785,7 @@ def extract_centerline(
         dist = [np.linalg.norm(g.nodes[n]["position_mm"] - cap) for n in ends]
         n = ends[int(np.argmin(dist))]
         g.nodes[n]["open_end"] = True
-        for u, v, _k, d in g.edges(n, keys=True, data=True):
+        for _u, _v, _k, d in g.edges(n, keys=True, data=True):
             pts = d["points_mm"]
             # Which end of the polyline touches the node (the stored orientation may be either).
             at_start = bool(
