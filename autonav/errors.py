@@ -114,3 +114,11 @@ class ScriptError(AutonavError, ValueError):
 
 class SettingsError(AutonavError, ValueError):
     """A settings dataclass got an invalid value."""
+
+
+class CalibrationError(AutonavError, ValueError):
+    """Calibration points are degenerate or give an implausible transform."""
+
+
+class TrackingError(AutonavError, ValueError):
+    """A measurement given to the tracker is unusable (non-finite, time going backwards)."""

@@ -1,0 +1,205 @@
+"""Image <-> twin calibration: the seed's two-point method, least-squares fits, homography.
+
+The twin frame's x-y plane (mm) is mapped to image pixels (x right, y down). Fits are
+refused with :class:`~autonav.errors.CalibrationError` when the input is degenerate
+(coincident or too few points, collinear points for an affine/homography), mirrored
+(a similarity needs det > 0: the image would be flipped), or absurd in scale.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.errors import CalibrationError
+
+FloatArray = NDArray[np.float64]
+
+# Plausible pixel sizes at the phantom for a C-arm or a camera at its monitor.
+MIN_PX_PER_MM, MAX_PX_PER_MM = 0.2, 200.0
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibrated mapping between twin (mm, x-y plane) and image (px).
+
+    Attributes
+    ----------
+    T_image_twin : (3, 3) float
+        Homogeneous transform: [u, v, 1]^T ~ T_image_twin @ [x_mm, y_mm, 1]^T.
+    kind : {"two-point", "similarity", "affine", "homography"}
+    residual_rms_px : float
+        RMS of the fit residuals, px (0 for an exact two-point fit).
+    tre_mm : float
+        Estimated target registration error at the centroid of the points, mm.
+    """
+
+    T_image_twin: FloatArray
+    kind: str
+    residual_rms_px: float
+    tre_mm: float
+
+    def __post_init__(self) -> None:
+        t = np.array(self.T_image_twin, float)
+        t.setflags(write=False)
+        object.__setattr__(self, "T_image_twin", t)
+
+    @property
+    def T_twin_image(self) -> FloatArray:
+        return np.asarray(np.linalg.inv(self.T_image_twin), dtype=np.float64)
+
+    @property
+    def px_per_mm(self) -> float:
+        """Mean scale, px per mm (square root of the area ratio of the linear part)."""
+        return float(math.sqrt(abs(np.linalg.det(self.T_image_twin[:2, :2]))))
+
+    def twin_to_image(self, xy_mm: FloatArray) -> FloatArray:
+        """(n, 2|3) mm -> (n, 2) px (z is ignored: single-plane projection)."""
+        p = np.atleast_2d(np.asarray(xy_mm, float))[:, :2]
+        h = np.column_stack([p, np.ones(len(p))]) @ self.T_image_twin.T
+        return h[:, :2] / h[:, 2:3]
+
+    def image_to_twin(self, uv_px: FloatArray) -> FloatArray:
+        """(n, 2) px -> (n, 2) mm in the twin's x-y plane."""
+        p = np.atleast_2d(np.asarray(uv_px, float))
+        h = np.column_stack([p, np.ones(len(p))]) @ self.T_twin_image.T
+        return h[:, :2] / h[:, 2:3]
+
+
+def _check(px: FloatArray, mm: FloatArray, n_min: int) -> tuple[FloatArray, FloatArray]:
+    px = np.asarray(px, float).reshape(-1, 2)
+    mm = np.asarray(mm, float)
+    mm = mm.reshape(len(mm), -1)[:, :2]
+    if len(px) != len(mm):
+        raise CalibrationError(f"got {len(px)} image points but {len(mm)} twin points")
+    if len(px) < n_min:
+        raise CalibrationError(f"needs at least {n_min} point pairs, got {len(px)}")
+    if not (np.all(np.isfinite(px)) and np.all(np.isfinite(mm))):
+        raise CalibrationError("calibration points must be finite")
+    for name, pts, tol in (("image", px, 0.5), ("twin", mm, 1e-3)):
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(len(pts)) * 1e9
+        if d.min() < tol:
+            i, j = np.unravel_index(np.argmin(d), d.shape)
+            raise CalibrationError(f"{name} points {i} and {j} coincide")
+    return px, mm
+
+
+def _scale_ok(T: FloatArray) -> None:
+    s = math.sqrt(abs(np.linalg.det(T[:2, :2])))
+    if not (MIN_PX_PER_MM <= s <= MAX_PX_PER_MM):
+        raise CalibrationError(f"implausible scale {s:.4g} px/mm (expected {MIN_PX_PER_MM}-{MAX_PX_PER_MM})")
+
+
+def _tre(px: FloatArray, mm: FloatArray, fle_px: float, scale: float) -> float:
+    """Fitzpatrick's target registration error at the centroid, 2-D rigid + scale: FLE^2 / N."""
+    n = len(px)
+    return float(fle_px / scale * math.sqrt(1.0 / n + 1.0 / n))
+
+
+def two_point(
+    px_a: FloatArray, px_b: FloatArray, mm_a: FloatArray, mm_b: FloatArray, fle_px: float = 0.5
+) -> Calibration:
+    """The seed's calibration: two image points (fiducials or the phantom's ends) and their twin positions.
+
+    Scale from the pixel distance over the real distance, rotation from the direction, offset
+    from the first point. Image y points down, twin y up: the map includes that flip.
+    """
+    px, mm = _check(np.array([px_a, px_b]), np.array([np.asarray(mm_a)[:2], np.asarray(mm_b)[:2]]), 2)
+    # Work in a y-up image frame so the fit is a proper similarity, then flip back.
+    F = np.diag([1.0, -1.0, 1.0])
+    q = px * [1.0, -1.0]
+    dp, dm = q[1] - q[0], mm[1] - mm[0]
+    s = float(np.linalg.norm(dp) / np.linalg.norm(dm))
+    ang = math.atan2(dp[1], dp[0]) - math.atan2(dm[1], dm[0])
+    c, sn = math.cos(ang), math.sin(ang)
+    R = s * np.array([[c, -sn], [sn, c]])
+    t = q[0] - R @ mm[0]
+    T = F @ np.array([[R[0, 0], R[0, 1], t[0]], [R[1, 0], R[1, 1], t[1]], [0, 0, 1.0]])
+    _scale_ok(T)
+    return Calibration(T, "two-point", 0.0, _tre(px, mm, fle_px, s))
+
+
+def fit_similarity(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibration:
+    """Least-squares similarity (Umeyama 1991) from N >= 2 point pairs; refuses a mirrored fit."""
+    px, mm = _check(px, mm, 2)
+    q = px * [1.0, -1.0]  # y-up image frame
+    mu_q, mu_m = q.mean(0), mm.mean(0)
+    A, B = mm - mu_m, q - mu_q
+    var = float(A.var(0).sum())
+    U, S, Vt = np.linalg.svd(B.T @ A / len(px))
+
+    def fit(sign: float) -> tuple[FloatArray, float, float]:
+        D = np.diag([1.0, sign])
+        R_ = U @ D @ Vt
+        s_ = float(np.trace(np.diag(S) @ D) / var)
+        err = float(np.sqrt(np.mean(np.sum((B - s_ * A @ R_.T) ** 2, axis=1))))
+        return R_, s_, err
+
+    d = float(np.sign(np.linalg.det(U @ Vt))) or 1.0
+    Rot, s, err = fit(d)  # Umeyama: the best proper rotation (det = +1)
+    if len(px) > 2:
+        _, _, err_mirror = fit(-d)
+        if err_mirror < 0.5 * err and err > fle_px:
+            raise CalibrationError(
+                f"points are mirrored: a reflection fits {err_mirror:.2f} px RMS, a proper similarity {err:.2f} px"
+            )
+    t = mu_q - s * Rot @ mu_m
+    F = np.diag([1.0, -1.0, 1.0])
+    T = F @ np.array([[s * Rot[0, 0], s * Rot[0, 1], t[0]], [s * Rot[1, 0], s * Rot[1, 1], t[1]], [0, 0, 1.0]])
+    _scale_ok(T)
+    cal = Calibration(T, "similarity", 0.0, 0.0)
+    res = cal.twin_to_image(mm) - px
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 2, 1)))
+    return Calibration(T, "similarity", rms, _tre(px, mm, fle, s))
+
+
+def fit_affine(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibration:
+    """Least-squares affine map from N >= 3 non-collinear point pairs."""
+    px, mm = _check(px, mm, 3)
+    A = np.column_stack([mm, np.ones(len(mm))])
+    if np.linalg.matrix_rank(A, tol=1e-6 * np.abs(A).max()) < 3:
+        raise CalibrationError("twin points are collinear: an affine map is undetermined")
+    X, *_ = np.linalg.lstsq(A, px, rcond=None)
+    T = np.vstack([X.T, [0, 0, 1.0]])
+    _scale_ok(T)
+    cal = Calibration(T, "affine", 0.0, 0.0)
+    res = cal.twin_to_image(mm) - px
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 3, 1)))
+    return Calibration(T, "affine", rms, _tre(px, mm, fle, cal.px_per_mm))
+
+
+def fit_homography(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibration:
+    """Homography (normalized DLT) from N >= 4 point pairs: a camera filming the C-arm's monitor."""
+    px, mm = _check(px, mm, 4)
+
+    def norm(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        c = p.mean(0)
+        s = math.sqrt(2) / max(float(np.mean(np.linalg.norm(p - c, axis=1))), 1e-12)
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]]), c
+
+    Tm, _ = norm(mm)
+    Tp, _ = norm(px)
+    a = (np.column_stack([mm, np.ones(len(mm))]) @ Tm.T)[:, :2]
+    b = (np.column_stack([px, np.ones(len(px))]) @ Tp.T)[:, :2]
+    rows = []
+    for (x, y), (u, v) in zip(a, b, strict=True):
+        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
+        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
+    M = np.array(rows)
+    _, S, Vt = np.linalg.svd(M)
+    if S[-2] < 1e-9 * S[0]:
+        raise CalibrationError("points are degenerate (three or more collinear): the homography is undetermined")
+    H = Vt[-1].reshape(3, 3)
+    T = np.linalg.inv(Tp) @ H @ Tm
+    T = T / T[2, 2]
+    _scale_ok(T)
+    cal = Calibration(T, "homography", 0.0, 0.0)
+    res = cal.twin_to_image(mm) - px
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 4, 1)))
+    return Calibration(T, "homography", rms, _tre(px, mm, fle, cal.px_per_mm))
