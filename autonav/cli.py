@@ -228,3 +228,48 @@ def _register_run(sub: Any) -> None:
 
 
 _EXTRA_COMMANDS.append(_register_run)
+
+
+def cmd_detect(a: argparse.Namespace) -> int:
+    import cv2
+    import numpy as np
+
+    from autonav.errors import FrameError
+    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+
+    p = Path(a.image)
+    if not p.is_file():
+        raise FrameError(f"{p}: image not found")
+    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FrameError(f"{p}: not a readable image (corrupt or unsupported format)")
+    det = ClassicalDetector(
+        ClassicalSettings(
+            robot_radius_px=a.radius_px, background_sigma_px=max(3 * a.radius_px, a.radius_px + 1), invert=a.invert
+        )
+    )
+    d = det(np.asarray(img, dtype=np.uint8))
+    if a.json:
+        _emit(d.to_json())
+    else:
+        print(
+            f"{p.name}: "
+            + (
+                f"robot at ({d.center_px[0]:.2f}, {d.center_px[1]:.2f}) px, confidence {d.confidence:.1f}"
+                if d.found
+                else f"no robot (confidence {d.confidence:.1f})"
+            )
+        )  # type: ignore[index]
+    return EXIT_OK
+
+
+def _register_detect(sub: Any) -> None:
+    p = sub.add_parser("detect", help="find the robot in one image (classical detector)")
+    p.add_argument("image")
+    p.add_argument("--radius-px", type=float, default=8.0, help="robot radius in the image, px")
+    p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_detect)
+
+
+_EXTRA_COMMANDS.append(_register_detect)

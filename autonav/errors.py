@@ -122,3 +122,7 @@ class CalibrationError(AutonavError, ValueError):
 
 class TrackingError(AutonavError, ValueError):
     """A measurement given to the tracker is unusable (non-finite, time going backwards)."""
+
+
+class FrameError(AutonavError, ValueError):
+    """A frame or image source is unusable (empty, wrong type, NaN, truncated, corrupt)."""

@@ -140,3 +140,55 @@ class Estimate:
 
     def __post_init__(self) -> None:
         _freeze(self)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image with its time and, for simulated frames, the truth.
+
+    Attributes
+    ----------
+    image : (h, w) uint8
+        Display image, dense objects dark on a bright field (as on a C-arm monitor).
+    time_s : float
+    index : int
+        Frame number; held frames (no new X-ray pulse) repeat the pulse index in ``pulse``.
+    pulse : int
+        Index of the X-ray pulse the image shows.
+    truth_center_px : (2,) float or None
+        Where the robot's centre projects, px (x right, y down), for simulated frames.
+    """
+
+    image: NDArray[np.uint8]
+    time_s: float
+    index: int
+    pulse: int
+    truth_center_px: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        self.image.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detector's answer for one frame (px, x right, y down; pixel centres at integers).
+
+    ``center_px`` and ``bbox_px`` are None when the robot was not found.
+    """
+
+    center_px: FloatArray | None
+    bbox_px: tuple[float, float, float, float] | None
+    confidence: float
+    detector: str
+
+    @property
+    def found(self) -> bool:
+        return self.center_px is not None
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "center_px": None if self.center_px is None else [round(float(v), 3) for v in self.center_px],
+            "bbox_px": None if self.bbox_px is None else [round(float(v), 2) for v in self.bbox_px],
+            "confidence": round(float(self.confidence), 4),
+            "detector": self.detector,
+        }
