@@ -252,14 +252,9 @@ def cmd_detect(a: argparse.Namespace) -> int:
     if a.json:
         _emit(d.to_json())
     else:
-        print(
-            f"{p.name}: "
-            + (
-                f"robot at ({d.center_px[0]:.2f}, {d.center_px[1]:.2f}) px, confidence {d.confidence:.1f}"
-                if d.found
-                else f"no robot (confidence {d.confidence:.1f})"
-            )
-        )  # type: ignore[index]
+        c = d.center_px
+        where = f"robot at ({c[0]:.2f}, {c[1]:.2f}) px" if c is not None else "no robot"
+        print(f"{p.name}: {where}, confidence {d.confidence:.1f}")
     return EXIT_OK
 
 
