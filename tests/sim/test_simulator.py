@@ -189,3 +189,18 @@ def test_teleop_cli_writes_the_trajectory(tmp_path):
         timeout=300,
     )
     assert r.returncode == 2 and "[moves[0].duration_s]" in r.stderr
+
+
+def test_background_flow_carries_the_robot_downstream(worlds):
+    w = worlds["straight-v1"]
+    sim = Simulator(
+        w, SimSettings(noise_mm_per_sqrt_s=0.0, flow_mean_mm_s=2.0, flow_pulse_hz=1.0, flow_pulse_amplitude=0.5)
+    )
+    s = sim.reset(seed=0)
+    x0 = s.robot_position_mm[0]
+    hold = MagnetCommand(s.arm.position_mm, s.arm.axis, 0.0)  # magnet still: only the flow moves it
+    for _ in range(90):
+        s = sim.step(hold).state
+    dx = s.robot_position_mm[0] - x0
+    # Poiseuille: at most twice the mean on the axis, less off-axis; 3 s of flow.
+    assert 0.3 < dx <= 2 * 2.0 * 1.5 * 3.0
