@@ -94,9 +94,26 @@ def _scale_ok(T: FloatArray) -> None:
 
 
 def _tre(px: FloatArray, mm: FloatArray, fle_px: float, scale: float) -> float:
-    """Fitzpatrick's target registration error at the centroid, 2-D rigid + scale: FLE^2 / N."""
-    n = len(px)
-    return float(fle_px / scale * math.sqrt(1.0 / n + 1.0 / n))
+    """Target registration error at the points' centroid, mm (Fitzpatrick et al. 1998).
+
+    TRE^2 = FLE^2 / N (1 + sum_k d_k^2 / f_k^2 / K), and at the centroid d = 0, so TRE = FLE / sqrt(N);
+    FLE (fiducial localisation error) is in px, converted with the fit's scale.
+    """
+    return float(fle_px / scale / math.sqrt(len(px)))
+
+
+def _finish(T: FloatArray, kind: str, px: FloatArray, mm: FloatArray, fle_px: float, dof_points: int) -> Calibration:
+    """Check the scale, measure the residuals and estimate the TRE of a fitted transform.
+
+    FLE is taken as the larger of the given localisation error and the residual RMS corrected
+    for the points the fit consumed (``dof_points``).
+    """
+    _scale_ok(T)
+    cal = Calibration(T, kind, 0.0, 0.0)
+    res = cal.twin_to_image(mm) - px
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - dof_points, 1)))
+    return Calibration(T, kind, rms, _tre(px, mm, fle, cal.px_per_mm))
 
 
 def two_point(
@@ -149,12 +166,7 @@ def fit_similarity(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calib
     t = mu_q - s * Rot @ mu_m
     F = np.diag([1.0, -1.0, 1.0])
     T = F @ np.array([[s * Rot[0, 0], s * Rot[0, 1], t[0]], [s * Rot[1, 0], s * Rot[1, 1], t[1]], [0, 0, 1.0]])
-    _scale_ok(T)
-    cal = Calibration(T, "similarity", 0.0, 0.0)
-    res = cal.twin_to_image(mm) - px
-    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 2, 1)))
-    return Calibration(T, "similarity", rms, _tre(px, mm, fle, s))
+    return _finish(T, "similarity", px, mm, fle_px, 2)
 
 
 def fit_affine(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibration:
@@ -165,12 +177,7 @@ def fit_affine(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibrati
         raise CalibrationError("twin points are collinear: an affine map is undetermined")
     X, *_ = np.linalg.lstsq(A, px, rcond=None)
     T = np.vstack([X.T, [0, 0, 1.0]])
-    _scale_ok(T)
-    cal = Calibration(T, "affine", 0.0, 0.0)
-    res = cal.twin_to_image(mm) - px
-    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 3, 1)))
-    return Calibration(T, "affine", rms, _tre(px, mm, fle, cal.px_per_mm))
+    return _finish(T, "affine", px, mm, fle_px, 3)
 
 
 def fit_homography(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calibration:
@@ -197,9 +204,4 @@ def fit_homography(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calib
     H = Vt[-1].reshape(3, 3)
     T = np.linalg.inv(Tp) @ H @ Tm
     T = T / T[2, 2]
-    _scale_ok(T)
-    cal = Calibration(T, "homography", 0.0, 0.0)
-    res = cal.twin_to_image(mm) - px
-    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    fle = max(fle_px, rms * math.sqrt(len(px) / max(len(px) - 4, 1)))
-    return Calibration(T, "homography", rms, _tre(px, mm, fle, cal.px_per_mm))
+    return _finish(T, "homography", px, mm, fle_px, 4)

@@ -29,7 +29,7 @@ def test_two_point_recovers_scale_rotation_offset():
     test = np.array([[50.0, 5.0], [150.0, -3.0]])
     assert np.allclose(cal.twin_to_image(test), truth_map(test), atol=1e-9)
     assert np.allclose(cal.image_to_twin(truth_map(test)), test, atol=1e-9)
-    assert cal.tre_mm == pytest.approx(0.5 / 4.0, rel=1e-9)  # 0.5 px localisation, 2 points
+    assert cal.tre_mm == pytest.approx(0.5 / 4.0 / math.sqrt(2), rel=1e-9)  # 0.5 px FLE, 2 points, at the centroid
 
 
 def test_similarity_least_squares_with_noise():
