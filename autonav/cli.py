@@ -268,3 +268,108 @@ def _register_detect(sub: Any) -> None:
 
 
 _EXTRA_COMMANDS.append(_register_detect)
+
+
+def cmd_track(a: argparse.Namespace) -> int:
+    import csv
+    import hashlib
+    import json as _json
+
+    import numpy as np
+
+    from autonav.errors import CalibrationError
+    from autonav.perception.calibrate import Calibration
+    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+    from autonav.perception.sources import open_source
+    from autonav.perception.track import Tracker
+    from autonav.sim.xray import world_calibration
+    from autonav.world import resolve_world
+
+    w = resolve_world(a.world)
+    if a.calib:
+        try:
+            data = _json.loads(Path(a.calib).read_text())
+            cal = Calibration(
+                np.array(data["T_image_twin"], float),
+                str(data.get("kind", "file")),
+                0.0,
+                float(data.get("tre_mm", 0.0)),
+            )
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise CalibrationError(f"{a.calib}: unusable calibration file ({type(exc).__name__}: {exc})") from None
+    else:
+        cal = world_calibration(w)
+    r_px = w.robot.radius_mm * cal.px_per_mm
+    det = ClassicalDetector(
+        ClassicalSettings(robot_radius_px=r_px, background_sigma_px=max(4 * r_px, r_px + 2), invert=a.invert)
+    )
+    tr = Tracker()
+    rows = []
+    for fr in open_source(a.source, fps=a.fps, invert=False):
+        t0 = time.perf_counter()
+        roi = None
+        est_prev = tr.current(fr.time_s)
+        if est_prev.valid:
+            c = cal.twin_to_image(est_prev.position_mm[None])[0]
+            m = 5 * r_px
+            roi = (int(c[0] - m), int(c[1] - m), int(c[0] + m) + 1, int(c[1] + m) + 1)
+        d = det(fr.image, roi)
+        if not d.found and roi is not None:
+            d = det(fr.image)  # lost in the window: search the whole frame
+        meas = cal.image_to_twin(d.center_px[None])[0] if d.center_px is not None else None
+        est = tr.update(fr.time_s, meas, frame_id=hashlib.blake2b(fr.image.tobytes(), digest_size=8).digest())
+        v = tr.velocities()
+        rows.append(
+            {
+                "time_s": round(fr.time_s, 6),
+                "frame": fr.index,
+                "u_px": None if d.center_px is None else round(float(d.center_px[0]), 3),
+                "v_px": None if d.center_px is None else round(float(d.center_px[1]), 3),
+                "x_mm": round(float(est.position_mm[0]), 4) if est.valid else None,
+                "y_mm": round(float(est.position_mm[1]), 4) if est.valid else None,
+                "speed_mm_s": round(v["instant_mm_s"], 4),
+                "speed_1s_mm_s": round(v["avg_1s_mm_s"], 4),
+                "speed_10s_mm_s": round(v["avg_10s_mm_s"], 4),
+                "confidence": round(d.confidence, 3),
+                "valid": est.valid,
+                "latency_ms": round(1e3 * (time.perf_counter() - t0), 3),
+            }
+        )
+    if a.out:
+        out = Path(a.out)
+        if out.suffix.lower() == ".json":
+            out.write_text(_json.dumps(rows), encoding="utf-8")
+        else:
+            with open(out, "w", newline="", encoding="utf-8") as f:
+                wr = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["time_s"])
+                wr.writeheader()
+                wr.writerows(rows)
+    summary = {
+        "frames": len(rows),
+        "detections": sum(1 for r in rows if r["u_px"] is not None),
+        "out": a.out,
+        "latency_ms_p50": float(np.percentile([r["latency_ms"] for r in rows], 50)) if rows else None,
+    }
+    if a.json:
+        _emit(summary if a.out else {**summary, "rows": rows})
+    else:
+        print(
+            f"{summary['frames']} frames, {summary['detections']} detections"
+            + (f", written to {a.out}" if a.out else "")
+        )
+    return EXIT_OK
+
+
+def _register_track(sub: Any) -> None:
+    p = sub.add_parser("track", help="detect and track the robot in a video, image folder, DICOM cine or camera:N")
+    p.add_argument("source")
+    p.add_argument("--world", required=True, help="world whose robot and imaging set-up to use")
+    p.add_argument("--calib", default=None, help="JSON file with T_image_twin (3x3, twin mm -> image px)")
+    p.add_argument("--fps", type=float, default=15.0, help="frame rate of an image folder")
+    p.add_argument("--invert", action="store_true", help="dense objects are bright in this source")
+    p.add_argument("--out", default=None, help="per-frame CSV (or .json)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_track)
+
+
+_EXTRA_COMMANDS.append(_register_track)

@@ -145,6 +145,10 @@ class Tracker:
                 self._hist.popleft()
         return est
 
+    def current(self, t_s: float) -> Estimate:
+        """The latest estimate (not advanced to ``t_s``), e.g. for a search window; validity judged at ``t_s``."""
+        return self._estimate(t_s)
+
     def _estimate(self, t: float) -> Estimate:
         if self._kf is None:
             return Estimate(t, np.full(3, np.nan), np.zeros(3), np.full((3, 3), np.inf), False, "tracker")
