@@ -286,6 +286,16 @@ def horizon_reference(
     return ra, R, T, W, np.array(vref), v_cap
 
 
+def stop_reason(est: Estimate, route: Route, act: Actuation) -> str | None:
+    """Why a controller must hold instead of driving: robot lost, or already at the goal."""
+    if not est.valid:
+        return "robot lost"
+    s = act.settings
+    if _goal_distance(route, est.position_mm, floor_normal(s.magnet_offset_mm)) <= s.goal_tolerance_mm:
+        return "at goal"
+    return None
+
+
 def _hold(arm: ArmState, t_s: float, why: str) -> ControlOutput:
     return ControlOutput(MagnetCommand(arm.position_mm, arm.axis, 0.0, t_s), 0.0, f"hold: {why}")
 
@@ -306,14 +316,13 @@ class PurePursuit:
 
     def __call__(self, est: Estimate, route: Route, arm: ArmState, t_s: float) -> ControlOutput:
         t0 = time.perf_counter()
-        if not est.valid:
-            return _hold(arm, t_s, "robot lost")
+        why = stop_reason(est, route, self.act)
+        if why:
+            return _hold(arm, t_s, why)
         s = self.act.settings
         p = est.position_mm
         i, s_here, _ = _progress(route, p, floor_normal(s.magnet_offset_mm))
         remaining = route.length_mm - s_here
-        if _goal_distance(route, p, floor_normal(s.magnet_offset_mm)) <= s.goal_tolerance_mm:
-            return _hold(arm, t_s, "at goal")
         j = int(np.searchsorted(route.arc_length_mm, s_here + s.lookahead_mm))
         target = route.points_mm[min(j, len(route.points_mm) - 1)]
         v_cap = self.act.max_speed_mm_s(float(np.linalg.norm(np.asarray(s.magnet_offset_mm))))
@@ -435,12 +444,11 @@ class CascadedMPC:
 
     def __call__(self, est: Estimate, route: Route, arm: ArmState, t_s: float) -> ControlOutput:
         t0 = time.perf_counter()
-        if not est.valid:
-            return _hold(arm, t_s, "robot lost")
+        why = stop_reason(est, route, self.act)
+        if why:
+            return _hold(arm, t_s, why)
         s = self.act.settings
         p0 = est.position_mm
-        if _goal_distance(route, p0, self._n_floor) <= s.goal_tolerance_mm:
-            return _hold(arm, t_s, "at goal")
         N, nv, npos = self.N, self._nv, self._npos
         ra, R, T, W, _, v_cap = horizon_reference(self.act, route, p0, N)
         c = self.cfg

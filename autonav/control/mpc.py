@@ -27,12 +27,12 @@ from autonav.control.controller import (
     Actuation,
     ControlOutput,
     MPCSettings,
-    _goal_distance,
     _hold,
     _progress,
     _unit,
     floor_normal,
     horizon_reference,
+    stop_reason,
 )
 from autonav.messages import Estimate, MagnetCommand, Route
 
@@ -233,11 +233,10 @@ class NonlinearMPC:
 
     def __call__(self, est: Estimate, route: Route, arm: ArmState, t_s: float) -> ControlOutput:
         t0 = time.perf_counter()
-        if not est.valid:
-            return _hold(arm, t_s, "robot lost")
+        why = stop_reason(est, route, self.act)
+        if why:
+            return _hold(arm, t_s, why)
         s = self.act.settings
-        if _goal_distance(route, est.position_mm, floor_normal(s.magnet_offset_mm)) <= s.goal_tolerance_mm:
-            return _hold(arm, t_s, "at goal")
         p, x0, _ = self._params(est, route, arm)
         ubg = np.array(self._ubg_p(p)).ravel()
         N = self.N
