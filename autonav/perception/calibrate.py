@@ -205,3 +205,123 @@ def fit_homography(px: FloatArray, mm: FloatArray, fle_px: float = 0.5) -> Calib
     T = np.linalg.inv(Tp) @ H @ Tm
     T = T / T[2, 2]
     return _finish(T, "homography", px, mm, fle_px, 4)
+
+
+def blob_candidates(
+    image: NDArray[np.uint8], radii_px: tuple[float, ...] = (2.0, 3.0, 4.5, 6.5, 9.0, 13.0), top: int = 10
+) -> FloatArray:
+    """Dark, round blobs (scale-normalised difference of Gaussians over ``radii_px``).
+
+    Returns
+    -------
+    (k, 4) float
+        Rows (x px, y px, radius px, strength), strongest first, sub-pixel centres.
+    """
+    import cv2
+
+    f = np.asarray(image, dtype=np.float32)
+    enh = cv2.GaussianBlur(f, (0, 0), 3.0 * max(radii_px)) - f  # dark objects positive
+    noise = float(np.median(np.abs(enh - np.median(enh)))) * 1.4826 + 1e-3
+    found: list[tuple[float, float, float, float]] = []
+    for r in radii_px:
+        s1 = r / math.sqrt(2.0)
+        dog = cv2.GaussianBlur(enh, (0, 0), s1) - cv2.GaussianBlur(enh, (0, 0), 2.0 * s1)
+        peaks = (dog == cv2.dilate(dog, np.ones((3, 3), np.uint8))) & (dog > 2.0 * noise * 0.25)
+        ys, xs = np.nonzero(peaks)
+        for x, y in zip(xs, ys, strict=True):
+            found.append((float(x), float(y), r, float(dog[y, x]) / noise))
+    found.sort(key=lambda c: -c[3])
+    kept: list[tuple[float, float, float, float]] = []
+    for c in found:  # non-maximum suppression across scales
+        if all(math.hypot(c[0] - k[0], c[1] - k[1]) > max(c[2], k[2]) + 2 for k in kept):
+            kept.append(c)
+        if len(kept) >= top:
+            break
+    out = []
+    h, w = f.shape
+    for bx, by, br, st in kept:  # weighted centroid of the enhanced blob
+        ix, iy = int(bx), int(by)
+        rr = int(math.ceil(1.5 * br)) + 1
+        x0, x1, y0, y1 = max(0, ix - rr), min(w, ix + rr + 1), max(0, iy - rr), min(h, iy + rr + 1)
+        win = enh[y0:y1, x0:x1]
+        wt = np.clip(win - 0.5 * float(enh[iy, ix]), 0, None)
+        tot = float(wt.sum())
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        cx = float((wt * xx).sum() / tot) if tot > 0 else bx
+        cy = float((wt * yy).sum() / tot) if tot > 0 else by
+        # Equivalent radius of the thresholded blob.
+        area = float((win > 0.5 * float(enh[iy, ix])).sum())
+        out.append((cx, cy, math.sqrt(area / math.pi), st))
+    return np.array(out, float).reshape(-1, 4)
+
+
+def find_fiducials(
+    image: NDArray[np.uint8],
+    fiducials_mm: FloatArray,
+    diameters_mm: FloatArray,
+    prior: Calibration | None = None,
+    fle_px: float = 0.5,
+) -> tuple[Calibration, FloatArray]:
+    """Automatic calibration from the fiducials visible in one frame.
+
+    Candidate dark blobs are matched to the world's fiducials by trying assignments: each is
+    fitted (similarity), and kept only if the blobs' measured diameters agree with the
+    fiducials' real diameters at the fitted scale. With three or more fiducials the residual
+    decides; with two (an exact fit) the assignment whose rotation and scale are closest to
+    ``prior`` (the nominal imaging set-up) wins.
+
+    Parameters
+    ----------
+    image : (h, w) uint8
+        First frame (dense objects dark).
+    fiducials_mm : (n, 2|3) float, mm, twin frame
+    diameters_mm : (n,) float, mm
+    prior : Calibration, optional
+        Nominal calibration to break the two-fiducial ambiguity.
+
+    Returns
+    -------
+    calibration : Calibration
+    fiducials_px : (n, 2) float, px, in the order of ``fiducials_mm``
+
+    Raises
+    ------
+    CalibrationError
+        Fewer than two fiducials, or no consistent assignment in the image.
+    """
+    from itertools import permutations
+
+    mm = np.asarray(fiducials_mm, float).reshape(len(fiducials_mm), -1)[:, :2]
+    dia = np.asarray(diameters_mm, float).reshape(-1)
+    n = len(mm)
+    if n < 2:
+        raise CalibrationError(f"automatic calibration needs at least 2 fiducials, the world has {n}")
+    cand = blob_candidates(image, top=max(8, 3 * n))
+    if len(cand) < n:
+        raise CalibrationError(f"found {len(cand)} fiducial-like blobs in the frame, need {n}")
+    best: tuple[float, Calibration, FloatArray] | None = None
+    for perm in permutations(range(len(cand)), n):
+        px = cand[list(perm), :2]
+        try:
+            cal = fit_similarity(px, mm, fle_px) if n > 2 else two_point(px[0], px[1], mm[0], mm[1], fle_px)
+        except CalibrationError:
+            continue
+        s = cal.px_per_mm
+        meas_d = 2.0 * cand[list(perm), 2]
+        ratio = meas_d / (dia * s)
+        if np.any(ratio < 0.5) or np.any(ratio > 1.6):
+            continue  # a blob of the wrong size: the robot, a clip, noise
+        score = cal.residual_rms_px + 2.0 * float(np.mean(np.abs(np.log(ratio))))
+        if prior is not None:
+            ps = prior.px_per_mm
+            rot = cal.T_image_twin[:2, :2] / s
+            prot = prior.T_image_twin[:2, :2] / ps
+            ang = math.acos(max(-1.0, min(1.0, float(np.trace(rot.T @ prot)) / 2.0)))
+            score += 5.0 * ang + 5.0 * abs(math.log(s / ps))
+        elif n == 2:
+            score -= 0.01 * float(np.sum(cand[list(perm), 3]))  # without a prior: the strongest pair
+        if best is None or score < best[0]:
+            best = (score, cal, px)
+    if best is None:
+        raise CalibrationError("no set of blobs in the frame matches the fiducials' layout and size")
+    return best[1], best[2]

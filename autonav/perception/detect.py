@@ -25,7 +25,9 @@ FloatArray = NDArray[np.float64]
 class Detector(Protocol):
     name: str
 
-    def __call__(self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None) -> Detection: ...
+    def __call__(
+        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
+    ) -> Detection: ...
 
 
 def check_image(image: object) -> NDArray[np.uint8]:
@@ -73,8 +75,28 @@ class ClassicalDetector:
     def __init__(self, settings: ClassicalSettings | None = None) -> None:
         self.s = settings or ClassicalSettings()
 
-    def __call__(self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None) -> Detection:
+    def __call__(
+        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
+    ) -> Detection:
+        """Detect in ``image`` or its ``roi`` (x0, y0, x1, y1) px; ``scale`` < 1 searches a resampled copy."""
         img = check_image(image)
+        if scale is not None and scale < 1.0:
+            small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            sub = ClassicalDetector(
+                ClassicalSettings(
+                    robot_radius_px=max(0.5, self.s.robot_radius_px * scale),
+                    background_sigma_px=max(self.s.background_sigma_px * scale, self.s.robot_radius_px * scale + 1),
+                    threshold=self.s.threshold,
+                    invert=self.s.invert,
+                )
+            )
+            sub_roi = None if roi is None else tuple(int(v * scale) for v in roi)
+            d = sub(np.asarray(small, dtype=np.uint8), sub_roi)  # type: ignore[arg-type]
+            if d.center_px is None or d.bbox_px is None:
+                return Detection(None, None, d.confidence, self.name)
+            c = (d.center_px + 0.5) / scale - 0.5
+            b = tuple((v + 0.5) / scale - 0.5 for v in d.bbox_px)
+            return Detection(c, (b[0], b[1], b[2], b[3]), d.confidence, self.name)
         x0, y0 = 0, 0
         if roi is not None:
             x0, y0, x1, y1 = (int(v) for v in roi)

@@ -145,6 +145,11 @@ class Tracker:
                 self._hist.popleft()
         return est
 
+    @property
+    def last_seen_s(self) -> float | None:
+        """Time of the last accepted measurement, s (None before the first)."""
+        return self._t_seen
+
     def current(self, t_s: float) -> Estimate:
         """The latest estimate (not advanced to ``t_s``), e.g. for a search window; validity judged at ``t_s``."""
         return self._estimate(t_s)

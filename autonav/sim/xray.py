@@ -23,6 +23,7 @@ from autonav.perception.calibrate import Calibration
 from autonav.world import World
 
 FloatArray = NDArray[np.float64]
+Windowed = tuple[tuple[slice, slice], FloatArray] | None
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,10 @@ class XRaySettings:
 
     ``robot_mu_per_mm`` is None for the robot's default: an opaque bead (NdFeB) or a helix
     of PDMS:NdFeB whose contrast is about 35 % at its filament.
+
+    ``detector_gap_mm``: the flat-panel detector lies this far below the phantom block (tube
+    above, detector under the table). A magnet under the detector, where the arm holds it in the
+    closed loop, is outside the beam; one beside or above the phantom shadows the image.
     """
 
     dose_photons_per_px: float = 2000.0
@@ -44,6 +49,7 @@ class XRaySettings:
     mode: str = "cine"
     pps: float | None = None
     abc: bool = True  # automatic brightness control (the gain jump when the magnet enters)
+    detector_gap_mm: float = 15.0
 
     def __post_init__(self) -> None:
         if self.dose_photons_per_px <= 0 or self.blur_sigma_px < 0 or not (0 <= self.vignetting < 1):
@@ -97,23 +103,37 @@ class XRayCamera:
             inside_block, self.s.mu_block_per_mm * (block_t - lumen_t) + self.s.mu_fluid_per_mm * lumen_t, 0.0
         )
         for f in world.fiducials:
-            mu += self.s.fiducial_mu_per_mm * self._sphere_chord(np.array(f.position_mm), 0.5 * f.diameter_mm)
+            ch = self._sphere_chord(np.array(f.position_mm), 0.5 * f.diameter_mm)
+            if ch is not None:
+                mu[ch[0]] += self.s.fiducial_mu_per_mm * ch[1]
         self._static_mu = mu
+        self._detector_z_mm = float(lo[2]) - 10.0 - self.s.detector_gap_mm
         r = np.hypot(uu - w / 2, vv - h / 2) / math.hypot(w / 2, h / 2)
         self._vignette = 1.0 - self.s.vignetting * r**2
+        self._static_I = (np.exp(-mu) * self._vignette).astype(np.float32)
+        self._gamma_lut = np.round((np.arange(4096) / 4095.0) ** self.s.display_gamma * 255).astype(np.uint8)
         self._mask_log: FloatArray | None = None
         self._pulse = -1
         self._last: Frame | None = None
 
-    def _sphere_chord(self, c_mm: FloatArray, r_mm: float) -> FloatArray:
-        d2 = (self._xy[..., 0] - c_mm[0]) ** 2 + (self._xy[..., 1] - c_mm[1]) ** 2
-        return 2.0 * np.sqrt(np.maximum(r_mm * r_mm - d2, 0.0))
+    # Each contributor returns its attenuation (mu * path length) on a window of the image only:
+    # (rows, cols) slices and the values there, or None when it is outside the image.
 
-    def _robot_mu(self, p_mm: FloatArray, heading: FloatArray) -> FloatArray:
+    def _sphere_chord(self, c_mm: FloatArray, r_mm: float) -> Windowed:
+        c = self.cal.twin_to_image(np.asarray(c_mm)[None])[0]
+        win = self._window(c, int(math.ceil(r_mm * self.cal.px_per_mm)) + 2)
+        if win is None:
+            return None
+        sub = self._xy[win]
+        d2 = (sub[..., 0] - c_mm[0]) ** 2 + (sub[..., 1] - c_mm[1]) ** 2
+        return win, 2.0 * np.sqrt(np.maximum(r_mm * r_mm - d2, 0.0))
+
+    def _robot_mu(self, p_mm: FloatArray, heading: FloatArray) -> Windowed:
         rb = self.world.robot
         if rb.kind == "bead":
             mu = self.s.robot_mu_per_mm if self.s.robot_mu_per_mm is not None else 2.0
-            return mu * self._sphere_chord(p_mm, rb.radius_mm)
+            ch = self._sphere_chord(p_mm, rb.radius_mm)
+            return None if ch is None else (ch[0], mu * ch[1])
         # Helix: a filament of radius a on a helix of radius R, pitch P, length L, along the heading.
         mu = self.s.robot_mu_per_mm if self.s.robot_mu_per_mm is not None else 0.35
         R = rb.radius_mm * 0.75
@@ -130,28 +150,58 @@ class XRayCamera:
         s = np.linspace(-L / 2, L / 2, n)
         th = 2 * math.pi * s / P
         pts = p_mm + np.outer(s, h) + R * (np.outer(np.cos(th), e1) + np.outer(np.sin(th), e2))
-        out = np.zeros(self._xy.shape[:2])
-        px = 1.0 / self.world.imaging.pixel_size_mm
-        rad = int(math.ceil((R + a + L / 2) * px)) + 3
-        cu, cv_ = self.cal.twin_to_image(p_mm[None])[0]
-        u0, v0 = max(0, int(cu) - rad), max(0, int(cv_) - rad)
-        u1, v1 = min(self.size[0], int(cu) + rad + 1), min(self.size[1], int(cv_) + rad + 1)
-        if u0 >= u1 or v0 >= v1:
-            return out
-        sub = self._xy[v0:v1, u0:u1]
+        rad = int(math.ceil((R + a + L / 2) * self.cal.px_per_mm)) + 3
+        win = self._window(self.cal.twin_to_image(p_mm[None])[0], rad)
+        if win is None:
+            return None
+        sub = self._xy[win]
         acc = np.zeros(sub.shape[:2])
         for q in pts[:: max(1, n // 200)]:
             d2 = (sub[..., 0] - q[0]) ** 2 + (sub[..., 1] - q[1]) ** 2
             acc = np.maximum(acc, 2.0 * np.sqrt(np.maximum(a * a - d2, 0.0)))
         # Front and back turns overlap in projection: about twice the single-filament chord.
-        out[v0:v1, u0:u1] = mu * acc * 2.0
-        return out
+        return win, mu * acc * 2.0
 
-    def _magnet_mu(self, magnet_mm: FloatArray) -> FloatArray:
-        m = self.world.magnet
-        d2 = (self._xy[..., 0] - magnet_mm[0]) ** 2 + (self._xy[..., 1] - magnet_mm[1]) ** 2
-        r = 0.5 * m.diameter_mm
-        return 5.0 * np.clip((r - np.sqrt(d2)) / 2.0, 0.0, 1.0) * 10.0  # steel/NdFeB: opaque, soft edge
+    def _clip_mu(self, c_mm: FloatArray) -> Windowed:
+        # Axis-aligned in the twin: a 1.5 mm x 6 mm steel clip.
+        win = self._window(self.cal.twin_to_image(np.asarray(c_mm)[None])[0], int(4.0 * self.cal.px_per_mm) + 2)
+        if win is None:
+            return None
+        sub = self._xy[win]
+        u = np.abs(sub[..., 0] - c_mm[0])
+        v = np.abs(sub[..., 1] - c_mm[1])
+        return win, 6.0 * np.clip(0.75 + 0.2 - u, 0, 1) * np.clip(3.0 + 0.2 - v, 0, 1)
+
+    def in_beam(self, magnet_mm: FloatArray) -> bool:
+        """Whether the magnet is between the tube and the detector (then it shadows the image)."""
+        return float(magnet_mm[2]) + 0.5 * self.world.magnet.length_mm > self._detector_z_mm
+
+    def _magnet_mu(self, magnet_mm: FloatArray) -> Windowed:
+        if not self.in_beam(magnet_mm):
+            return None
+        r = 0.5 * self.world.magnet.diameter_mm
+        c = self.cal.twin_to_image(np.asarray(magnet_mm)[None])[0]
+        win = self._window(c, int(math.ceil((r + 2.0) * self.cal.px_per_mm)) + 2)
+        if win is None:
+            return None
+        sub = self._xy[win]
+        d = np.hypot(sub[..., 0] - magnet_mm[0], sub[..., 1] - magnet_mm[1])
+        return win, 50.0 * np.clip((r - d) / 2.0, 0.0, 1.0)  # NdFeB: opaque, soft edge
+
+    def _window(self, c_px: FloatArray, rad: int) -> tuple[slice, slice] | None:
+        w, h = self.size
+        u0, u1 = max(0, int(c_px[0]) - rad), min(w, int(c_px[0]) + rad + 1)
+        v0, v1 = max(0, int(c_px[1]) - rad), min(h, int(c_px[1]) + rad + 1)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return slice(v0, v1), slice(u0, u1)
+
+    @staticmethod
+    def _attenuate(intensity: NDArray[np.float32], contrib: Windowed) -> None:
+        """Multiply ``intensity`` by exp(-mu) over the contributor's window."""
+        if contrib is not None:
+            win, mu = contrib
+            intensity[win] *= np.exp(-mu).astype(np.float32)
 
     def render(
         self,
@@ -160,37 +210,56 @@ class XRayCamera:
         robot_mm: FloatArray | None,
         heading: FloatArray,
         magnet_mm: FloatArray | None = None,
+        clutter_mm: FloatArray | None = None,
     ) -> Frame:
-        """The frame at ``t_s``: a new pulse every 1/pps, the last image held in between."""
+        """The frame at ``t_s``: a new pulse every 1/pps, the last image held in between.
+
+        ``clutter_mm`` : (k, 2|3) float, mm, twin frame - surgical clips (opaque bars, 1.5 x 6 mm)
+        that are not the robot, for fault injection.
+
+        Quantum noise is Poisson; above 200 photons/px per pulse it is drawn from the normal
+        approximation (mean and variance lambda), which is indistinguishable there and 4x faster.
+        """
         pps = self.s.pps or self.world.imaging.pulse_rate_pps
         pulse = int(math.floor(t_s * pps + 1e-9))
         truth = None if robot_mm is None else self.cal.twin_to_image(np.asarray(robot_mm)[None])[0]
         if self._last is not None and pulse == self._pulse:
             return Frame(self._last.image, t_s, index, pulse, self._last.truth_center_px)
-        mu = self._static_mu.copy()
+        intensity = self._static_I.copy()
         if robot_mm is not None:
-            mu += self._robot_mu(np.asarray(robot_mm, float), heading)
-        occluder = None
-        if magnet_mm is not None:
-            occluder = self._magnet_mu(np.asarray(magnet_mm, float))
-            mu += occluder
-        intensity = np.exp(-mu) * self._vignette
+            self._attenuate(intensity, self._robot_mu(np.asarray(robot_mm, float), heading))
+        if clutter_mm is not None:
+            for c in np.atleast_2d(np.asarray(clutter_mm, float)):
+                self._attenuate(intensity, self._clip_mu(c))
+        occluder = None if magnet_mm is None else self._magnet_mu(np.asarray(magnet_mm, float))
+        self._attenuate(intensity, occluder)
         if self.s.abc:
             # Brightness control keeps the mean of the open field constant: an occluder raises the gain.
-            open_field = intensity if occluder is None else intensity[occluder < 1e-3]
-            intensity = intensity * (0.6 / max(float(np.mean(open_field)), 1e-6))
-        counts = self.rng.poisson(np.clip(intensity, 0, 10) * self.s.dose_photons_per_px)
-        img = counts / self.s.dose_photons_per_px
+            total, n = float(intensity.sum(dtype=np.float64)), intensity.size
+            if occluder is not None:
+                owin, omu = occluder
+                shadow = omu >= 1e-3
+                total -= float(intensity[owin][shadow].sum(dtype=np.float64))
+                n -= int(shadow.sum())
+            intensity *= np.float32(0.6 / max(total / max(n, 1), 1e-6))
+        dose = self.s.dose_photons_per_px
+        lam = np.clip(intensity, 0, 10) * np.float32(dose)
+        if dose >= 200.0:
+            noise = self.rng.standard_normal(lam.shape, dtype=np.float32)
+            img = (lam + np.sqrt(lam) * noise) * np.float32(1.0 / dose)
+        else:
+            img = (self.rng.poisson(lam) * (1.0 / dose)).astype(np.float32)
         if self.s.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.s.blur_sigma_px)
         if self.s.mode == "ds":
-            lg = np.log(np.maximum(img, 1e-3))
+            lg = np.log(np.maximum(img, np.float32(1e-3)))
             if self._mask_log is None:
                 self._mask_log = lg
             disp = np.clip(0.5 + 2.0 * (lg - self._mask_log), 0, 1)
+            out = np.round(disp * 255).astype(np.uint8)
         else:
-            disp = np.clip(img, 0, 1) ** self.s.display_gamma
-        out = np.round(disp * 255).astype(np.uint8)
+            idx = np.clip(img * np.float32(4095.0), 0, 4095).astype(np.uint16)
+            out = self._gamma_lut[idx]
         frame = Frame(out, t_s, index, pulse, truth)
         self._pulse = pulse
         self._last = frame

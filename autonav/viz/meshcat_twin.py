@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -43,6 +44,7 @@ class TwinView:
             self.vis = meshcat.Visualizer()
         self.world = world
         self._draw_world()
+        self.frame_camera()
 
     @property
     def url(self) -> str:
@@ -99,6 +101,205 @@ class TwinView:
         for i, p in enumerate(w.truth_centerline):
             self.polyline(f"world/truth/{i}", np.array([p.start_mm, p.end_mm]), 0x888888)
 
+    def frame_camera(self) -> None:
+        """Point meshcat's camera at the phantom from above (the scene is a few cm across)."""
+        import meshcat.transformations as tf
+
+        lo, hi = self.world.lumen.mesh.bounds
+        c = 0.5 * (lo + hi) * 1e-3
+        size = float(np.max(hi - lo)) * 1e-3
+        self.vis["/Cameras/default"].set_transform(tf.translation_matrix(c))
+        # In the camera's y-up frame: above the phantom, slightly tilted.
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 1.4 * size, 0.35 * size])
+
     def static_html(self) -> str:
         """Self-contained HTML page of the current scene."""
         return str(self.vis.static_html())
+
+
+# --------------------------------------------------------------------------- the run's live twin
+
+ESTIMATE = 0x1F5FD0
+TRUTH = 0x22AA22
+MAGNET = 0x8A8A8A
+AXIS = 0xFF6600
+TRAIL = 0x1F5FD0
+
+
+def _axis_transform(p_mm: NDArray[np.float64], axis: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A transform that puts meshcat's y-aligned cylinder along ``axis`` at ``p_mm`` (scene in m)."""
+    y = np.array([0.0, 1.0, 0.0])
+    a = np.asarray(axis, float) / max(float(np.linalg.norm(axis)), 1e-12)
+    v = np.cross(y, a)
+    s, c = float(np.linalg.norm(v)), float(y @ a)
+    T = np.eye(4)
+    if s < 1e-9:
+        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = np.eye(3) + vx + vx @ vx * ((1 - c) / (s * s))
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(p_mm, float) * 1e-3
+    return T
+
+
+class TwinSink:
+    """The run's virtual twin in meshcat: a :class:`~autonav.runner.RunSink`.
+
+    Draws the twin (semi-transparent), the centerline graph, the route and goal, the robot
+    estimate with its uncertainty (2-sigma ellipsoid) and the truth, the trail, the magnet
+    with its spin axis and the arm's reach, and the latest X-ray frame on a panel beside the
+    twin with the seed's three speeds, the frame rate and the latency written under it.
+
+    Parameters
+    ----------
+    record : path or None
+        Write a self-contained HTML replay (meshcat animation of robot, truth and magnet) here
+        when the run ends.
+    image_every : int
+        Send the X-ray panel every this many frames (PNG encoding costs a few ms).
+    view : TwinView or None
+        An existing view to draw into (its server is reused).
+    """
+
+    def __init__(
+        self, world: World, record: str | None = None, image_every: int = 3, view: TwinView | None = None
+    ) -> None:
+        self.view = view or TwinView(world)
+        self.vis = self.view.vis
+        self.record = record
+        self.image_every = max(1, int(image_every))
+        self._trail: list[NDArray[np.float64]] = []
+        self._k = 0
+        self._anim: object | None = None
+        self._fps = world.imaging.pulse_rate_pps
+        self._t_wall = None
+        self._panel_pose: NDArray[np.float64] | None = None
+        self.html_path: str | None = None
+
+    @property
+    def url(self) -> str:
+        return self.view.url
+
+    def start(self, world: World, route: object, calibration: object) -> None:
+        import meshcat.geometry as g
+        import meshcat.transformations as tf
+
+        from autonav.runner import centerline_for
+
+        cl = centerline_for(world)
+        for i, (_, _, d) in enumerate(cl.graph.edges(data=True)):
+            self.view.polyline(f"plan/centerline/{i}", d["points_mm"], CENTERLINE)
+        self.vis["robot/estimate"].set_object(
+            g.Sphere(world.robot.radius_mm * 1e-3), g.MeshLambertMaterial(color=ESTIMATE)
+        )
+        self.vis["robot/uncertainty"].set_object(
+            g.Sphere(1e-3), g.MeshLambertMaterial(color=ESTIMATE, opacity=0.25, transparent=True)
+        )
+        self.vis["robot/truth"].set_object(
+            g.Sphere(0.6 * world.robot.radius_mm * 1e-3),
+            g.MeshLambertMaterial(color=TRUTH, opacity=0.8, transparent=True),
+        )
+        m = world.magnet
+        self.vis["magnet/body"].set_object(
+            g.Cylinder(m.length_mm * 1e-3, 0.5 * m.diameter_mm * 1e-3), g.MeshLambertMaterial(color=MAGNET)
+        )
+        self.vis["magnet/axis"].set_object(
+            g.Cylinder(1.6 * m.length_mm * 1e-3, 1.5e-3), g.MeshLambertMaterial(color=AXIS)
+        )
+        lim = world.arm
+        self.vis["arm/reach"].set_object(
+            g.Sphere(lim.reach_mm * 1e-3),
+            g.MeshBasicMaterial(color=0x999999, wireframe=True, opacity=0.15, transparent=True),
+        )
+        self.vis["arm/reach"].set_transform(tf.translation_matrix(np.asarray(lim.base_mm, float) * 1e-3))
+        lo, hi = world.lumen.mesh.bounds
+        # The X-ray panel: beside the twin, facing up (+z), as wide as the phantom.
+        width = float(hi[0] - lo[0]) * 1e-3
+        self._panel_size = (width, width * 0.75)
+        self._panel_pose = tf.translation_matrix(
+            [0.5 * (lo[0] + hi[0]) * 1e-3, (hi[1] * 1e-3) + 0.6 * width + 0.02, 0.5 * (lo[2] + hi[2]) * 1e-3]
+        )
+        if self.record:
+            from meshcat.animation import Animation
+
+            self._anim = Animation(default_framerate=int(round(self._fps)))
+        self._draw_route(route)
+
+    def _draw_route(self, route: object) -> None:
+        if route is None:
+            return
+        self.view.polyline("plan/route", route.points_mm, ROUTE)  # type: ignore[attr-defined]
+
+    def _panel(self, rec: object) -> None:
+        import cv2
+        import meshcat.geometry as g
+
+        fr = rec.frame  # type: ignore[attr-defined]
+        if fr is None:
+            return
+        img = cv2.cvtColor(np.asarray(fr.image), cv2.COLOR_GRAY2BGR)
+        loc = rec.step.localization  # type: ignore[attr-defined]
+        if loc is not None and loc.detection.bbox_px is not None:
+            x0, y0, x1, y1 = (int(round(v)) for v in loc.detection.bbox_px)
+            cv2.rectangle(img, (x0, y0), (x1, y1), (0, 200, 255), 1)
+        v = rec.velocities_mm_s  # type: ignore[attr-defined]
+        lat = rec.step.timings_ms["total"]  # type: ignore[attr-defined]
+        hud = np.full((60, img.shape[1], 3), 30, np.uint8)
+        text1 = f"t {rec.step.time_s:6.2f} s  v {v.get('instant_mm_s', 0):5.2f} / 1s {v.get('avg_1s_mm_s', 0):5.2f} / 10s {v.get('avg_10s_mm_s', 0):5.2f} mm/s"  # type: ignore[attr-defined]
+        text2 = f"{self._fps:.1f} fps  frame->command {lat:5.2f} ms  {rec.step.status[:40]}"  # type: ignore[attr-defined]
+        cv2.putText(hud, text1, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(hud, text2, (6, 48), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        img = np.vstack([img, hud])
+        ok, png = cv2.imencode(".png", img)
+        if not ok:
+            return
+        w, h = self._panel_size
+        h = w * img.shape[0] / img.shape[1]
+        tex = g.ImageTexture(image=g.PngImage(png.tobytes()))
+        self.vis["xray/panel"].set_object(g.Box([w, h, 1e-4]), g.MeshBasicMaterial(map=tex))
+        if self._panel_pose is not None:
+            self.vis["xray/panel"].set_transform(self._panel_pose)
+
+    def frame(self, rec: object) -> None:
+        import meshcat.transformations as tf
+
+        step = rec.step  # type: ignore[attr-defined]
+        est = step.estimate
+        truth = rec.truth  # type: ignore[attr-defined]
+        if step.replanned:
+            self._draw_route(rec.route)  # type: ignore[attr-defined]
+        poses: dict[str, NDArray[np.float64]] = {}
+        if est.valid:
+            poses["robot/estimate"] = tf.translation_matrix(est.position_mm * 1e-3)
+            sd = np.sqrt(np.clip(np.diag(est.covariance_mm2), 1e-6, None))
+            sd[2] = max(sd[2], 0.05)
+            T = tf.translation_matrix(est.position_mm * 1e-3)
+            T[:3, :3] = np.diag(2.0 * sd * 1.0)  # 2-sigma: the unit sphere is 1 mm
+            poses["robot/uncertainty"] = T
+            self._trail.append(est.position_mm.copy())
+        poses["robot/truth"] = tf.translation_matrix(truth.robot_position_mm * 1e-3)
+        arm = truth.arm
+        poses["magnet/body"] = _axis_transform(arm.position_mm, arm.axis)
+        poses["magnet/axis"] = _axis_transform(arm.position_mm, arm.axis)
+        for path, T in poses.items():
+            self.vis[path].set_transform(T)
+        if self._anim is not None:
+            with self._anim.at_frame(self.vis, self._k) as af:  # type: ignore[attr-defined]
+                for path, T in poses.items():
+                    af[path].set_transform(T)
+        if self._k % self.image_every == 0:
+            self._panel(rec)
+            if len(self._trail) >= 2:
+                self.view.polyline("robot/trail", np.array(self._trail), TRAIL)
+        self._k += 1
+
+    def close(self, summary: dict[str, object]) -> None:
+        if len(self._trail) >= 2:
+            self.view.polyline("robot/trail", np.array(self._trail), TRAIL)
+        if self.record:
+            if self._anim is not None:
+                self.vis.set_animation(self._anim, play=False)
+            html = self.view.static_html()
+            Path(self.record).write_text(html, encoding="utf-8")
+            self.html_path = str(self.record)

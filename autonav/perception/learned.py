@@ -1,0 +1,198 @@
+"""The learned detector: a small fully-convolutional heatmap net run by onnxruntime.
+
+The model (``autonav/models/heatmap_v1.onnx``, made by ``experiments/train_detector.py`` from
+seeded synthetic crops; no downloaded weights) maps a grey uint8 image of any size to two
+stride-2 logit maps: presence per cell and location. Decoding follows the lesson measured in
+``shared/reference/perception.md``: the argmax of the presence map picks the cell, then a
+soft-argmax of the location logits in a (2k+1)^2-cell window around it gives the sub-pixel
+centre. A global soft-argmax would be diluted by the background of a full frame.
+
+Pixel convention: x right, y down, pixel centres at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.errors import SettingsError
+from autonav.messages import Detection
+from autonav.perception.detect import check_image
+
+FloatArray = NDArray[np.float64]
+STRIDE = 2
+
+
+def default_model_path() -> Path:
+    """The packaged model file."""
+    return Path(str(resources.files("autonav") / "models" / "heatmap_v1.onnx"))
+
+
+@dataclass(frozen=True)
+class LearnedSettings:
+    """Settings of :class:`LearnedDetector`.
+
+    Attributes
+    ----------
+    model_path : Path or None
+        ONNX file; None for the packaged model.
+    presence_threshold : float
+        Below this presence probability the answer is "none".
+    window_cells : int
+        Half-width k of the soft-argmax window, in output cells ((2k+1)^2 cells).
+    scale : float
+        Resampling applied before the net (0 < scale <= 1; < 1 searches at reduced resolution).
+    threads : int
+        onnxruntime intra-op threads (1 is fastest for a net this small on a loaded machine).
+    invert : bool
+        Dense objects are bright in the source (the net expects them dark, as on a C-arm monitor).
+    extent_px : float
+        Half-size of the reported bounding box when the blob's extent cannot be measured, px.
+    """
+
+    model_path: Path | None = None
+    presence_threshold: float = 0.5
+    window_cells: int = 3
+    scale: float = 1.0
+    threads: int = 1
+    invert: bool = False
+    extent_px: float = 8.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.presence_threshold < 1.0):
+            raise SettingsError(f"presence_threshold must be in (0, 1), got {self.presence_threshold}")
+        if self.window_cells < 1 or not (0.0 < self.scale <= 1.0) or self.threads < 1 or self.extent_px <= 0:
+            raise SettingsError("window_cells >= 1, 0 < scale <= 1, threads >= 1 and extent_px > 0 required")
+        if self.model_path is not None and not Path(self.model_path).is_file():
+            raise SettingsError(f"{self.model_path}: model file not found")
+
+
+def _sigmoid(x: float) -> float:
+    return 1.0 / (1.0 + math.exp(-x)) if x > -50 else 0.0
+
+
+def decode(logits: NDArray[np.float32], window_cells: int = 3) -> tuple[FloatArray, float]:
+    """Argmax of presence, then local soft-argmax of location.
+
+    Parameters
+    ----------
+    logits : (2, h, w) float
+        Channel 0 location logits, channel 1 presence logits, one cell per STRIDE x STRIDE px.
+    window_cells : int
+        Half-width of the soft-argmax window in cells.
+
+    Returns
+    -------
+    center_px : (2,) float
+        (x, y) in the net's input pixels.
+    presence : float
+        Probability that the robot is in the image, 0..1.
+    """
+    loc, pres = logits[0], logits[1]
+    i0_, j0_ = np.unravel_index(int(np.argmax(pres)), pres.shape)
+    i, j = int(i0_), int(j0_)
+    presence = _sigmoid(float(pres[i, j]))
+    # The presence peak finds the robot; the location logits' own peak nearby centres the window
+    # (a large bead has a broad presence plateau, and a window cut off-centre biases the mean).
+    r = 2 * window_cells
+    a0, a1 = max(0, i - r), min(pres.shape[0], i + r + 1)
+    b0, b1 = max(0, j - r), min(pres.shape[1], j + r + 1)
+    di, dj = np.unravel_index(int(np.argmax(loc[a0:a1, b0:b1])), (a1 - a0, b1 - b0))
+    i, j = a0 + int(di), b0 + int(dj)
+    k = window_cells
+    i0, i1 = max(0, i - k), min(pres.shape[0], i + k + 1)
+    j0, j1 = max(0, j - k), min(pres.shape[1], j + k + 1)
+    win = loc[i0:i1, j0:j1].astype(np.float64)
+    p = np.exp(win - win.max())
+    p /= p.sum()
+    ys = np.arange(i0, i1) * STRIDE + (STRIDE - 1) / 2
+    xs = np.arange(j0, j1) * STRIDE + (STRIDE - 1) / 2
+    cx = float((p.sum(axis=0) * xs).sum())
+    cy = float((p.sum(axis=1) * ys).sum())
+    return np.array([cx, cy]), presence
+
+
+def blob_bbox(img: NDArray[np.uint8], center_px: FloatArray, max_half_px: float) -> tuple[float, float, float, float]:
+    """Bounding box (x0, y0, x1, y1) px of the dark blob around ``center_px`` (half-depth threshold)."""
+    h, w = img.shape
+    r = int(math.ceil(max_half_px))
+    cx, cy = int(round(center_px[0])), int(round(center_px[1]))
+    x0, x1 = max(0, cx - r), min(w, cx + r + 1)
+    y0, y1 = max(0, cy - r), min(h, cy + r + 1)
+    win = cv2.GaussianBlur(img[y0:y1, x0:x1].astype(np.float32), (0, 0), 1.0)
+    if win.size == 0:
+        return (cx - 1.0, cy - 1.0, cx + 1.0, cy + 1.0)
+    bg = float(np.percentile(win, 90))
+    lo = float(win[min(cy - y0, win.shape[0] - 1), min(cx - x0, win.shape[1] - 1)])
+    ys, xs = np.nonzero(win < 0.5 * (bg + lo)) if bg - lo > 2 else (np.array([]), np.array([]))
+    if len(xs) == 0:
+        return (cx - 2.0, cy - 2.0, cx + 2.0, cy + 2.0)
+    return (float(x0 + xs.min()), float(y0 + ys.min()), float(x0 + xs.max()), float(y0 + ys.max()))
+
+
+class LearnedDetector:
+    """Heatmap net via onnxruntime behind the :class:`~autonav.perception.detect.Detector` protocol."""
+
+    name = "learned"
+
+    def __init__(self, settings: LearnedSettings | None = None) -> None:
+        import onnxruntime as ort
+
+        self.s = settings or LearnedSettings()
+        path = self.s.model_path or default_model_path()
+        if not Path(path).is_file():
+            raise SettingsError(f"{path}: model file not found (the package ships heatmap_v1.onnx)")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = self.s.threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            self._sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for corrupt files
+            raise SettingsError(f"{path}: not a loadable ONNX model ({type(exc).__name__})") from None
+        self._input = self._sess.get_inputs()[0].name
+        self.model_path = Path(path)
+
+    def logits(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """(2, ceil(h/2), ceil(w/2)) logits of a checked grey image (no resampling)."""
+        x = image.astype(np.float32)[None, None]
+        out = self._sess.run(None, {self._input: x})[0]
+        return np.asarray(out[0], dtype=np.float32)
+
+    def __call__(
+        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
+    ) -> Detection:
+        """Detect in ``image`` (or in ``roi`` = (x0, y0, x1, y1) px), optionally resampled by ``scale``."""
+        img = check_image(image)
+        if self.s.invert:
+            img = 255 - img
+        full = img
+        x0, y0 = 0, 0
+        if roi is not None:
+            x0, y0, x1, y1 = (int(v) for v in roi)
+            x0, y0 = max(0, x0), max(0, y0)
+            img = img[y0 : min(img.shape[0], y1), x0 : min(img.shape[1], x1)]
+            if img.shape[0] < 8 or img.shape[1] < 8:
+                return Detection(None, None, 0.0, self.name)
+        s = self.s.scale if scale is None else scale
+        if s < 1.0:
+            small = cv2.resize(  # type: ignore[assignment]
+                img, (max(8, round(img.shape[1] * s)), max(8, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
+            )
+            sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
+            c, presence = decode(self.logits(np.asarray(small, dtype=np.uint8)), self.s.window_cells)
+            c = np.array([(c[0] + 0.5) / sx - 0.5, (c[1] + 0.5) / sy - 0.5])
+        else:
+            c, presence = decode(self.logits(img), self.s.window_cells)
+        if presence < self.s.presence_threshold:
+            return Detection(None, None, presence, self.name)
+        center = c + (x0, y0)
+        bbox = blob_bbox(full, center, 2.0 * self.s.extent_px)
+        return Detection(center, bbox, presence, self.name)

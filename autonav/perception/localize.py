@@ -1,0 +1,227 @@
+"""Frame -> detection -> twin position -> track: the perception stage as one thin class.
+
+Search strategy: while the tracker holds the robot, the detector looks only at a window
+around the tracker's prediction, at full resolution (about 1 ms for the learned net). When
+the track is lost (or at the start), it searches the whole frame at reduced resolution to
+acquire, then refines in a full-resolution window around the coarse hit. A held frame (the
+C-arm repeats the last pulse between pulses) is recognised from its content and adds no
+evidence: the previous detection is reused and the tracker only predicts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.errors import SettingsError
+from autonav.messages import Detection, Estimate, Frame
+from autonav.perception.calibrate import Calibration
+from autonav.perception.detect import Detector
+from autonav.perception.track import Tracker
+from autonav.world import World
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """Settings of the search.
+
+    Attributes
+    ----------
+    acquire_scale : float
+        Resampling of the full frame while acquiring (0 < s <= 1).
+    window_scale : float
+        Resampling of the tracking window (1: full resolution).
+    window_px : int
+        Minimum side of the tracking window, px (full resolution).
+    sigma_window : float
+        The window also spans this many standard deviations of the predicted position.
+    """
+
+    acquire_scale: float = 0.5
+    window_scale: float = 1.0
+    window_px: int = 96
+    sigma_window: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.acquire_scale <= 1.0) or not (0.0 < self.window_scale <= 1.0):
+            raise SettingsError("acquire_scale and window_scale must be in (0, 1]")
+        if self.window_px < 16 or self.sigma_window <= 0:
+            raise SettingsError("window_px >= 16 and sigma_window > 0 required")
+
+
+@dataclass(frozen=True)
+class Localization:
+    """What perception says about one frame.
+
+    Attributes
+    ----------
+    detection : Detection
+        Image-space answer (px).
+    measurement_mm : (3,) float or None
+        The detection mapped into the twin frame, mm.
+    estimate : Estimate
+        The tracker's estimate after this frame (twin frame, mm).
+    mode : str
+        "window", "acquire" or "held".
+    held : bool
+        The frame repeated the previous pulse.
+    detect_ms, track_ms : float
+        Wall time of detection (+ calibration) and of tracking, ms.
+    """
+
+    detection: Detection
+    measurement_mm: FloatArray | None
+    estimate: Estimate
+    mode: str
+    held: bool
+    detect_ms: float
+    track_ms: float
+
+
+def frame_key(image: NDArray[np.uint8]) -> bytes:
+    """A cheap content key of a frame (a strided sample: quantum noise differs between pulses)."""
+    return hashlib.blake2b(np.ascontiguousarray(image[::3, ::3]).tobytes(), digest_size=8).digest()
+
+
+class Localizer:
+    """Detector + calibration + tracker, with the acquisition / window search."""
+
+    def __init__(
+        self,
+        detector: Detector,
+        calibration: Calibration,
+        tracker: Tracker | None = None,
+        settings: SearchSettings | None = None,
+        depth_mm: float = 0.0,
+    ) -> None:
+        self.detector = detector
+        self.cal = calibration
+        self.tracker = tracker or Tracker()
+        self.s = settings or SearchSettings()
+        self.depth_mm = depth_mm
+        self._last_key: bytes | None = None
+        self._last_det = Detection(None, None, 0.0, detector.name)
+
+    def _window(self, center_px: FloatArray, sigma_px: float, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+        half = max(self.s.window_px / 2.0, self.s.sigma_window * sigma_px + 16.0)
+        half = min(half, 0.5 * max(shape))
+        cx, cy = float(center_px[0]), float(center_px[1])
+        return (int(cx - half), int(cy - half), int(math.ceil(cx + half)) + 1, int(math.ceil(cy + half)) + 1)
+
+    def detect(self, image: NDArray[np.uint8], t_s: float) -> tuple[Detection, str]:
+        """Window search around the track's prediction, or acquisition over the whole frame."""
+        pred = self.tracker.current(t_s)
+        if pred.valid:
+            # Predict to this frame's time for the window centre.
+            dt = max(0.0, t_s - pred.time_s)
+            p = pred.position_mm[:2] + pred.velocity_mm_s[:2] * dt
+            c = self.cal.twin_to_image(p[None])[0]
+            sig_mm = math.sqrt(max(float(np.trace(pred.covariance_mm2[:2, :2])), 0.0))
+            roi = self._window(c, sig_mm * self.cal.px_per_mm, image.shape)
+            d = self.detector(image, roi, self.s.window_scale)
+            if d.found:
+                return d, "window"
+        coarse = self.detector(image, None, self.s.acquire_scale)
+        if not coarse.found or coarse.center_px is None:
+            return coarse, "acquire"
+        if self.s.acquire_scale < self.s.window_scale:
+            fine = self.detector(image, self._window(coarse.center_px, 0.0, image.shape), self.s.window_scale)
+            if fine.found:
+                return fine, "acquire"
+        return coarse, "acquire"
+
+    def step(self, frame: Frame) -> Localization:
+        """Process one frame."""
+        t0 = time.perf_counter()
+        key = frame_key(frame.image)
+        held = key == self._last_key
+        if held:
+            det, mode = self._last_det, "held"
+        else:
+            det, mode = self.detect(frame.image, frame.time_s)
+        meas = None
+        if det.center_px is not None:
+            xy = self.cal.image_to_twin(det.center_px[None])[0]
+            meas = np.array([xy[0], xy[1], self.depth_mm])
+        t1 = time.perf_counter()
+        est = self.tracker.update(frame.time_s, meas, frame_id=key)
+        t2 = time.perf_counter()
+        self._last_key, self._last_det = key, det
+        return Localization(det, meas, est, mode, held, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
+
+
+def robot_extent_px(world: World, calibration: Calibration) -> float:
+    """The robot's largest projected size in the image, px."""
+    rb = world.robot
+    size_mm = max(rb.diameter_mm, rb.length_mm if rb.kind == "helix" else 0.0)
+    return size_mm * calibration.px_per_mm
+
+
+BEAD_PX = 21.0  # the learned net's bead size (experiments/detector_data.py: 16.5-28 px)
+HELIX_MAX_DIAMETER_PX = 12.0
+
+
+def detector_scale(world: World, calibration: Calibration) -> float:
+    """Resampling that shows the robot at the size the learned net was trained on (<= 1).
+
+    A bead is shown about 21 px across, so that a fiducial (a smaller opaque disc) is never
+    mistaken for it; a helix at full resolution unless it is wider than 12 px.
+    """
+    rb = world.robot
+    d_px = rb.diameter_mm * calibration.px_per_mm
+    if rb.kind == "bead":
+        return float(max(0.25, min(1.0, BEAD_PX / d_px)))
+    return float(max(0.25, min(1.0, HELIX_MAX_DIAMETER_PX / d_px)))
+
+
+def make_detector(world: World, calibration: Calibration, kind: str = "learned", invert: bool = False) -> Detector:
+    """A detector sized for the world's robot: "learned" (ONNX net) or "classical"."""
+    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+    from autonav.perception.learned import LearnedDetector, LearnedSettings
+
+    ext = robot_extent_px(world, calibration)
+    if kind == "learned":
+        return LearnedDetector(
+            LearnedSettings(invert=invert, extent_px=0.5 * ext, scale=detector_scale(world, calibration))
+        )
+    if kind == "classical":
+        r = world.robot.radius_mm * calibration.px_per_mm
+        return ClassicalDetector(
+            ClassicalSettings(robot_radius_px=r, background_sigma_px=max(4 * r, r + 2), invert=invert)
+        )
+    raise SettingsError(f"unknown detector {kind!r} (learned, classical)")
+
+
+def make_localizer(
+    world: World,
+    calibration: Calibration,
+    detector: str | Detector = "learned",
+    invert: bool = False,
+    tracker: Tracker | None = None,
+) -> Localizer:
+    """The perception stage for a world: detector, search sized to its robot, tracker.
+
+    The learned detector sees every image resampled by :func:`detector_scale` (the net's
+    training size); acquisition searches the whole frame at that resolution, or at half
+    resolution for the classical detector, and tracking searches a window around the
+    prediction.
+    """
+    det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
+    ext = robot_extent_px(world, calibration)
+    scale = detector_scale(world, calibration) if det.name == "learned" else 0.5
+    win = int(max(64, 3 * ext + 32))
+    depth = float(world.start.position_mm[2])
+    return Localizer(
+        det,
+        calibration,
+        tracker,
+        SearchSettings(acquire_scale=scale, window_scale=scale if det.name == "learned" else 1.0, window_px=win),
+        depth_mm=depth,
+    )

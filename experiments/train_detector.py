@@ -1,0 +1,202 @@
+"""Train the learned heatmap detector and export it to ONNX (needs the ``train`` extra).
+
+    pip install -e ".[train]"
+    python experiments/detector_data.py --n 48000 --seed 1000       # training crops
+    python experiments/train_detector.py --iters 4000                 # -> autonav/models/heatmap_v1.onnx
+
+The net (about 45k parameters) is fully convolutional: stride-2 output with two channels,
+
+- channel 0: location logits; a softmax over a window gives the sub-pixel centre (DSNT),
+- channel 1: presence logits per cell (CenterNet-style), trained with robot-free crops and
+  distractors (fiducials, wires, clips, subtraction ghosts), so an empty frame says "none".
+
+The per-image mean/std normalisation is part of the graph (it absorbs brightness-control
+gain jumps). Decoding (argmax of presence, then a local soft-argmax of the location logits)
+is in numpy, in :mod:`autonav.perception.learned`. Training uses only the seeded synthetic
+crops made here; no weights are downloaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+STRIDE = 2
+
+
+def block(cin: int, cout: int, stride: int = 1, dil: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=dil, dilation=dil, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class HeatNet(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.s1 = nn.Sequential(block(1, 16, 2), block(16, 16))
+        self.s2 = nn.Sequential(block(16, 32, 2), block(32, 32), block(32, 32, dil=2), block(32, 32, dil=4))
+        self.fuse = block(48, 24)
+        self.head = nn.Conv2d(24, 2, 1)
+
+    def forward(self, img_u8: torch.Tensor) -> torch.Tensor:
+        x = img_u8 / 255.0
+        mean = x.mean(dim=(2, 3), keepdim=True)
+        std = x.std(dim=(2, 3), keepdim=True)
+        x = (x - mean) / (std + 0.02)
+        a = self.s1(x)
+        b = self.s2(a)
+        b = F.interpolate(b, size=a.shape[2:], mode="bilinear", align_corners=False)
+        return self.head(self.fuse(torch.cat([a, b], dim=1)))
+
+
+def cell_grid(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
+    # Output cell (i, j) covers input pixels STRIDE*j .. STRIDE*j + STRIDE - 1; its centre in px:
+    ys = torch.arange(h, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    xs = torch.arange(w, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    return ys, xs
+
+
+def losses(out: torch.Tensor, centers: torch.Tensor, presence: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    n, _, h, w = out.shape
+    ys, xs = cell_grid(h, w)
+    loc, pres = out[:, 0], out[:, 1]
+    pos = presence > 0.5
+    c = torch.nan_to_num(centers)
+    d2 = (xs[None, None, :] - c[:, 0, None, None]) ** 2 + (ys[None, :, None] - c[:, 1, None, None]) ** 2
+    sig = float(STRIDE)
+    g = torch.exp(-d2 / (2 * sig * sig))
+    # Presence map: Gaussian bump at the robot, zero elsewhere and on robot-free crops.
+    tgt = torch.where(pos[:, None, None], g, torch.zeros_like(g))
+    wts = 1.0 + 20.0 * tgt
+    l_pres = F.binary_cross_entropy_with_logits(pres, tgt, weight=wts)
+    # Frame-level presence: the max cell must say yes/no.
+    l_frame = F.binary_cross_entropy_with_logits(pres.flatten(1).max(dim=1).values, presence)
+    l_loc = torch.zeros(())
+    l_xy = torch.zeros(())
+    if pos.any():
+        lp = loc[pos].flatten(1)
+        gp = g[pos].flatten(1)
+        gp = gp / gp.sum(dim=1, keepdim=True)
+        l_loc = -(gp * F.log_softmax(lp, dim=1)).sum(dim=1).mean()
+        # Sub-pixel loss on the decoder used at inference: a soft-argmax in a 7x7-cell window
+        # around the centre cell (jittered by one cell, as the argmax may be).
+        cp = c[pos]
+        jit = torch.randint(-1, 2, cp.shape)
+        ci = (cp[:, 1] / STRIDE).floor().long().clamp(0, h - 1) + jit[:, 1]
+        cj = (cp[:, 0] / STRIDE).floor().long().clamp(0, w - 1) + jit[:, 0]
+        ii = torch.arange(h)[None, :, None]
+        jj = torch.arange(w)[None, None, :]
+        inside = ((ii - ci[:, None, None]).abs() <= 3) & ((jj - cj[:, None, None]).abs() <= 3)
+        lw = loc[pos].masked_fill(~inside, -1e4).flatten(1)
+        p = F.softmax(lw, dim=1).view(-1, h, w)
+        ex = (p.sum(dim=1) * xs).sum(dim=1)
+        ey = (p.sum(dim=2) * ys).sum(dim=1)
+        l_xy = F.smooth_l1_loss(torch.stack([ex, ey], 1), cp, beta=0.5)
+    total = l_pres + 0.5 * l_frame + 0.3 * l_loc + 2.0 * l_xy
+    return total, {
+        "pres": float(l_pres.detach()),
+        "frame": float(l_frame.detach()),
+        "loc": float(l_loc.detach()),
+        "xy_px": float(l_xy.detach()),
+    }
+
+
+def augment(imgs: np.ndarray, centers: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random flips and quarter turns (the centre is transformed with the image)."""
+    out = imgs.copy()
+    c = centers.copy()
+    size = imgs.shape[-1]
+    for i in range(len(out)):
+        k = int(rng.integers(0, 4))
+        x, y = c[i]
+        for _ in range(k):  # np.rot90 turns counter-clockwise: (x, y) -> (y, size-1-x)
+            x, y = y, size - 1 - x
+        im = np.rot90(out[i], k)
+        if rng.random() < 0.5:
+            im = im[:, ::-1]
+            x = size - 1 - x
+        out[i] = im
+        c[i] = (x, y)
+    return out, c
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("experiments/out/detector/crops.npz"))
+    ap.add_argument("--iters", type=int, default=4000)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("autonav/models/heatmap_v1.onnx"))
+    a = ap.parse_args()
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(a.threads)
+    rng = np.random.default_rng(a.seed)
+    d = np.load(a.data)
+    imgs, centers, presence = d["images"], d["centers_px"], d["presence"]
+    n_val = 1000
+    vi, vc, vp = imgs[:n_val], centers[:n_val], presence[:n_val]
+    ti, tc, tp = imgs[n_val:], centers[n_val:], presence[n_val:]
+    net = HeatNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=a.iters, pct_start=0.1)
+    t0 = time.time()
+    log = []
+    for it in range(a.iters):
+        idx = rng.integers(0, len(ti), a.batch)
+        bi, bc = augment(ti[idx], tc[idx], rng)
+        x = torch.from_numpy(bi[:, None].astype(np.float32))
+        net.train()
+        loss, parts = losses(net(x), torch.from_numpy(bc), torch.from_numpy(tp[idx]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if it % 100 == 0 or it == a.iters - 1:
+            net.eval()
+            with torch.no_grad():
+                vo = net(torch.from_numpy(vi[:, None].astype(np.float32)))
+                vl, vparts = losses(vo, torch.from_numpy(vc), torch.from_numpy(vp))
+            rec = {"iter": it, "s": round(time.time() - t0, 1), "train": parts, "val": vparts}
+            log.append(rec)
+            print(json.dumps(rec), flush=True)
+    net.eval()
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    dummy = torch.zeros(1, 1, 96, 96)
+    torch.onnx.export(
+        net,
+        (dummy,),
+        str(a.out),
+        input_names=["image_u8"],
+        output_names=["logits"],
+        dynamic_axes={"image_u8": {2: "h", 3: "w"}, "logits": {2: "h2", 3: "w2"}},
+        opset_version=17,
+        dynamo=False,
+    )
+    n_params = sum(p.numel() for p in net.parameters())
+    meta = {
+        "params": n_params,
+        "stride": STRIDE,
+        "iters": a.iters,
+        "batch": a.batch,
+        "train_seconds": round(time.time() - t0, 1),
+        "data": str(a.data),
+        "final": log[-1],
+    }
+    a.out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    torch.save(net.state_dict(), Path("experiments/out/detector") / (a.out.stem + ".pt"))
+    print(json.dumps({"params": n_params, "onnx_bytes": a.out.stat().st_size, "seconds": round(time.time() - t0, 1)}))
+
+
+if __name__ == "__main__":
+    main()
