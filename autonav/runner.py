@@ -46,7 +46,8 @@ class RunSettings:
     Attributes
     ----------
     goal : str or None
-        Goal name (the world's first goal when None).
+        Goal name (the world's first goal when None), or several separated by commas, visited in
+        turn (``"END,LEFT"``: the seed's left -> right -> left run).
     controller : str
         "mpc", "nmpc" or "pursuit".
     seed : int
@@ -262,7 +263,9 @@ def run_episode(
     if perception is not None and perception != rs.perception:
         rs = RunSettings(**{**rs.__dict__, "perception": perception})
     fs = rs.faults
-    goal = world.goal(rs.goal) if rs.goal else world.goals[0]
+    goals = [world.goal(n.strip()) for n in rs.goal.split(",")] if rs.goal else [world.goals[0]]
+    goal = goals[-1]
+    goal_label = ",".join(g.name for g in goals)
     pps = rs.pps or world.imaging.pulse_rate_pps
     period = 1.0 / pps
     cs = control or ControlSettings(period_s=period)
@@ -279,7 +282,7 @@ def run_episode(
             field_model=rs.field_model,
             start_jitter_mm=rs.start_jitter_mm,
             noise_mm_per_sqrt_s=rs.noise_mm_per_sqrt_s,
-            goal_mm=goal.position_mm,
+            goal_mm=goal.position_mm if len(goals) == 1 else None,  # several goals: the runner checks them
             goal_tolerance_mm=cs.goal_tolerance_mm,
             goal_plane_normal=tuple(float(x) for x in floor_normal(cs.magnet_offset_mm)),  # type: ignore[arg-type]
             max_time_s=rs.max_time_s,
@@ -289,9 +292,12 @@ def run_episode(
     state = sim.reset(seed=rs.seed)
     # Feasibility first: a run that cannot succeed is refused before anything moves.
     try:
-        plan_route(cl, state.robot_position_mm, np.asarray(goal.position_mm), world.robot)
+        frm = state.robot_position_mm
+        for g in goals:
+            plan_route(cl, frm, np.asarray(g.position_mm), world.robot)
+            frm = np.asarray(g.position_mm)
     except (InfeasibleRouteError, NoRouteError) as exc:
-        return _no_route_summary(world, goal.name, rs, ctrl, str(exc)), RunLog()
+        return _no_route_summary(world, goal_label, rs, ctrl, str(exc)), RunLog()
     frng = np.random.default_rng([rs.seed, 0xFA017])
     cam: XRayCamera | None = None
     cal = world_calibration(world)
@@ -318,13 +324,16 @@ def run_episode(
             cal = _offset_calibration(cal, fs.calib_mm * np.array([math.cos(th), math.sin(th)]))
         localizer = make_localizer(world, cal, rs.detector)
     supervisor = Supervisor(limits, SupervisorSettings(rs.lost_timeout_s))
-    nav = Navigator(cl, world.robot, ctrl, supervisor, np.asarray(goal.position_mm), localizer)
+    nav = Navigator(cl, world.robot, ctrl, supervisor, np.asarray(goals[0].position_mm), localizer)
+    leg = 0
+    legs: list[dict[str, Any]] = []
+    normal = floor_normal(cs.magnet_offset_mm)
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
     tp0 = time.perf_counter()
     try:
         nav.plan(state.robot_position_mm if not xray else state.robot_position_mm, 0.0)
     except (InfeasibleRouteError, NoRouteError) as exc:  # pragma: no cover - checked above
-        return _no_route_summary(world, goal.name, rs, ctrl, str(exc)), RunLog()
+        return _no_route_summary(world, goal_label, rs, ctrl, str(exc)), RunLog()
     timings["planning"].append(1e3 * (time.perf_counter() - tp0))
     if xray:
         nav.route = None  # the X-ray loop plans from its first estimate, not from the truth
@@ -420,7 +429,18 @@ def run_episode(
             if on_frame is not None:
                 on_frame({"t_s": state.time_s, "position_mm": state.robot_position_mm, "max_time_s": rs.max_time_s})
             k += 1
+            if len(goals) > 1:
+                e = state.robot_position_mm - np.asarray(goals[leg].position_mm)
+                e = e - float(e @ normal) * normal
+                if float(np.linalg.norm(e)) <= cs.goal_tolerance_mm:
+                    legs.append({"goal": goals[leg].name, "time_s": round(state.time_s, 4)})
+                    leg += 1
+                    if leg == len(goals):
+                        success, reason = True, "goal reached"
+                        break
+                    nav.set_goal(np.asarray(goals[leg].position_mm))
             if r.terminated:
+                legs.append({"goal": goal.name, "time_s": round(state.time_s, 4)})
                 success, reason = True, "goal reached"
                 break
             if r.truncated:
@@ -439,7 +459,7 @@ def run_episode(
     moves = nav.moves
     solver_failures = sum(1 for s in log.status if "solver fault" in s or s.startswith("fallback"))
     summary = {
-        **_base_summary(world, goal.name, rs, ctrl),
+        **_base_summary(world, goal_label, rs, ctrl),
         "success": success,
         "reason": reason,
         "time_to_goal_s": round(state.time_s, 4) if success else None,
@@ -469,6 +489,8 @@ def run_episode(
             float(np.linalg.norm(state.robot_position_mm - np.asarray(goal.position_mm))), 4
         ),
     }
+    if len(goals) > 1:
+        summary["legs"] = legs
     if xray:
         summary["detector"] = rs.detector
         summary["mode"] = rs.mode

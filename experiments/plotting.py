@@ -65,3 +65,32 @@ def line_plot(
         cv2.putText(img, label, (w - mr - 260, mt + 20 + 20 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), img)
+
+
+def histogram(
+    path: str | Path, values: np.ndarray, bins: int, xlabel: str, title: str, size: tuple[int, int] = (800, 520)
+) -> None:
+    """Write a PNG histogram of ``values`` (counts per bin)."""
+    v = np.asarray(values, float)
+    counts, edges = np.histogram(v, bins=bins)
+    w, h = size
+    ml, mr, mt, mb = 80, 20, 40, 60
+    img = np.full((h, w, 3), 255, np.uint8)
+    cv2.rectangle(img, (ml, mt), (w - mr, h - mb), (0, 0, 0), 1)
+    cmax = max(int(counts.max()), 1)
+    bw = (w - ml - mr) / len(counts)
+    for i, c in enumerate(counts):
+        x0 = int(ml + i * bw)
+        y0 = int(h - mb - c / cmax * (h - mt - mb))
+        cv2.rectangle(img, (x0 + 1, y0), (int(x0 + bw) - 1, h - mb), COLORS[0], -1)
+    for k in range(6):
+        u = int(ml + k * (w - ml - mr) / 5)
+        xv = edges[0] + k * (edges[-1] - edges[0]) / 5
+        cv2.putText(img, f"{xv:.3g}", (u - 18, h - mb + 22), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+        v_ = int(h - mb - k * (h - mt - mb) / 5)
+        cv2.putText(img, f"{cmax * k / 5:.0f}", (5, v_ + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(img, xlabel, (w // 2 - 60, h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    cv2.putText(img, "count", (5, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    cv2.putText(img, title, (ml + 10, mt - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)

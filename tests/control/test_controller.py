@@ -90,19 +90,20 @@ def test_reversal_uses_negative_frequency_not_an_axis_flip(branch_setup):
 
 def test_runs_are_deterministic(worlds):
     w = worlds["branch-v1"]
-    a, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0))
-    b, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0))
+    a, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0, perception="truth"))
+    b, _ = run_episode(w, RunSettings(goal="END_B2", seed=3, max_time_s=8.0, perception="truth"))
     for s in (a, b):
         s.pop("_control_ms")
+        s.pop("_total_ms")
         s.pop("latency_ms")
     assert a == b
 
 
 def test_helix_reaches_b2_and_bead_solves_the_maze(worlds):
-    s, _ = run_episode(worlds["branch-v1"], RunSettings(goal="END_B2", seed=1))
+    s, _ = run_episode(worlds["branch-v1"], RunSettings(goal="END_B2", seed=1, perception="truth"))
     assert s["success"] and s["clipped_commands"] == 0 and s["solver_failures"] == 0
     assert s["lateral_error_rms_mm"] <= 0.5
-    m, _ = run_episode(worlds["maze-v1"], RunSettings(seed=1))
+    m, _ = run_episode(worlds["maze-v1"], RunSettings(seed=1, perception="truth"))
     assert m["success"] and m["moves"] <= 7 and m["clipped_commands"] == 0
 
 

@@ -1,0 +1,92 @@
+"""The learned detector: the shipped ONNX model, decoding, accuracy against rendered truth."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from autonav.errors import FrameError, SettingsError
+from autonav.perception.learned import LearnedDetector, LearnedSettings, decode, default_model_path
+from autonav.perception.localize import detector_scale, make_detector
+from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
+
+
+def test_model_is_shipped_small_and_documented():
+    p = default_model_path()
+    assert p.is_file() and p.stat().st_size <= 1_000_000
+    meta = json.loads(p.with_suffix(".json").read_text())
+    assert 10_000 < meta["params"] < 250_000 and meta["stride"] == 2
+
+
+def test_decode_finds_a_subpixel_peak():
+    # Location logits: a Gaussian at (x, y) = (21.3, 14.8) px on a stride-2 grid; presence peak there.
+    h, w = 20, 30
+    ys = np.arange(h)[:, None] * 2 + 0.5
+    xs = np.arange(w)[None, :] * 2 + 0.5
+    d2 = (xs - 21.3) ** 2 + (ys - 14.8) ** 2
+    loc = -d2 / (2 * 2.0**2)
+    pres = 6.0 - 0.5 * d2
+    c, p = decode(np.stack([loc, pres]).astype(np.float32), 3)
+    assert c == pytest.approx([21.3, 14.8], abs=0.02)
+    assert p == pytest.approx(1 / (1 + math.exp(-pres.max())), rel=1e-6)
+
+
+def _frames(world, n, seed, present=True, mode="cine", dose=2000.0):
+    rng = np.random.default_rng(seed)
+    cam = XRayCamera(world, XRaySettings(mode=mode, pps=30.0, dose_photons_per_px=dose), seed=seed)
+    geo = world.geometry
+    idx = np.argwhere(np.asarray(geo.mask))
+    out = []
+    cam.render(0.0, 0, None, np.array([1.0, 0, 0]))
+    k = 1
+    while len(out) < n:
+        p = geo.origin_mm + (idx[rng.integers(len(idx))] + rng.uniform(0, 1, 3)) * geo.pitch_mm
+        if geo.wall_distance(p[None])[0] < world.robot.radius_mm + 0.3:
+            continue
+        th = rng.uniform(0, 2 * math.pi)
+        fr = cam.render(k / 30.0, k, p if present else None, np.array([math.cos(th), math.sin(th), 0.0]))
+        out.append(fr)
+        k += 1
+    return out
+
+
+@pytest.mark.parametrize("world_id", ["maze-v1", "branch-v1"])
+def test_learned_detector_is_subpixel_on_held_out_frames(worlds, world_id):
+    w = worlds[world_id]
+    cal = world_calibration(w)
+    det = make_detector(w, cal, "learned")
+    s = detector_scale(w, cal)
+    errs = []
+    for fr in _frames(w, 12, seed=90_000):
+        c = fr.truth_center_px.astype(int)
+        d = det(fr.image, (c[0] - 48, c[1] - 48, c[0] + 48, c[1] + 48), s)
+        assert d.found, world_id
+        errs.append(float(np.linalg.norm(d.center_px - fr.truth_center_px)))
+    # The benchmark's figures are tighter (experiments/bench_perception.py); this guards regressions.
+    assert np.median(errs) < 0.6 and max(errs) < 2.5, errs
+
+
+def test_empty_frames_say_none(worlds):
+    w = worlds["branch-v1"]
+    cal = world_calibration(w)
+    det = make_detector(w, cal, "learned")
+    found = [det(fr.image, None, detector_scale(w, cal)).found for fr in _frames(w, 4, seed=91_000, present=False)]
+    assert not any(found)
+
+
+def test_bad_input_and_bad_model(tmp_path):
+    det = LearnedDetector()
+    with pytest.raises(FrameError, match="NaN"):
+        det(np.full((32, 32), np.nan))
+    with pytest.raises(FrameError, match="uint8"):
+        det(np.zeros((32, 32), np.int16))
+    bad = tmp_path / "broken.onnx"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(SettingsError, match="not a loadable ONNX model"):
+        LearnedDetector(LearnedSettings(model_path=bad))
+    with pytest.raises(SettingsError, match="not found"):
+        LearnedSettings(model_path=tmp_path / "missing.onnx")
+    assert not det(np.full((4, 4), 128, np.uint8)).found  # too small to hold a robot

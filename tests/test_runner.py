@@ -1,0 +1,105 @@
+"""Closed-loop runs with simulated X-ray perception (the product's main job)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from autonav.errors import SettingsError
+from autonav.runner import RunSettings, run_episode
+from autonav.sim.faults import FaultSettings
+
+
+def test_maze_with_xray_perception_reaches_the_goal(worlds):
+    s, log = run_episode(worlds["maze-v1"], RunSettings(seed=2))
+    assert s["perception"] == "xray" and s["detector"] == "learned"
+    assert s["success"], s["reason"]
+    assert s["wall_penetrations"] == 0 and s["clipped_commands"] == 0
+    assert s["twin_error_rms_mm"] < 0.3
+    assert s["frames"] == len(log.t_s) and s["dose"]["pulses"] == s["frames"]
+    assert set(s["latency_ms"]) == {"perception", "estimation", "planning", "control", "total"}
+    assert s["calibration"]["kind"] == "similarity" and s["calibration"]["tre_mm"] < 0.2
+
+
+def test_hidden_robot_stops_the_magnet_within_one_frame(worlds):
+    """The robot is invisible for 2 s: the supervisor holds within one frame of the timeout."""
+    w = worlds["branch-v1"]
+    rs = RunSettings(
+        goal="END_B2", seed=1, max_time_s=7.0, lost_timeout_s=0.5, faults=FaultSettings(hide_s=2.0, hide_at_s=2.0)
+    )
+    s, log = run_episode(w, rs)
+    period = 1.0 / w.imaging.pulse_rate_pps
+    t = np.asarray(log.t_s) - period  # log times are after the step: the frame was taken one period earlier
+    hold = np.array([h is not None and "lost" in h for h in log.safety_hold])
+    first = int(np.argmax(hold))
+    assert hold.any() and t[first] >= 2.0
+    seen_before = t[(t < 2.0)][-1]  # the last frame that showed the robot
+    assert 0.5 < t[first] - seen_before <= 0.5 + period + 1e-9
+    freq = np.asarray(log.frequency_hz)
+    hidden_and_held = hold & (t < 4.0)
+    assert np.all(freq[hidden_and_held] == 0.0)
+    # After the robot reappears the run resumes.
+    assert any("resume" in e for e in s["safety_events"])
+    assert not hold[t > 4.5].any()
+
+
+def test_truth_and_xray_runs_repeat_exactly_with_one_seed(worlds):
+    w = worlds["branch-v1"]
+    rs = RunSettings(goal="END_B2", seed=4, max_time_s=3.0, faults=FaultSettings(drop=0.2))
+    a, la = run_episode(w, rs)
+    b, lb = run_episode(w, rs)
+    assert np.array_equal(np.array(la.truth_mm), np.array(lb.truth_mm))
+    assert a["frames"] == b["frames"] and a["twin_error_rms_mm"] == b["twin_error_rms_mm"]
+
+
+def test_bad_run_settings_are_refused():
+    with pytest.raises(SettingsError, match="perception"):
+        RunSettings(perception="sonar")
+    with pytest.raises(SettingsError, match="mode"):
+        RunSettings(mode="fluoro")
+
+
+def test_cli_run_json_contract(tmp_path):
+    rec = tmp_path / "run.html"
+    vid = tmp_path / "run.mp4"
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "autonav",
+            "run",
+            "branch-v1",
+            "--goal",
+            "END_B2",
+            "--seed",
+            "3",
+            "--max-time",
+            "2",
+            "--record",
+            str(rec),
+            "--video",
+            str(vid),
+            "--faults",
+            "drop=0.1",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode in (0, 4), out.stderr
+    s = json.loads(out.stdout)
+    for key in ("success", "reason", "latency_ms", "twin_error_rms_mm", "frames", "dose", "safety_events", "faults"):
+        assert key in s
+    assert s["latency_ms"]["total"]["p50"] > 0
+    html = rec.read_text()
+    assert "<html" in html.lower() and len(html) > 10_000
+    assert vid.stat().st_size > 1000
+    bad = subprocess.run(
+        [sys.executable, "-m", "autonav", "run", "branch-v1", "--faults", "dorp=1"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "unknown fault 'dorp'" in bad.stderr and "Traceback" not in bad.stderr
