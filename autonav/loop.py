@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from autonav.control.arm import ArmLimits, ArmState
 from autonav.control.controller import Controller, ControlOutput
-from autonav.errors import InfeasibleRouteError, NoRouteError, SettingsError
+from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError, SettingsError
 from autonav.messages import Estimate, Frame, MagnetCommand, Route
 from autonav.perception.localize import Localization, Localizer
 from autonav.planning.centerline import CenterlineGraph
@@ -256,7 +256,8 @@ class Navigator:
                     self.plan(src, t_s)
                     replanned = True
                     self.plan_error = None
-                except (NoRouteError, InfeasibleRouteError) as exc:
+                except (NoRouteError, InfeasibleRouteError, PointOutsideLumenError) as exc:
+                    # An estimate outside the lumen (a false detection) or an unreachable goal: hold, keep going.
                     self.plan_error = str(exc)
         t_plan = 1e3 * (time.perf_counter() - tp)
         est = self._with_depth(est)

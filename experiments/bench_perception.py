@@ -50,8 +50,8 @@ def inside_points(world: World, rng: np.random.Generator, n: int) -> np.ndarray:
     """Random robot centres inside the lumen with clearance for the robot, mm."""
     geo = world.geometry
     idx = np.argwhere(np.asarray(geo.mask))
-    pts = geo.origin_mm + (idx + 0.5) * geo.pitch_mm
-    pick = pts[rng.choice(len(pts), size=min(len(pts), 40 * n), replace=False)]
+    sel = idx[rng.choice(len(idx), size=min(len(idx), 40 * n), replace=False)]
+    pick = geo.origin_mm + (sel + rng.uniform(0.0, 1.0, sel.shape)) * geo.pitch_mm  # sub-voxel: random sub-pixel phase
     d = geo.wall_distance(pick)
     ok = pick[d > world.robot.radius_mm + 0.3]
     return ok[:n]
@@ -91,9 +91,10 @@ def render_set(world: World, mode: str, dose: float, seed: int, n: int, present:
 
 def errors(world: World, frames, kind: str) -> np.ndarray:
     cal = world_calibration(world)
+    loc = make_localizer(world, cal, kind)
     errs = []
     for img, truth in frames:
-        loc = make_localizer(world, cal, kind)  # fresh: every frame is an acquisition
+        loc.tracker.reset()  # every frame is an acquisition over the whole frame
         d, _ = loc.detect(img, 0.0)
         errs.append(np.inf if d.center_px is None else float(np.linalg.norm(d.center_px - truth)))
     return np.array(errs)
@@ -143,9 +144,11 @@ def part_false(n: int) -> dict:
         cal = world_calibration(w)
         for kind in ("learned", "classical"):
             fp, tot = 0, 0
+            loc = make_localizer(w, cal, kind)
             for mode, dose in (("cine", 2000.0), ("ds", 2000.0), ("cine", 100.0)):
                 for img, _ in render_set(w, mode, dose, HELD_OUT_SEED + 200, n, present=False):
-                    d, _ = make_localizer(w, cal, kind).detect(img, 0.0)
+                    loc.tracker.reset()
+                    d, _ = loc.detect(img, 0.0)
                     fp += int(d.found)
                     tot += 1
             res[f"{wid}/{kind}"] = {"false_detection_rate": round(fp / tot, 4), "frames": tot}

@@ -74,7 +74,7 @@ def _line_thickness(xx, yy, rng, width):
     return np.clip(width / 2 + 0.5 - np.abs(d), 0.0, 1.0) * width
 
 
-def make_crop(rng: np.random.Generator, size: int = SIZE) -> tuple[np.ndarray, np.ndarray, float]:
+def make_crop(rng: np.random.Generator, size: int = SIZE, helix_frac: float = 0.55) -> tuple[np.ndarray, np.ndarray, float]:
     """One crop: (image uint8 (size, size), center px (2,) or NaN, presence 0/1)."""
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float64)
     mu = np.full((size, size), rng.uniform(0.3, 2.0))
@@ -96,7 +96,7 @@ def make_crop(rng: np.random.Generator, size: int = SIZE) -> tuple[np.ndarray, n
     if present:
         cx, cy = rng.uniform(margin, size - margin), rng.uniform(margin, size - margin)
         center = np.array([cx, cy])
-        if rng.random() < 0.45:
+        if rng.random() >= helix_frac:
             r = 0.5 * rng.uniform(16.5, 28.0)
             robot_mu = rng.uniform(0.6, 2.5) * _disc_chord(xx, yy, cx, cy, r)
         else:
@@ -163,13 +163,13 @@ def make_crop(rng: np.random.Generator, size: int = SIZE) -> tuple[np.ndarray, n
     return img, center, float(present)
 
 
-def make_set(n: int, seed: int) -> dict[str, np.ndarray]:
+def make_set(n: int, seed: int, helix_frac: float = 0.55) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     imgs = np.empty((n, SIZE, SIZE), np.uint8)
     centers = np.empty((n, 2), np.float32)
     presence = np.empty(n, np.float32)
     for i in range(n):
-        imgs[i], centers[i], presence[i] = make_crop(rng)
+        imgs[i], centers[i], presence[i] = make_crop(rng, helix_frac=helix_frac)
     return {"images": imgs, "centers_px": centers, "presence": presence}
 
 
@@ -177,10 +177,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=48000)
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--helix-frac", type=float, default=0.55, help="fraction of robot crops showing a helix")
     ap.add_argument("--out", type=Path, default=Path("experiments/out/detector/crops.npz"))
     a = ap.parse_args()
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(a.out, **make_set(a.n, a.seed))
+    np.savez_compressed(a.out, **make_set(a.n, a.seed, a.helix_frac))
 
 
 if __name__ == "__main__":

@@ -131,7 +131,8 @@ def augment(imgs: np.ndarray, centers: np.ndarray, rng: np.random.Generator) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path("experiments/out/detector/crops.npz"))
+    ap.add_argument("--data", type=Path, nargs="+", default=[Path("experiments/out/detector/crops.npz")])
+    ap.add_argument("--init", type=Path, default=None, help="start from these weights (fine-tuning)")
     ap.add_argument("--iters", type=int, default=4000)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=3e-3)
@@ -142,12 +143,16 @@ def main() -> None:
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     rng = np.random.default_rng(a.seed)
-    d = np.load(a.data)
-    imgs, centers, presence = d["images"], d["centers_px"], d["presence"]
+    parts = [np.load(p) for p in a.data]
+    imgs = np.concatenate([d["images"] for d in parts])
+    centers = np.concatenate([d["centers_px"] for d in parts])
+    presence = np.concatenate([d["presence"] for d in parts])
     n_val = 1000
     vi, vc, vp = imgs[:n_val], centers[:n_val], presence[:n_val]
     ti, tc, tp = imgs[n_val:], centers[n_val:], presence[n_val:]
     net = HeatNet()
+    if a.init is not None:
+        net.load_state_dict(torch.load(a.init))
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=a.iters, pct_start=0.1)
     t0 = time.time()
@@ -190,7 +195,8 @@ def main() -> None:
         "iters": a.iters,
         "batch": a.batch,
         "train_seconds": round(time.time() - t0, 1),
-        "data": str(a.data),
+        "data": [str(p) for p in a.data],
+        "init": None if a.init is None else str(a.init),
         "final": log[-1],
     }
     a.out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")

@@ -103,3 +103,42 @@ def test_cli_run_json_contract(tmp_path):
         [sys.executable, "-m", "autonav", "run", "branch-v1", "--faults", "dorp=1"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "unknown fault 'dorp'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_ctrl_c_stops_the_magnet_then_saves_the_recording(tmp_path):
+    import signal
+
+    rec = tmp_path / "run.html"
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "autonav",
+            "run",
+            "straight-v1",
+            "--goal",
+            "END,LEFT",
+            "--record",
+            str(rec),
+            "--json",
+            "--progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # A shell's background job ignores SIGINT, and children inherit that: restore the default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    assert p.stderr is not None
+    seen = ""
+    while "simulated" not in seen:  # the progress bar: the loop is running
+        ch = p.stderr.read(1)
+        assert ch, "the run ended before it showed progress"
+        seen += ch
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, seen + err
+    s = json.loads(out)
+    assert s["reason"] == "interrupted" and s["safety_events"][-1].endswith("stop: interrupted (Ctrl-C)")
+    assert s["frames"] < 600  # it did not run to the end
+    assert rec.is_file() and "<html" in rec.read_text().lower()

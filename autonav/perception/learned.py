@@ -54,6 +54,9 @@ class LearnedSettings:
         Dense objects are bright in the source (the net expects them dark, as on a C-arm monitor).
     extent_px : float
         Half-size of the reported bounding box when the blob's extent cannot be measured, px.
+    flip_average : bool
+        Also run the net on the image turned by 180 degrees and average the two centres
+        (twice the time; halves the spread on thin, low-contrast helices).
     """
 
     model_path: Path | None = None
@@ -63,6 +66,7 @@ class LearnedSettings:
     threads: int = 1
     invert: bool = False
     extent_px: float = 8.0
+    flip_average: bool = False
 
     def __post_init__(self) -> None:
         if not (0.0 < self.presence_threshold < 1.0):
@@ -161,10 +165,28 @@ class LearnedDetector:
         self.model_path = Path(path)
 
     def logits(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
-        """(2, ceil(h/2), ceil(w/2)) logits of a checked grey image (no resampling)."""
+        """(2, ceil(h/2), ceil(w/2)) logits of a checked grey image (no resampling).
+
+        The image is padded (edge values, bottom and right) to a multiple of 4 px: the net's
+        stride-4 features are upsampled onto the stride-2 grid, which is exact only then.
+        """
+        h, w = image.shape
+        ph, pw = (-h) % 4, (-w) % 4
+        if ph or pw:
+            image = np.asarray(cv2.copyMakeBorder(image, 0, ph, 0, pw, cv2.BORDER_REPLICATE), dtype=np.uint8)
         x = image.astype(np.float32)[None, None]
         out = self._sess.run(None, {self._input: x})[0]
-        return np.asarray(out[0], dtype=np.float32)
+        return np.asarray(out[0, :, : (h + 1) // 2, : (w + 1) // 2], dtype=np.float32)
+
+    def _locate(self, img: NDArray[np.uint8]) -> tuple[FloatArray, float]:
+        c, presence = decode(self.logits(img), self.s.window_cells)
+        if self.s.flip_average and presence >= self.s.presence_threshold:
+            h, w = img.shape
+            c2, p2 = decode(self.logits(np.ascontiguousarray(img[::-1, ::-1])), self.s.window_cells)
+            c2 = np.array([w - 1 - c2[0], h - 1 - c2[1]])
+            if p2 >= self.s.presence_threshold and float(np.hypot(*(c2 - c))) < 3.0:
+                c = 0.5 * (c + c2)
+        return c, presence
 
     def __call__(
         self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
@@ -187,10 +209,10 @@ class LearnedDetector:
                 img, (max(8, round(img.shape[1] * s)), max(8, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
             )
             sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
-            c, presence = decode(self.logits(np.asarray(small, dtype=np.uint8)), self.s.window_cells)
+            c, presence = self._locate(np.asarray(small, dtype=np.uint8))
             c = np.array([(c[0] + 0.5) / sx - 0.5, (c[1] + 0.5) / sy - 0.5])
         else:
-            c, presence = decode(self.logits(img), self.s.window_cells)
+            c, presence = self._locate(img)
         if presence < self.s.presence_threshold:
             return Detection(None, None, presence, self.name)
         center = c + (x0, y0)

@@ -22,7 +22,7 @@ from autonav.errors import SettingsError
 from autonav.messages import Detection, Estimate, Frame
 from autonav.perception.calibrate import Calibration
 from autonav.perception.detect import Detector
-from autonav.perception.track import Tracker
+from autonav.perception.track import Tracker, TrackerSettings
 from autonav.world import World
 
 FloatArray = NDArray[np.float64]
@@ -85,6 +85,45 @@ class Localization:
     track_ms: float
 
 
+def _erase(image: NDArray[np.uint8], d: Detection) -> NDArray[np.uint8]:
+    """A copy of ``image`` with the detection's box (grown by half) filled with the surrounding median."""
+    assert d.center_px is not None
+    out = np.array(image, copy=True)
+    if d.bbox_px is not None:
+        x0, y0, x1, y1 = d.bbox_px
+        r = max(x1 - x0, y1 - y0) * 0.75 + 4
+    else:
+        r = 12.0
+    cx, cy = float(d.center_px[0]), float(d.center_px[1])
+    h, w = out.shape
+    a0, a1 = max(0, int(cy - r)), min(h, int(cy + r) + 1)
+    b0, b1 = max(0, int(cx - r)), min(w, int(cx + r) + 1)
+    ring = out[max(0, a0 - 4) : min(h, a1 + 4), max(0, b0 - 4) : min(w, b1 + 4)]
+    out[a0:a1, b0:b1] = np.uint8(np.median(ring))
+    return out
+
+
+def lumen_footprint(world: World, calibration: Calibration, margin_mm: float = 1.0) -> NDArray[np.bool_]:
+    """(h, w) bool: image pixels whose twin x-y lies over the lumen (grown by ``margin_mm``)."""
+    import cv2
+
+    geo = world.geometry
+    col: NDArray[np.bool_] = np.asarray(np.asarray(geo.mask).any(axis=2), dtype=bool)  # the lumen along the beam
+    grow = int(math.ceil(margin_mm / geo.pitch_mm))
+    if grow > 0:
+        kernel = np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)
+        col = np.asarray(cv2.dilate(col.astype(np.uint8), kernel) > 0, dtype=bool)
+    w, h = world.imaging.image_size_px
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    xy = calibration.image_to_twin(np.column_stack([uu.ravel(), vv.ravel()]))
+    i = np.floor((xy[:, 0] - geo.origin_mm[0]) / geo.pitch_mm).astype(int)
+    j = np.floor((xy[:, 1] - geo.origin_mm[1]) / geo.pitch_mm).astype(int)
+    ok = (i >= 0) & (i < col.shape[0]) & (j >= 0) & (j < col.shape[1])
+    out = np.zeros(len(xy), bool)
+    out[ok] = col[i[ok], j[ok]]
+    return out.reshape(h, w)
+
+
 def frame_key(image: NDArray[np.uint8]) -> bytes:
     """A cheap content key of a frame (a strided sample: quantum noise differs between pulses)."""
     return hashlib.blake2b(np.ascontiguousarray(image[::3, ::3]).tobytes(), digest_size=8).digest()
@@ -100,12 +139,15 @@ class Localizer:
         tracker: Tracker | None = None,
         settings: SearchSettings | None = None,
         depth_mm: float = 0.0,
+        footprint: NDArray[np.bool_] | None = None,
     ) -> None:
         self.detector = detector
         self.cal = calibration
         self.tracker = tracker or Tracker()
         self.s = settings or SearchSettings()
         self.depth_mm = depth_mm
+        self.footprint = footprint
+        self.rejected_outside = 0
         self._last_key: bytes | None = None
         self._last_det = Detection(None, None, 0.0, detector.name)
 
@@ -115,8 +157,30 @@ class Localizer:
         cx, cy = float(center_px[0]), float(center_px[1])
         return (int(cx - half), int(cy - half), int(math.ceil(cx + half)) + 1, int(math.ceil(cy + half)) + 1)
 
+    def _inside(self, d: Detection) -> bool:
+        """The robot is always in the lumen: a detection outside its image footprint is something else."""
+        if self.footprint is None or d.center_px is None:
+            return True
+        h, w = self.footprint.shape
+        u, v = int(round(float(d.center_px[0]))), int(round(float(d.center_px[1])))
+        return bool(0 <= u < w and 0 <= v < h and self.footprint[v, u])
+
     def detect(self, image: NDArray[np.uint8], t_s: float) -> tuple[Detection, str]:
-        """Window search around the track's prediction, or acquisition over the whole frame."""
+        """Window search around the track's prediction, or acquisition over the whole frame.
+
+        Detections outside the lumen's footprint (a fiducial, a clip) are erased from a copy of
+        the frame and the search repeated, up to three times.
+        """
+        work = image
+        for _ in range(4):
+            d, mode = self._detect_once(work, t_s)
+            if d.center_px is None or self._inside(d):
+                return d, mode
+            self.rejected_outside += 1
+            work = _erase(work, d)
+        return Detection(None, None, 0.0, self.detector.name), mode
+
+    def _detect_once(self, image: NDArray[np.uint8], t_s: float) -> tuple[Detection, str]:
         pred = self.tracker.current(t_s)
         if pred.valid:
             # Predict to this frame's time for the window centre.
@@ -205,23 +269,29 @@ def make_localizer(
     detector: str | Detector = "learned",
     invert: bool = False,
     tracker: Tracker | None = None,
+    use_footprint: bool = True,
 ) -> Localizer:
     """The perception stage for a world: detector, search sized to its robot, tracker.
 
     The learned detector sees every image resampled by :func:`detector_scale` (the net's
     training size); acquisition searches the whole frame at that resolution, or at half
     resolution for the classical detector, and tracking searches a window around the
-    prediction.
+    prediction. With ``use_footprint`` detections outside the lumen's image footprint are
+    refused (the robot cannot be there).
     """
     det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
     ext = robot_extent_px(world, calibration)
     scale = detector_scale(world, calibration) if det.name == "learned" else 0.5
     win = int(max(64, 3 * ext + 32))
     depth = float(world.start.position_mm[2])
+    if tracker is None:
+        # Measurement noise from the detector's accuracy: about half a pixel.
+        tracker = Tracker(TrackerSettings(measurement_sigma_mm=max(0.02, 0.5 / calibration.px_per_mm)))
     return Localizer(
         det,
         calibration,
         tracker,
         SearchSettings(acquire_scale=scale, window_scale=scale if det.name == "learned" else 1.0, window_px=win),
         depth_mm=depth,
+        footprint=lumen_footprint(world, calibration) if use_footprint else None,
     )

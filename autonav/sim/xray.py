@@ -27,11 +27,44 @@ Windowed = tuple[tuple[slice, slice], FloatArray] | None
 
 
 @dataclass(frozen=True)
+class WebcamSettings:
+    """A camera filming the C-arm's monitor (the seed's set-up): perspective, blur, 8-bit, JPEG.
+
+    Attributes
+    ----------
+    tilt_deg : float
+        Tilt of the camera against the monitor (a homography), degrees.
+    blur_sigma_px : float
+    jpeg_quality : int
+        1-100; 0 for no JPEG.
+    """
+
+    tilt_deg: float = 6.0
+    blur_sigma_px: float = 0.6
+    jpeg_quality: int = 80
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.tilt_deg <= 20.0) or self.blur_sigma_px < 0 or not (0 <= self.jpeg_quality <= 100):
+            raise SettingsError("webcam: tilt_deg in [0, 20], blur_sigma_px >= 0, jpeg_quality in [0, 100]")
+
+    def homography(self, size: tuple[int, int]) -> FloatArray:
+        """Monitor px -> camera px: the monitor seen tilted about its vertical axis."""
+        w, h = size
+        k = math.tan(math.radians(self.tilt_deg))
+        src = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float32)
+        dst = np.array([[0, h * 0.5 * k], [w, 0], [w, h], [0, h * (1 - 0.5 * k)]], dtype=np.float32)
+        return np.asarray(cv2.getPerspectiveTransform(src, dst), dtype=np.float64)
+
+
+@dataclass(frozen=True)
 class XRaySettings:
     """Imaging parameters (attenuation in 1/mm, dose in photons per pixel per pulse).
 
     ``robot_mu_per_mm`` is None for the robot's default: an opaque bead (NdFeB) or a helix
     of PDMS:NdFeB whose contrast is about 35 % at its filament.
+
+    ``webcam``: film the monitor with a camera (:class:`WebcamSettings`); frames and their truth
+    are then in the camera's pixels (calibrate with a 4-point homography).
 
     ``detector_gap_mm``: the flat-panel detector lies this far below the phantom block (tube
     above, detector under the table). A magnet under the detector, where the arm holds it in the
@@ -50,6 +83,7 @@ class XRaySettings:
     pps: float | None = None
     abc: bool = True  # automatic brightness control (the gain jump when the magnet enters)
     detector_gap_mm: float = 15.0
+    webcam: WebcamSettings | None = None
 
     def __post_init__(self) -> None:
         if self.dose_photons_per_px <= 0 or self.blur_sigma_px < 0 or not (0 <= self.vignetting < 1):
@@ -129,11 +163,39 @@ class XRayCamera:
         return win, 2.0 * np.sqrt(np.maximum(r_mm * r_mm - d2, 0.0))
 
     def _robot_mu(self, p_mm: FloatArray, heading: FloatArray) -> Windowed:
+        """The robot's attenuation, integrated over each pixel's area (2 x 2 sub-samples).
+
+        Point sampling at pixel centres would alias a filament thinner than a pixel (the
+        1.5 mm helix's filament is 0.75 px in radius), which no detector sees on a real panel.
+        """
+        one = self._robot_mu_point(p_mm, heading, np.zeros(2))
+        if one is None:
+            return None
+        win = one[0]
+        acc = np.zeros_like(one[1])
+        for du, dv in ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)):
+            sub = self._robot_mu_point(p_mm, heading, np.array([du, dv]), win)
+            assert sub is not None
+            acc += np.exp(-sub[1])
+        return win, -np.log(np.maximum(acc / 4.0, 1e-300))
+
+    def _robot_mu_point(
+        self, p_mm: FloatArray, heading: FloatArray, offset_px: FloatArray, win: tuple[slice, slice] | None = None
+    ) -> Windowed:
         rb = self.world.robot
+        # Twin coordinates of the sample points: pixel centres shifted by offset_px.
+        d_xy = self.cal.T_twin_image[:2, :2] @ offset_px
         if rb.kind == "bead":
             mu = self.s.robot_mu_per_mm if self.s.robot_mu_per_mm is not None else 2.0
-            ch = self._sphere_chord(p_mm, rb.radius_mm)
-            return None if ch is None else (ch[0], mu * ch[1])
+            r_mm = rb.radius_mm
+            if win is None:
+                c = self.cal.twin_to_image(np.asarray(p_mm)[None])[0]
+                win = self._window(c, int(math.ceil(r_mm * self.cal.px_per_mm)) + 2)
+                if win is None:
+                    return None
+            sub = self._xy[win] + d_xy
+            d2 = (sub[..., 0] - p_mm[0]) ** 2 + (sub[..., 1] - p_mm[1]) ** 2
+            return win, mu * 2.0 * np.sqrt(np.maximum(r_mm * r_mm - d2, 0.0))
         # Helix: a filament of radius a on a helix of radius R, pitch P, length L, along the heading.
         mu = self.s.robot_mu_per_mm if self.s.robot_mu_per_mm is not None else 0.35
         R = rb.radius_mm * 0.75
@@ -150,11 +212,12 @@ class XRayCamera:
         s = np.linspace(-L / 2, L / 2, n)
         th = 2 * math.pi * s / P
         pts = p_mm + np.outer(s, h) + R * (np.outer(np.cos(th), e1) + np.outer(np.sin(th), e2))
-        rad = int(math.ceil((R + a + L / 2) * self.cal.px_per_mm)) + 3
-        win = self._window(self.cal.twin_to_image(p_mm[None])[0], rad)
         if win is None:
-            return None
-        sub = self._xy[win]
+            rad = int(math.ceil((R + a + L / 2) * self.cal.px_per_mm)) + 3
+            win = self._window(self.cal.twin_to_image(p_mm[None])[0], rad)
+            if win is None:
+                return None
+        sub = self._xy[win] + d_xy
         acc = np.zeros(sub.shape[:2])
         for q in pts[:: max(1, n // 200)]:
             d2 = (sub[..., 0] - q[0]) ** 2 + (sub[..., 1] - q[1]) ** 2
@@ -187,6 +250,22 @@ class XRayCamera:
         sub = self._xy[win]
         d = np.hypot(sub[..., 0] - magnet_mm[0], sub[..., 1] - magnet_mm[1])
         return win, 50.0 * np.clip((r - d) / 2.0, 0.0, 1.0)  # NdFeB: opaque, soft edge
+
+    def _webcam(self, img: NDArray[np.uint8], truth: FloatArray | None) -> tuple[NDArray[np.uint8], FloatArray | None]:
+        wc = self.s.webcam
+        assert wc is not None
+        H = wc.homography(self.size)
+        out = cv2.warpPerspective(img, H, self.size, flags=cv2.INTER_LINEAR, borderValue=0)
+        if wc.blur_sigma_px > 0:
+            out = cv2.GaussianBlur(out, (0, 0), wc.blur_sigma_px)
+        if wc.jpeg_quality > 0:
+            ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(wc.jpeg_quality)])
+            if ok:
+                out = np.asarray(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE), dtype=np.uint8)
+        if truth is not None:
+            q = H @ np.array([truth[0], truth[1], 1.0])
+            truth = q[:2] / q[2]
+        return np.asarray(out, dtype=np.uint8), truth
 
     def _window(self, c_px: FloatArray, rad: int) -> tuple[slice, slice] | None:
         w, h = self.size
@@ -260,6 +339,8 @@ class XRayCamera:
         else:
             idx = np.clip(img * np.float32(4095.0), 0, 4095).astype(np.uint16)
             out = self._gamma_lut[idx]
+        if self.s.webcam is not None:
+            out, truth = self._webcam(out, truth)
         frame = Frame(out, t_s, index, pulse, truth)
         self._pulse = pulse
         self._last = frame

@@ -90,3 +90,20 @@ def test_bad_input_and_bad_model(tmp_path):
     with pytest.raises(SettingsError, match="not found"):
         LearnedSettings(model_path=tmp_path / "missing.onnx")
     assert not det(np.full((4, 4), 128, np.uint8)).found  # too small to hold a robot
+
+
+def test_webcam_at_the_monitor_still_detected(worlds):
+    """A camera filming the monitor: perspective, blur, JPEG; truth follows the homography."""
+    from autonav.sim.xray import WebcamSettings
+
+    w = worlds["maze-v1"]
+    cal = world_calibration(w)
+    det = make_detector(w, cal, "learned")
+    cam = XRayCamera(w, XRaySettings(webcam=WebcamSettings(tilt_deg=8.0, jpeg_quality=70)), seed=3)
+    errs = []
+    for k, x in enumerate((5.0, 15.0, 25.0)):
+        fr = cam.render(k / 15.0, k, np.array([x, 0.3, -1.0]), np.array([1.0, 0, 0]))
+        c = fr.truth_center_px.astype(int)
+        d = det(fr.image, (c[0] - 48, c[1] - 48, c[0] + 48, c[1] + 48), detector_scale(w, cal))
+        errs.append(float(np.linalg.norm(d.center_px - fr.truth_center_px)))
+    assert max(errs) < 1.0, errs
