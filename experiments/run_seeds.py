@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -33,7 +32,6 @@ CASES = [("branch-v1", "END_B2"), ("branch-v1", "END_B3"), ("branch-v1", "END_B1
 
 def _one(args: tuple[str, str, int, str, str, str]) -> dict:
     wid, goal, seed, controller, perception, faults = args
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     s, _ = run_episode(
         resolve_world(wid),
         RunSettings(
