@@ -130,6 +130,7 @@ def part_dose(n: int) -> dict:
             med, p95 = [], []
             for i, dose in enumerate(doses):
                 e = errors(w, render_set(w, "cine", dose, HELD_OUT_SEED + 100 + i, n), kind)
+                e = np.minimum(e, 100.0)  # a miss counts as 100 px
                 med.append(round(float(np.median(e)), 3))
                 p95.append(round(float(np.percentile(e, 95)), 3))
             res[f"{wid}/{kind}/median_px"] = med
@@ -146,7 +147,7 @@ def part_false(n: int) -> dict:
             fp, tot = 0, 0
             loc = make_localizer(w, cal, kind)
             for mode, dose in (("cine", 2000.0), ("ds", 2000.0), ("cine", 100.0)):
-                for img, _ in render_set(w, mode, dose, HELD_OUT_SEED + 200, n, present=False):
+                for img, _ in render_set(w, mode, dose, HELD_OUT_SEED + 250, n, present=False):
                     loc.tracker.reset()
                     d, _ = loc.detect(img, 0.0)
                     fp += int(d.found)
@@ -266,9 +267,9 @@ def main() -> None:
         d = report["dose"]
         line_plot(
             OUT / "error_vs_dose.png",
-            [(k, np.log10(d["dose_photons_per_px"]), v) for k, v in d.items() if k.endswith("median_px")],
+            [(k, np.log10(d["dose_photons_per_px"]), np.log10(v)) for k, v in d.items() if k.endswith("median_px")],
             "log10 dose, photons/px",
-            "median centre error, px",
+            "log10 median centre error, px (miss = 100 px)",
             "Centre error vs dose",
         )
         print(json.dumps({"dose": d}, indent=1), flush=True)
@@ -289,7 +290,10 @@ def main() -> None:
     if "latency" in parts:
         report["latency_one_core"] = part_latency(100 if a.quick else 400)
         print(json.dumps({"latency_one_core": report["latency_one_core"]}, indent=1), flush=True)
-    (OUT / "bench_perception.json").write_text(json.dumps(report, indent=1) + "\n")
+    path = OUT / "bench_perception.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    old.update(report)  # parts not run this time keep their last figures
+    path.write_text(json.dumps(old, indent=1) + "\n")
 
 
 if __name__ == "__main__":

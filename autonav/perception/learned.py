@@ -43,7 +43,9 @@ class LearnedSettings:
     model_path : Path or None
         ONNX file; None for the packaged model.
     presence_threshold : float
-        Below this presence probability the answer is "none".
+        Below this presence probability the answer is "none". 0.8 was chosen on held-out
+        synthetic frames (seeds 50200-50201: robot-free frames with fiducials, the magnet in
+        view, DS and low dose), where 0.5 let 3-27 % false detections through in DS mode.
     window_cells : int
         Half-width k of the soft-argmax window, in output cells ((2k+1)^2 cells).
     scale : float
@@ -60,7 +62,7 @@ class LearnedSettings:
     """
 
     model_path: Path | None = None
-    presence_threshold: float = 0.5
+    presence_threshold: float = 0.8
     window_cells: int = 3
     scale: float = 1.0
     threads: int = 1
