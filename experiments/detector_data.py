@@ -74,7 +74,9 @@ def _line_thickness(xx, yy, rng, width):
     return np.clip(width / 2 + 0.5 - np.abs(d), 0.0, 1.0) * width
 
 
-def make_crop(rng: np.random.Generator, size: int = SIZE, helix_frac: float = 0.55) -> tuple[np.ndarray, np.ndarray, float]:
+def make_crop(
+    rng: np.random.Generator, size: int = SIZE, helix_frac: float = 0.55
+) -> tuple[np.ndarray, np.ndarray, float]:
     """One crop: (image uint8 (size, size), center px (2,) or NaN, presence 0/1)."""
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float64)
     mu = np.full((size, size), rng.uniform(0.3, 2.0))

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from autonav.runner import RunSettings, run_episode
-from autonav.world import resolve_world
+from autonav.world import World, resolve_world
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plotting import line_plot  # noqa: E402
@@ -26,9 +26,19 @@ OUT = Path("experiments/out/figures")
 PPS = (30.0, 15.0, 7.5, 3.75)
 
 
+_WORLDS: dict[str, World] = {}
+
+
+def _world(wid: str) -> World:
+    """One World per id and process: its geometry and centerline are cached on it."""
+    if wid not in _WORLDS:
+        _WORLDS[wid] = resolve_world(wid)
+    return _WORLDS[wid]
+
+
 def _one(job: tuple[str, str, float, int]) -> dict:
     wid, goal, pps, seed = job
-    s, _ = run_episode(resolve_world(wid), RunSettings(goal=goal, seed=seed, pps=pps, max_time_s=180.0))
+    s, _ = run_episode(_world(wid), RunSettings(goal=goal, seed=seed, pps=pps, max_time_s=180.0))
     return {
         "world": wid,
         "pps": pps,

@@ -26,13 +26,31 @@ OUT = Path("experiments/out/figures")
 def run(world_id: str, goal: str, seed: int, png: str) -> dict:
     w = resolve_world(world_id)
     s, log = run_episode(w, RunSettings(goal=goal, seed=seed))
+    keys = (
+        "world",
+        "goal",
+        "success",
+        "reason",
+        "time_to_goal_s",
+        "moves",
+        "route_moves",
+        "lateral_error_rms_mm",
+        "twin_error_rms_mm",
+        "wall_penetrations",
+        "frames",
+    )
+    if not log.t_s:  # refused before it started (the robot does not fit)
+        return {k: s.get(k) for k in keys}
     truth = np.asarray(log.truth_mm)
-    est = np.asarray(log.estimate_mm)[np.asarray(log.estimate_valid)]
+    est = np.asarray(log.estimate_mm)[np.asarray(log.estimate_valid, dtype=bool)]
     series = []
     for i, (_, _, d) in enumerate(centerline_for(w).graph.edges(data=True)):
         p = d["points_mm"]
-        series.append(("centerline" if i == 0 else "", p[:, 0], p[:, 1]))
-    series += [("truth", truth[:, 0], truth[:, 1]), ("twin (X-ray)", est[:, 0], est[:, 1])]
+        series.append(("centerline" if i == 0 else "", p[:, 0], p[:, 1], (170, 170, 170)))
+    series += [
+        ("truth", truth[:, 0], truth[:, 1], (40, 160, 40)),
+        ("twin (X-ray)", est[:, 0], est[:, 1], (200, 80, 30)),
+    ]
     line_plot(
         OUT / png, series, "x, mm", "y, mm", f"{world_id} -> {goal}: {'reached' if s['success'] else s['reason']}"
     )

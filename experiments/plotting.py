@@ -13,14 +13,14 @@ COLORS = [(200, 80, 30), (30, 120, 220), (40, 160, 40), (150, 40, 160), (0, 0, 0
 
 def line_plot(
     path: str | Path,
-    series: Sequence[tuple[str, np.ndarray, np.ndarray]],
+    series: Sequence[tuple],
     xlabel: str,
     ylabel: str,
     title: str,
     logy: bool = False,
     size: tuple[int, int] = (800, 520),
 ) -> None:
-    """Write a PNG with one polyline per (label, x, y) series."""
+    """Write a PNG with one polyline per (label, x, y) or (label, x, y, bgr) series."""
     w, h = size
     ml, mr, mt, mb = 80, 20, 40, 60
     img = np.full((h, w, 3), 255, np.uint8)
@@ -56,13 +56,17 @@ def line_plot(
     cv2.putText(img, xlabel, (w // 2 - 60, h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
     cv2.putText(img, ylabel, (5, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
     cv2.putText(img, title, (ml + 10, mt - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-    for i, (label, x, y) in enumerate(series):
-        col = COLORS[i % len(COLORS)]
+    k_label = 0
+    for i, ser in enumerate(series):
+        label, x, y = ser[0], ser[1], ser[2]
+        col = ser[3] if len(ser) > 3 else COLORS[i % len(COLORS)]  # type: ignore[misc]
         pts = px(np.asarray(x, float), np.asarray(y, float))
         cv2.polylines(img, [np.round(pts).astype(np.int32)], False, col, 2, cv2.LINE_AA)
         for q in pts:
             cv2.circle(img, (int(q[0]), int(q[1])), 3, col, -1)
-        cv2.putText(img, label, (w - mr - 260, mt + 20 + 20 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1)
+        if label:
+            cv2.putText(img, label, (w - mr - 260, mt + 20 + 20 * k_label), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1)
+            k_label += 1
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), img)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from autonav.runner import RunSettings, run_episode
 from autonav.sim.faults import FaultSettings
-from autonav.world import resolve_world
+from autonav.world import World, resolve_world
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plotting import histogram  # noqa: E402
@@ -30,10 +30,20 @@ from plotting import histogram  # noqa: E402
 CASES = [("branch-v1", "END_B2"), ("branch-v1", "END_B3"), ("branch-v1", "END_B1"), ("maze-v1", "END")]
 
 
+_WORLDS: dict[str, World] = {}
+
+
+def _world(wid: str) -> World:
+    """One World per id and process: its geometry and centerline are cached on it."""
+    if wid not in _WORLDS:
+        _WORLDS[wid] = resolve_world(wid)
+    return _WORLDS[wid]
+
+
 def _one(args: tuple[str, str, int, str, str, str]) -> dict:
     wid, goal, seed, controller, perception, faults = args
     s, _ = run_episode(
-        resolve_world(wid),
+        _world(wid),
         RunSettings(
             goal=goal, controller=controller, seed=seed, perception=perception, faults=FaultSettings.parse(faults)
         ),

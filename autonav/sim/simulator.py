@@ -247,12 +247,25 @@ class Simulator:
         home = self.limits.project_workspace(np.array(self.world.arm.home_mm, float))
         axis = np.array([0.0, 0.0, 1.0])
         arm = ArmState(home, axis, 0.0, 0.0)
+        heading = self._channel_axis(p) if self.robot.kind == "helix" else axis
         self._sliding = False
         self._stepped_out = False
         self._last_sdf = None
         self._last_field = None
-        self._state = self._make_state(0.0, p, axis, arm, 0.0)
+        self._state = self._make_state(0.0, p, heading, arm, 0.0)
         return self._state
+
+    def _channel_axis(self, p_mm: FloatArray, radius_mm: float = 5.0) -> FloatArray:
+        """Unit direction of the lumen around ``p_mm`` (principal axis of the nearby lumen voxels):
+        a helix at rest lies along its channel."""
+        geo = self.world.geometry
+        idx = np.argwhere(np.asarray(geo.mask))
+        pts = geo.origin_mm + (idx + 0.5) * geo.pitch_mm
+        near = pts[np.linalg.norm(pts - p_mm, axis=1) < radius_mm]
+        if len(near) < 3:
+            return np.array([1.0, 0.0, 0.0])
+        _, _, vt = np.linalg.svd(near - near.mean(axis=0), full_matrices=False)
+        return np.asarray(vt[0] / np.linalg.norm(vt[0]), dtype=np.float64)
 
     @property
     def state(self) -> SimState:
