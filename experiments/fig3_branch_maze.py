@@ -54,22 +54,7 @@ def run(world_id: str, goal: str, seed: int, png: str) -> dict:
     line_plot(
         OUT / png, series, "x, mm", "y, mm", f"{world_id} -> {goal}: {'reached' if s['success'] else s['reason']}"
     )
-    return {
-        k: s.get(k)
-        for k in (
-            "world",
-            "goal",
-            "success",
-            "reason",
-            "time_to_goal_s",
-            "moves",
-            "route_moves",
-            "lateral_error_rms_mm",
-            "twin_error_rms_mm",
-            "wall_penetrations",
-            "frames",
-        )
-    }
+    return {k: s.get(k) for k in keys}
 
 
 def main() -> None:
