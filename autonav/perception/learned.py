@@ -83,7 +83,9 @@ def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x)) if x > -50 else 0.0
 
 
-def decode(logits: NDArray[np.float32], window_cells: int = 3) -> tuple[FloatArray, float]:
+def decode(
+    logits: NDArray[np.float32], window_cells: int = 3, allowed: NDArray[np.bool_] | None = None
+) -> tuple[FloatArray, float]:
     """Argmax of presence, then local soft-argmax of location.
 
     Parameters
@@ -92,6 +94,8 @@ def decode(logits: NDArray[np.float32], window_cells: int = 3) -> tuple[FloatArr
         Channel 0 location logits, channel 1 presence logits, one cell per STRIDE x STRIDE px.
     window_cells : int
         Half-width of the soft-argmax window in cells.
+    allowed : (h, w) bool, optional
+        Cells where the robot may be (e.g. over the lumen); the presence peak is sought there only.
 
     Returns
     -------
@@ -101,6 +105,10 @@ def decode(logits: NDArray[np.float32], window_cells: int = 3) -> tuple[FloatArr
         Probability that the robot is in the image, 0..1.
     """
     loc, pres = logits[0], logits[1]
+    if allowed is not None:
+        if not allowed.any():
+            return np.zeros(2), 0.0
+        pres = np.where(allowed, pres, np.float32(-1e4))
     i0_, j0_ = np.unravel_index(int(np.argmax(pres)), pres.shape)
     i, j = int(i0_), int(j0_)
     presence = _sigmoid(float(pres[i, j]))
@@ -165,6 +173,8 @@ class LearnedDetector:
             raise SettingsError(f"{path}: not a loadable ONNX model ({type(exc).__name__})") from None
         self._input = self._sess.get_inputs()[0].name
         self.model_path = Path(path)
+        # Where the robot may be, (h, w) bool in full-frame px (None: anywhere); set by the localizer.
+        self.allowed: NDArray[np.bool_] | None = None
 
     def logits(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """(2, ceil(h/2), ceil(w/2)) logits of a checked grey image (no resampling).
@@ -180,11 +190,28 @@ class LearnedDetector:
         out = self._sess.run(None, {self._input: x})[0]
         return np.asarray(out[0, :, : (h + 1) // 2, : (w + 1) // 2], dtype=np.float32)
 
-    def _locate(self, img: NDArray[np.uint8]) -> tuple[FloatArray, float]:
-        c, presence = decode(self.logits(img), self.s.window_cells)
+    def _cells_allowed(
+        self, shape: tuple[int, int], x0: int, y0: int, sx: float, sy: float
+    ) -> NDArray[np.bool_] | None:
+        """``self.allowed`` (full-frame px) sampled at the net's output cells for an input of ``shape``."""
+        if self.allowed is None:
+            return None
+        h, w = (shape[0] + 1) // 2, (shape[1] + 1) // 2
+        u = ((np.arange(w) * STRIDE + (STRIDE - 1) / 2 + 0.5) / sx - 0.5 + x0).round().astype(int)
+        v = ((np.arange(h) * STRIDE + (STRIDE - 1) / 2 + 0.5) / sy - 0.5 + y0).round().astype(int)
+        H, W = self.allowed.shape
+        ok_u, ok_v = (u >= 0) & (u < W), (v >= 0) & (v < H)
+        out = np.zeros((h, w), bool)
+        sub = self.allowed[np.clip(v, 0, H - 1)][:, np.clip(u, 0, W - 1)]
+        out[:] = sub & ok_v[:, None] & ok_u[None, :]
+        return out
+
+    def _locate(self, img: NDArray[np.uint8], allowed: NDArray[np.bool_] | None = None) -> tuple[FloatArray, float]:
+        c, presence = decode(self.logits(img), self.s.window_cells, allowed)
         if self.s.flip_average and presence >= self.s.presence_threshold:
             h, w = img.shape
-            c2, p2 = decode(self.logits(np.ascontiguousarray(img[::-1, ::-1])), self.s.window_cells)
+            flipped = None if allowed is None else np.ascontiguousarray(allowed[::-1, ::-1])
+            c2, p2 = decode(self.logits(np.ascontiguousarray(img[::-1, ::-1])), self.s.window_cells, flipped)
             c2 = np.array([w - 1 - c2[0], h - 1 - c2[1]])
             if p2 >= self.s.presence_threshold and float(np.hypot(*(c2 - c))) < 3.0:
                 c = 0.5 * (c + c2)
@@ -211,10 +238,12 @@ class LearnedDetector:
                 img, (max(8, round(img.shape[1] * s)), max(8, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
             )
             sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
-            c, presence = self._locate(np.asarray(small, dtype=np.uint8))
+            c, presence = self._locate(
+                np.asarray(small, dtype=np.uint8), self._cells_allowed(small.shape, x0, y0, sx, sy)
+            )
             c = np.array([(c[0] + 0.5) / sx - 0.5, (c[1] + 0.5) / sy - 0.5])
         else:
-            c, presence = self._locate(img)
+            c, presence = self._locate(img, self._cells_allowed(img.shape, x0, y0, 1.0, 1.0))
         if presence < self.s.presence_threshold:
             return Detection(None, None, presence, self.name)
         center = c + (x0, y0)

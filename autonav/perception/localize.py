@@ -103,7 +103,7 @@ def _erase(image: NDArray[np.uint8], d: Detection) -> NDArray[np.uint8]:
     return out
 
 
-def lumen_footprint(world: World, calibration: Calibration, margin_mm: float = 3.0) -> NDArray[np.bool_]:
+def lumen_footprint(world: World, calibration: Calibration, margin_mm: float = 1.5) -> NDArray[np.bool_]:
     """(h, w) bool: image pixels whose twin x-y lies over the lumen (grown by ``margin_mm``)."""
     import cv2
 
@@ -148,6 +148,8 @@ class Localizer:
         self.depth_mm = depth_mm
         self.footprint = footprint
         self.rejected_outside = 0
+        if footprint is not None and hasattr(detector, "allowed"):
+            detector.allowed = footprint  # the learned net looks for its peak over the lumen only
         self._last_key: bytes | None = None
         self._last_det = Detection(None, None, 0.0, detector.name)
 
@@ -180,17 +182,6 @@ class Localizer:
             work = _erase(work, d)
         return Detection(None, None, 0.0, self.detector.name), mode
 
-    def _outside_filled(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """For the whole-frame search: pixels off the lumen's footprint (fiducials, clips) replaced
-        by a heavily blurred copy of the frame, so that nothing there competes and no edge is made."""
-        import cv2
-
-        fp = self.footprint
-        if fp is None or fp.shape != image.shape or not fp.any():
-            return image
-        bg = cv2.GaussianBlur(image, (0, 0), 12.0)
-        return np.where(fp, image, bg).astype(np.uint8)
-
     def _detect_once(self, image: NDArray[np.uint8], t_s: float) -> tuple[Detection, str]:
         pred = self.tracker.current(t_s)
         if pred.valid:
@@ -203,7 +194,7 @@ class Localizer:
             d = self.detector(image, roi, self.s.window_scale)
             if d.found:
                 return d, "window"
-        coarse = self.detector(self._outside_filled(image), None, self.s.acquire_scale)
+        coarse = self.detector(image, None, self.s.acquire_scale)
         if not coarse.found or coarse.center_px is None:
             return coarse, "acquire"
         if self.s.acquire_scale < self.s.window_scale:
