@@ -29,6 +29,7 @@ import math
 import os
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import cv2
@@ -115,7 +116,8 @@ def part_accuracy(n: int) -> dict:
     for wid in ("maze-v1", "branch-v1", "straight-v1"):
         w = resolve_world(wid)
         for mode in ("cine", "ds"):
-            fr = render_set(w, mode, 2000.0, HELD_OUT_SEED + hash((wid, mode)) % 1000, n)
+            seed = HELD_OUT_SEED + zlib.crc32(f"{wid}/{mode}".encode()) % 1000  # str hash() is salted per process
+            fr = render_set(w, mode, 2000.0, seed, n)
             for kind in ("learned", "classical"):
                 res[f"{wid}/{w.robot.kind}/{mode}/{kind}"] = summarize(errors(w, fr, kind))
     return res
