@@ -249,16 +249,14 @@ class Navigator:
             last_seen = t_s if truth.valid else None
         tp = time.perf_counter()
         replanned = False
-        if fault is None and self._needs_replan(est, t_s) and (est.valid or self.route is None):
-            src = est.position_mm if est.valid else None
-            if src is not None:
-                try:
-                    self.plan(src, t_s)
-                    replanned = True
-                    self.plan_error = None
-                except (NoRouteError, InfeasibleRouteError, PointOutsideLumenError) as exc:
-                    # An estimate outside the lumen (a false detection) or an unreachable goal: hold, keep going.
-                    self.plan_error = str(exc)
+        if fault is None and est.valid and self._needs_replan(est, t_s):
+            try:
+                self.plan(est.position_mm, t_s)
+                replanned = True
+                self.plan_error = None
+            except (NoRouteError, InfeasibleRouteError, PointOutsideLumenError) as exc:
+                # An estimate outside the lumen (a false detection) or an unreachable goal: hold, keep going.
+                self.plan_error = str(exc)
         t_plan = 1e3 * (time.perf_counter() - tp)
         est = self._with_depth(est)
         tc = time.perf_counter()

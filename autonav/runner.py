@@ -12,7 +12,6 @@ caller; the run itself draws nothing.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -329,14 +328,7 @@ def run_episode(
     legs: list[dict[str, Any]] = []
     normal = floor_normal(cs.magnet_offset_mm)
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
-    tp0 = time.perf_counter()
-    try:
-        nav.plan(state.robot_position_mm if not xray else state.robot_position_mm, 0.0)
-    except (InfeasibleRouteError, NoRouteError) as exc:  # pragma: no cover - checked above
-        return _no_route_summary(world, goal_label, rs, ctrl, str(exc)), RunLog()
-    timings["planning"].append(1e3 * (time.perf_counter() - tp0))
-    if xray:
-        nav.route = None  # the X-ray loop plans from its first estimate, not from the truth
+    # The navigator plans on its first frame, from its first estimate (not from the truth).
     for s in sinks:
         s.start(world, nav.route, cal)
     log = RunLog()
@@ -350,12 +342,11 @@ def run_episode(
     reason = "time limit"
     prev = state.robot_position_mm
     prev_image: Frame | None = None
-    pending: MagnetCommand | None = None
     applied = sim.state.arm
     applied_cmd = MagnetCommand(applied.position_mm, applied.axis, 0.0, 0.0)
     pulses = 0
-    sent: list[MagnetCommand] = []
-    arm_sink = CallbackSink(limits, sent.append)
+    delivered: list[MagnetCommand] = [applied_cmd]  # what the validating sink handed to the arm
+    arm_sink = CallbackSink(limits, lambda c: delivered.__setitem__(0, c))
     k = 0
     try:
         while True:
@@ -390,14 +381,11 @@ def run_episode(
             for key in STAGES:
                 timings[key].append(step.timings_ms[key] + (fs.spike_ms if spike and key == "total" else 0.0))
             arm_sink.send(step.command)  # validated again at the sink
-            cmd = sent[-1]
+            cmd = delivered[0]
             if spike and step.safety_hold is None:
-                # The command arrives late: the arm keeps the previous one for this period.
-                pending, cmd = cmd, applied_cmd
-            elif pending is not None and step.safety_hold is None:
-                pending = None
-            if step.safety_hold is not None:
-                pending = None
+                # The command arrives late: the arm keeps the previous one for this period
+                # (a safety hold is never delayed).
+                cmd = applied_cmd
             applied_cmd = cmd
             if step.estimate.valid:  # the estimate against the truth the frame showed
                 twin_err.append(float(np.linalg.norm(step.estimate.position_mm[:2] - state.robot_position_mm[:2])))

@@ -170,8 +170,10 @@ class Localizer:
     def detect(self, image: NDArray[np.uint8], t_s: float) -> tuple[Detection, str]:
         """Window search around the track's prediction, or acquisition over the whole frame.
 
-        Detections outside the lumen's footprint (a fiducial, a clip) are erased from a copy of
-        the frame and the search repeated, up to three times.
+        The robot is always over the lumen: a detector with an ``allowed`` mask (the learned
+        one) looks for its peak there only; for any other, a detection off the lumen's
+        footprint (a fiducial, a clip) is erased from a copy of the frame and the search
+        repeated, up to three times.
         """
         work = image
         for _ in range(4):

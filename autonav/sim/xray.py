@@ -140,7 +140,6 @@ class XRayCamera:
             ch = self._sphere_chord(np.array(f.position_mm), 0.5 * f.diameter_mm)
             if ch is not None:
                 mu[ch[0]] += self.s.fiducial_mu_per_mm * ch[1]
-        self._static_mu = mu
         self._detector_z_mm = float(lo[2]) - 10.0 - self.s.detector_gap_mm
         r = np.hypot(uu - w / 2, vv - h / 2) / math.hypot(w / 2, h / 2)
         self._vignette = 1.0 - self.s.vignetting * r**2

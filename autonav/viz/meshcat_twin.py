@@ -172,8 +172,8 @@ class TwinSink:
         self._trail: list[NDArray[np.float64]] = []
         self._k = 0
         self._anim: object | None = None
-        self._fps = world.imaging.pulse_rate_pps
-        self._t_wall = None
+        self._fps = world.imaging.pulse_rate_pps  # replaced by the measured frame rate once frames arrive
+        self._t_last: float | None = None
         self._panel_pose: NDArray[np.float64] | None = None
         self.html_path: str | None = None
 
@@ -265,6 +265,9 @@ class TwinSink:
         import meshcat.transformations as tf
 
         step = rec.step  # type: ignore[attr-defined]
+        if self._t_last is not None and step.time_s > self._t_last:
+            self._fps = 1.0 / (step.time_s - self._t_last)
+        self._t_last = step.time_s
         est = step.estimate
         truth = rec.truth  # type: ignore[attr-defined]
         if step.replanned:
