@@ -315,9 +315,7 @@ def run_episode(
             if len(mm) < 2:
                 raise CalibrationError(f"world {world.id} has {len(mm)} fiducial(s): automatic calibration needs 2")
             cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(world))
-            cam = XRayCamera(
-                world, XRaySettings(dose_photons_per_px=rs.dose_photons_per_px, mode=rs.mode, pps=pps), seed=rs.seed
-            )
+            cam.reset(seed=rs.seed)  # the run's clip starts afresh, as if the set-up image had not been taken
         if fs.calib_mm > 0:
             th = frng.uniform(0, 2 * math.pi)
             cal = _offset_calibration(cal, fs.calib_mm * np.array([math.cos(th), math.sin(th)]))

@@ -149,6 +149,14 @@ class XRayCamera:
         self._pulse = -1
         self._last: Frame | None = None
 
+    def reset(self, seed: int = 0) -> None:
+        """Start a new clip: fresh noise from ``seed``, no held image, no subtraction mask
+        (the static scene, the expensive part, is kept)."""
+        self.rng = np.random.default_rng(seed)
+        self._mask_log = None
+        self._pulse = -1
+        self._last = None
+
     # Each contributor returns its attenuation (mu * path length) on a window of the image only:
     # (rows, cols) slices and the values there, or None when it is outside the image.
 

@@ -88,3 +88,14 @@ def test_cli_detect_json(tmp_path, worlds):
         [sys.executable, "-m", "autonav", "detect", str(bad)], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 2 and "not a readable image" in r.stderr
+
+
+def test_camera_reset_repeats_a_fresh_camera(worlds):
+    w = worlds["maze-v1"]
+    p, h = np.array([10.0, 0.0, -1.0]), np.array([1.0, 0, 0])
+    fresh = XRayCamera(w, XRaySettings(mode="ds"), seed=7)
+    used = XRayCamera(w, XRaySettings(mode="ds"), seed=7)
+    used.render(-1.0, -1, None, h)  # a set-up image: consumes noise, sets the DS mask
+    used.reset(seed=7)
+    for k in range(3):
+        assert np.array_equal(fresh.render(k / 15, k, p, h).image, used.render(k / 15, k, p, h).image)
