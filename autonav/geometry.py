@@ -415,6 +415,56 @@ class LumenGeometry:
         d, i = self._tree.query(np.atleast_2d(points_mm))
         return d, self.wall_points_mm[i]
 
+    def wall_planes(self, within_mm: float) -> NDArray[np.float32]:
+        """Tangent plane of the nearest wall at inside voxel centres near it, (nx, ny, nz, 4) float32.
+
+        Row ``(n_x, n_y, n_z, c)``: ``n`` the unit inward normal at the centre's closest point
+        ``s`` on the mesh and ``c = n . s``, so ``n . q - c`` is the signed distance (mm,
+        positive inside) of a point ``q`` from that plane. On a face the plane is the face's; at
+        a convex edge it is perpendicular to the edge's radial direction. Voxels outside the
+        lumen, or farther than ``within_mm`` from its wall, hold ``(0, 0, 0, -inf)`` (distance
+        +inf): a plane seen from outside may belong to a neighbouring channel. The minimum over
+        the corners of a point's voxel is exact at flat walls and concave corners and errs on
+        the safe side at convex edges, unlike trilinear interpolation, which rounds concave
+        corners by up to a quarter voxel. Built on first use for each ``within_mm`` and cached
+        read-only.
+        """
+        cache = self.__dict__.setdefault("_wall_planes", {})
+        key = round(float(within_mm), 6)
+        if key in cache:
+            return cache[key]  # type: ignore[no-any-return]
+        planes = np.zeros(self.mask.shape + (4,), dtype=np.float32)
+        planes[..., 3] = -np.inf
+        idx = np.argwhere(self.mask & (np.asarray(self.sdf.values_mm) < within_mm))
+        if len(idx):
+            mesh = self.lumen.mesh
+            x = self.origin_mm + idx * self.pitch_mm
+            # Candidate faces: those of the few nearest wall samples (samples on a shared edge
+            # come from both faces); the exact closest point on each, the nearest of them wins.
+            _, faces_of = surface_samples(mesh, spacing_mm=min(self.pitch_mm, 0.5), return_faces=True)
+            _, js = self._tree.query(x, k=4)
+            tri = mesh.triangles
+            best_d = np.full(len(x), np.inf)
+            best_c = np.zeros_like(x)
+            best_f = np.zeros(len(x), dtype=np.int64)
+            for col in range(js.shape[1]):
+                f = faces_of[js[:, col]]
+                c = trimesh.triangles.closest_point(tri[f], x)
+                d = np.linalg.norm(x - c, axis=1)
+                better = d < best_d
+                best_d[better], best_c[better], best_f[better] = d[better], c[better], f[better]
+            face_in = -np.asarray(mesh.face_normals)[best_f]  # the lumen is wound outward
+            radial = (x - best_c) / np.maximum(best_d, 1e-12)[:, None]
+            n = np.where((best_d > 1e-6)[:, None], radial, face_in)
+            # A centre that voxelization put inside but that lies just outside the mesh sees its
+            # closest point behind it: the inward normal is then the face's, not centre minus point.
+            n = np.where(np.sum(radial * face_in, axis=1, keepdims=True) < 0, face_in, n)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            planes[tuple(idx.T)] = np.column_stack([n, np.sum(n * best_c, axis=1)]).astype(np.float32)
+        planes.setflags(write=False)
+        cache[key] = planes
+        return planes
+
 
 def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 1.5e6) -> float:
     """Voxel pitch that resolves the thinnest channel with about 6 voxels, capped in count."""

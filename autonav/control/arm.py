@@ -42,6 +42,10 @@ class ArmLimits:
     keepout_hi_mm: FloatArray
     lag_s: float = 0.03
     spin_lag_s: float = 0.05
+    # Float copies of the box centre, half-size and base for the per-step projection.
+    _box_c: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _box_h: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _base_t: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("reach_mm", "max_speed_mm_s", "max_axis_rate_rad_s", "max_frequency_hz"):
@@ -53,6 +57,10 @@ class ArmLimits:
             a = np.array(getattr(self, name), float)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
+        lo, hi = self.keepout_lo_mm.tolist(), self.keepout_hi_mm.tolist()
+        object.__setattr__(self, "_box_c", tuple(0.5 * (a + b) for a, b in zip(lo, hi, strict=True)))
+        object.__setattr__(self, "_box_h", tuple(0.5 * (b - a) for a, b in zip(lo, hi, strict=True)))
+        object.__setattr__(self, "_base_t", tuple(self.base_mm.tolist()))
 
     @classmethod
     def from_world(cls, world: World) -> ArmLimits:
@@ -78,28 +86,36 @@ class ArmLimits:
 
     def project_workspace(self, p_mm: FloatArray) -> FloatArray:
         """Nearest allowed magnet position: within reach, outside the keep-out margin."""
-        p = np.asarray(p_mm, float).copy()
-        c = 0.5 * (self.keepout_lo_mm + self.keepout_hi_mm)
-        h = 0.5 * (self.keepout_hi_mm - self.keepout_lo_mm)
+        # Plain floats: the simulated arm calls this every control period.
+        p = [float(v) for v in np.asarray(p_mm, float).reshape(3)]
+        c, h, base = self._box_c, self._box_h, self._base_t
+        md = self.min_distance_mm
         for _ in range(3):
-            d = p - c
-            q = np.abs(d) - h
-            outside = np.maximum(q, 0.0)
-            dist = float(np.linalg.norm(outside))
-            if dist < self.min_distance_mm - 1e-9:
+            d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]]
+            q = [abs(d[0]) - h[0], abs(d[1]) - h[1], abs(d[2]) - h[2]]
+            o0, o1, o2 = max(q[0], 0.0), max(q[1], 0.0), max(q[2], 0.0)
+            dist = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+            moved = False
+            if dist < md - 1e-9:
+                moved = True
                 if dist > 1e-9:
                     # Push out along the rounded box's outward normal from the nearest box point.
-                    n = np.sign(d) * outside / dist
-                    base = np.where(q > 0, c + np.sign(d) * h, p)
-                    p = base + n * self.min_distance_mm
+                    for k, o in enumerate((o0, o1, o2)):
+                        sg = math.copysign(1.0, d[k]) if d[k] != 0 else 0.0
+                        base_k = c[k] + sg * h[k] if q[k] > 0 else p[k]
+                        p[k] = base_k + sg * o / dist * md
                 else:
-                    k = int(np.argmax(q))  # inside the box: leave through the nearest face
-                    p[k] = c[k] + math.copysign(h[k] + self.min_distance_mm, d[k] if d[k] != 0 else 1.0)
-            r = p - self.base_mm
-            nr = float(np.linalg.norm(r))
+                    k = max(range(3), key=lambda i: q[i])  # inside the box: leave through the nearest face
+                    p[k] = c[k] + math.copysign(h[k] + md, d[k] if d[k] != 0 else 1.0)
+            r0, r1, r2 = p[0] - base[0], p[1] - base[1], p[2] - base[2]
+            nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
             if nr > self.reach_mm:
-                p = self.base_mm + r * (self.reach_mm / nr)
-        return p
+                moved = True
+                f = self.reach_mm / nr
+                p = [base[0] + r0 * f, base[1] + r1 * f, base[2] + r2 * f]
+            if not moved:
+                break  # inside the workspace: nothing more to do
+        return np.array(p)
 
     def violations(self, cmd: MagnetCommand, tol: float = 1e-6) -> list[str]:
         """Which limits a command breaks (empty when it is within all of them)."""
@@ -150,24 +166,27 @@ class Clip:
     time_s: float
 
 
-def _cross3(a: FloatArray, b: FloatArray) -> FloatArray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
 def _rotate_towards(a: FloatArray, b: FloatArray, max_angle: float) -> FloatArray:
-    cosang = min(1.0, max(-1.0, float(a @ b)))
+    ax, ay, az = a.tolist()
+    bx, by, bz = b.tolist()
+    cosang = min(1.0, max(-1.0, ax * bx + ay * by + az * bz))
     ang = math.acos(cosang)
     if ang <= max_angle or ang < 1e-12:
         return b
-    axis = _cross3(a, b)
-    n = math.sqrt(float(axis @ axis))
+    kx, ky, kz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    n = math.sqrt(kx * kx + ky * ky + kz * kz)
     if n < 1e-12:  # opposite: turn about any perpendicular
-        axis = _cross3(a, np.array([1.0, 0, 0])) if abs(a[0]) < 0.9 else _cross3(a, np.array([0, 1.0, 0]))
-        n = float(np.linalg.norm(axis))
-    k = axis / n
-    t = max_angle
-    out = a * math.cos(t) + _cross3(k, a) * math.sin(t) + k * float(k @ a) * (1 - math.cos(t))
-    return out / math.sqrt(float(out @ out))
+        e = (1.0, 0.0, 0.0) if abs(ax) < 0.9 else (0.0, 1.0, 0.0)
+        kx, ky, kz = ay * e[2] - az * e[1], az * e[0] - ax * e[2], ax * e[1] - ay * e[0]
+        n = math.sqrt(kx * kx + ky * ky + kz * kz)
+    kx, ky, kz = kx / n, ky / n, kz / n
+    c, s_ = math.cos(max_angle), math.sin(max_angle)
+    kd = kx * ax + ky * ay + kz * az
+    ox = ax * c + (ky * az - kz * ay) * s_ + kx * kd * (1 - c)
+    oy = ay * c + (kz * ax - kx * az) * s_ + ky * kd * (1 - c)
+    oz = az * c + (kx * ay - ky * ax) * s_ + kz * kd * (1 - c)
+    on = math.sqrt(ox * ox + oy * oy + oz * oz)
+    return np.array([ox / on, oy / on, oz / on])
 
 
 def command_clips(
@@ -188,15 +207,19 @@ def command_clips(
     target = np.asarray(cmd.position_mm, float)
     if allowed is None:
         allowed = limits.project_workspace(target)
-    moved = float(np.linalg.norm(allowed - target))
+    tx, ty, tz = target.tolist()
+    gx, gy, gz = np.asarray(allowed, float).tolist()
+    px, py, pz = state.position_mm.tolist()
+    moved = math.sqrt((gx - tx) ** 2 + (gy - ty) ** 2 + (gz - tz) ** 2)
     if moved > 1e-6:
         clips.append(Clip("position_mm (workspace)", moved, 0.0, t_s))
-    v = float(np.linalg.norm(allowed - state.position_mm)) / period_s
+    v = math.sqrt((gx - px) ** 2 + (gy - py) ** 2 + (gz - pz) ** 2) / period_s
     if v > limits.max_speed_mm_s * (1 + 1e-6):
         clips.append(Clip("speed_mm_s", v, limits.max_speed_mm_s, t_s))
-    ax = np.asarray(cmd.axis, float)
-    ax = ax / math.sqrt(float(ax @ ax))
-    w = math.acos(min(1.0, max(-1.0, float(state.axis @ ax)))) / period_s
+    cx, cy, cz = np.asarray(cmd.axis, float).tolist()
+    ax, ay, az = state.axis.tolist()
+    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+    w = math.acos(min(1.0, max(-1.0, (ax * cx + ay * cy + az * cz) / cn))) / period_s
     if w > limits.max_axis_rate_rad_s * (1 + 1e-6):
         clips.append(Clip("axis_rate_rad_s", w, limits.max_axis_rate_rad_s, t_s))
     if abs(cmd.frequency_hz) > limits.max_frequency_hz:
@@ -218,16 +241,26 @@ def arm_step(
     """
     if allowed is None:
         allowed = limits.project_workspace(np.asarray(cmd.position_mm, float))
+    # Plain floats: this runs every physics step, and numpy on 3-vectors costs more than the maths.
     alpha = 1.0 if limits.lag_s <= 0 else 1.0 - math.exp(-dt_s / limits.lag_s)
-    step = alpha * (allowed - state.position_mm)
+    px, py, pz = state.position_mm.tolist()
+    gx, gy, gz = np.asarray(allowed, float).tolist()
+    sx, sy, sz = alpha * (gx - px), alpha * (gy - py), alpha * (gz - pz)
     vmax = limits.max_speed_mm_s * dt_s
-    n = math.sqrt(float(step @ step))
-    want = state.position_mm + (step * (vmax / n) if n > vmax else step)
-    axis_cmd = np.asarray(cmd.axis, float)
-    axis_cmd = axis_cmd / math.sqrt(float(axis_cmd @ axis_cmd))
-    ang_want = math.acos(min(1.0, max(-1.0, float(state.axis @ axis_cmd)))) * alpha
+    n = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if n > vmax:
+        sx, sy, sz = sx * (vmax / n), sy * (vmax / n), sz * (vmax / n)
+    want = np.array([px + sx, py + sy, pz + sz])
+    cx, cy, cz = np.asarray(cmd.axis, float).tolist()
+    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+    cx, cy, cz = cx / cn, cy / cn, cz / cn
+    ax, ay, az = state.axis.tolist()
+    ang_want = math.acos(min(1.0, max(-1.0, ax * cx + ay * cy + az * cz))) * alpha
     max_ang = limits.max_axis_rate_rad_s * dt_s
-    axis = _rotate_towards(state.axis, axis_cmd, min(ang_want, max_ang)) if ang_want > 0 else state.axis
+    if ang_want > 0:
+        axis = _rotate_towards(state.axis, np.array([cx, cy, cz]), min(ang_want, max_ang))
+    else:
+        axis = state.axis
     f_cmd = max(-limits.max_frequency_hz, min(limits.max_frequency_hz, float(cmd.frequency_hz)))
     beta = 1.0 if limits.spin_lag_s <= 0 else 1.0 - math.exp(-dt_s / limits.spin_lag_s)
     f = state.frequency_hz + beta * (f_cmd - state.frequency_hz)

@@ -49,16 +49,6 @@ class FieldModel(Protocol):
     def static_force_per_moment(self, p_m: FloatArray, n_a: FloatArray, phase_rad: float) -> FloatArray: ...
 
 
-def _meridional(p: FloatArray, n_a: FloatArray) -> tuple[float, float, FloatArray]:
-    z = float(p @ n_a)
-    rv = p - z * n_a
-    rho = math.sqrt(float(rv @ rv))
-    if rho < 1e-12:
-        u, _ = mg.perpendicular_basis(n_a)
-        return 0.0, z, u
-    return rho, z, rv / rho
-
-
 @dataclass(frozen=True)
 class DipoleField:
     """The MPC's model: a point dipole (shared closed forms)."""
@@ -144,26 +134,40 @@ class CylinderField:
         g_rho, g_z = np.gradient(mag, step_m, step_m, axis=(1, 2))
         self._table = np.stack([b_min, nh[..., 0], nh[..., 2], g_rho.mean(axis=0), g_z.mean(axis=0)], axis=-1)
         self._table.setflags(write=False)
+        self._z0 = float(self.z[0])
+        self._ni, self._nj = len(self.rho) - 1, len(self.z) - 1
 
-    def _lookup(self, rho: float, z: float) -> FloatArray | None:
+    def _lookup(self, rho: float, z: float) -> list[float] | None:
         fi = rho / self.step
-        fj = (z - self.z[0]) / self.step
+        fj = (z - self._z0) / self.step
         i, j = int(fi), int(fj)
-        if i >= len(self.rho) - 1 or j < 0 or j >= len(self.z) - 1:
+        if i >= self._ni or j < 0 or j >= self._nj:
             return None
         a, b = fi - i, fj - j
-        t = self._table
-        return (1 - a) * ((1 - b) * t[i, j] + b * t[i, j + 1]) + a * ((1 - b) * t[i + 1, j] + b * t[i + 1, j + 1])
+        # Plain floats: numpy on 5-vectors costs more than the arithmetic (simulator hot loop).
+        (t00, t01), (t10, t11) = self._table[i : i + 2, j : j + 2].tolist()
+        wa, wb = 1.0 - a, 1.0 - b
+        return [wa * (wb * t00[k] + b * t01[k]) + a * (wb * t10[k] + b * t11[k]) for k in range(5)]
 
     def at(self, p_m: FloatArray, n_a: FloatArray, phase_rad: float) -> FieldAtRobot:
-        rho, z, rhat = _meridional(p_m, n_a)
+        px, py, pz = p_m.tolist() if isinstance(p_m, np.ndarray) else (float(c) for c in p_m)
+        ax, ay, az = n_a.tolist() if isinstance(n_a, np.ndarray) else (float(c) for c in n_a)
+        z = px * ax + py * ay + pz * az
+        rx, ry, rz = px - z * ax, py - z * ay, pz - z * az
+        rho = math.sqrt(rx * rx + ry * ry + rz * rz)
         v = self._lookup(rho, z)
         if v is None:
-            return self.dipole.at(p_m, n_a, phase_rad)
-        n_h = v[1] * rhat + v[2] * n_a
-        n_h = n_h / math.sqrt(float(n_h @ n_h))
-        f = v[3] * rhat + v[4] * n_a
-        return FieldAtRobot(n_h, float(v[0]), f)
+            return self.dipole.at(np.asarray(p_m, float), np.asarray(n_a, float), phase_rad)
+        if rho < 1e-12:  # on the spin axis: the radial terms vanish, any perpendicular will do
+            rx, ry, rz = (float(c) for c in mg.perpendicular_basis(np.array([ax, ay, az]))[0])
+        else:
+            rx, ry, rz = rx / rho, ry / rho, rz / rho
+        b_min, c_rho, c_z, g_rho, g_z = v
+        hx, hy, hz = c_rho * rx + c_z * ax, c_rho * ry + c_z * ay, c_rho * rz + c_z * az
+        hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+        n_h = np.array([hx / hn, hy / hn, hz / hn])
+        f = np.array([g_rho * rx + g_z * ax, g_rho * ry + g_z * ay, g_rho * rz + g_z * az])
+        return FieldAtRobot(n_h, b_min, f)
 
     def static_force_per_moment(self, p_m: FloatArray, n_a: FloatArray, phase_rad: float) -> FloatArray:
         # A non-spinning magnet's pull uses the dipole closed form: a magpylib call per

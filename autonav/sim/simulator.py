@@ -22,8 +22,9 @@ from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, command_cli
 from autonav.control.magnetics import mean_spin_frequency
 from autonav.control.robots import RobotParams, params_from_spec
 from autonav.errors import SettingsError
+from autonav.geometry import LumenGeometry
 from autonav.messages import MagnetCommand
-from autonav.sim.field import CylinderField, FieldAtRobot, FieldModel
+from autonav.sim.field import CylinderField, FieldModel
 from autonav.world import World
 
 FloatArray = NDArray[np.float64]
@@ -144,29 +145,43 @@ def _table(moment: float, diameter_m: float, length_m: float, source: str) -> Cy
     return CylinderField(moment, diameter_m, length_m, source=source)
 
 
-class _FastSDF:
-    """Trilinear signed distance and its gradient at one point (hot loop: plain floats, no SciPy)."""
+class _WallField:
+    """Signed wall distance (mm, positive inside) and unit inward normal at one point.
 
-    def __init__(self, values: FloatArray, origin: FloatArray, pitch: float) -> None:
+    Hot loop, so plain floats. Far from the wall: trilinear interpolation of the SDF. Within
+    ``near_mm`` of it, where the trilinear field rounds concave corners (floor meets wall) by
+    up to a quarter voxel, the nearest of the wall tangent planes stored at the eight corners
+    of the point's voxel (:attr:`LumenGeometry.wall_planes`): exact at flat walls and in
+    concave corners, on the safe side at convex edges. Where a corner lies outside the lumen
+    (the wall runs through the voxel, or a neighbouring channel is that close), the nearest
+    wall sample from the k-d tree is used instead.
+    """
+
+    def __init__(self, geo: LumenGeometry, near_mm: float) -> None:
+        values = np.asarray(geo.sdf.values_mm)
         self.v = np.ascontiguousarray(values)
-        self.ox, self.oy, self.oz = (float(x) for x in origin)
-        self.h = float(pitch)
+        self.h = float(geo.sdf.pitch_mm)
+        # Any corner of a voxel whose trilinear value is below near_mm lies within about a
+        # diagonal of it (plus the inner field's half-voxel bias).
+        self.planes = geo.wall_planes(near_mm + 2.5 * self.h)
+        self.ox, self.oy, self.oz = (float(x) for x in geo.sdf.origin_mm)
         self.nx, self.ny, self.nz = (int(n) - 2 for n in values.shape)
+        self.near_mm = float(near_mm)
+        self.tree = geo.wall_tree
+        self.wall = np.asarray(geo.wall_points_mm)
 
-    def __call__(self, p: FloatArray) -> tuple[float, FloatArray]:
+    def __call__(self, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+        """(d, n_x, n_y, n_z) at the point (x, y, z), mm, twin frame."""
         h = self.h
-        x, y, z = (p[0] - self.ox) / h, (p[1] - self.oy) / h, (p[2] - self.oz) / h
-        i = min(max(int(math.floor(x)), 0), self.nx)
-        j = min(max(int(math.floor(y)), 0), self.ny)
-        k = min(max(int(math.floor(z)), 0), self.nz)
-        fx = min(max(x - i, 0.0), 1.0)
-        fy = min(max(y - j, 0.0), 1.0)
-        fz = min(max(z - k, 0.0), 1.0)
-        c = self.v[i : i + 2, j : j + 2, k : k + 2].ravel().tolist()
-        c000, c001, c010, c011, c100, c101, c110, c111 = c
-        gx_ = 1 - fx
-        gy_ = 1 - fy
-        gz_ = 1 - fz
+        u, v_, w = (x - self.ox) / h, (y - self.oy) / h, (z - self.oz) / h
+        i = min(max(int(math.floor(u)), 0), self.nx)
+        j = min(max(int(math.floor(v_)), 0), self.ny)
+        k = min(max(int(math.floor(w)), 0), self.nz)
+        fx = min(max(u - i, 0.0), 1.0)
+        fy = min(max(v_ - j, 0.0), 1.0)
+        fz = min(max(w - k, 0.0), 1.0)
+        c000, c001, c010, c011, c100, c101, c110, c111 = self.v[i : i + 2, j : j + 2, k : k + 2].ravel().tolist()
+        gx_, gy_, gz_ = 1 - fx, 1 - fy, 1 - fz
         c00 = c000 * gx_ + c100 * fx
         c01 = c001 * gx_ + c101 * fx
         c10 = c010 * gx_ + c110 * fx
@@ -174,13 +189,64 @@ class _FastSDF:
         c0 = c00 * gy_ + c10 * fy
         c1 = c01 * gy_ + c11 * fy
         d = c0 * gz_ + c1 * fz
+        if d < self.near_mm:
+            best = math.inf
+            bn = (0.0, 0.0, 0.0)
+            for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
+                if off == -math.inf:
+                    return self._exact(x, y, z, d)
+                e = a * x + b * y + c * z - off
+                if e < best:
+                    best, bn = e, (a, b, c)
+            n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
+            return best, bn[0] / n, bn[1] / n, bn[2] / n
         dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
         dy = (c10 - c00) * gz_ + (c11 - c01) * fz
         dz = c1 - c0
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         if n > 0:
-            return d, np.array([dx / n, dy / n, dz / n])
-        return d, np.zeros(3)
+            return d, dx / n, dy / n, dz / n
+        return d, 0.0, 0.0, 0.0
+
+    def _exact(self, x: float, y: float, z: float, d_trilinear: float) -> tuple[float, float, float, float]:
+        dist, idx = self.tree.query((x, y, z))
+        wx, wy, wz = self.wall[idx].tolist()
+        vx, vy, vz = (x - wx, y - wy, z - wz) if d_trilinear >= 0 else (wx - x, wy - y, wz - z)
+        nv = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if nv > 1e-12:
+            return (float(dist) if d_trilinear >= 0 else -float(dist)), vx / nv, vy / nv, vz / nv
+        return d_trilinear, 0.0, 0.0, 0.0
+
+    def support(
+        self, x: float, y: float, z: float, dx: float, dy: float, dz: float
+    ) -> tuple[float, tuple[float, float, float]] | None:
+        """The wall a probe from (x, y, z) to (x + dx, y + dy, z + dz) comes nearest to or enters.
+
+        Uses the tangent planes of the voxel around (x, y, z) (the robot's centre), evaluated
+        at the probe's end: (signed distance of the end from that wall, mm; its inward normal).
+        None when a corner of that voxel is outside the lumen (then ask the k-d tree).
+        """
+        h = self.h
+        i = min(max(int(math.floor((x - self.ox) / h)), 0), self.nx)
+        j = min(max(int(math.floor((y - self.oy) / h)), 0), self.ny)
+        k = min(max(int(math.floor((z - self.oz) / h)), 0), self.nz)
+        ex, ey, ez = x + dx, y + dy, z + dz
+        best = math.inf
+        bn = (0.0, 0.0, 0.0)
+        for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
+            if off == -math.inf:
+                return None
+            e = a * ex + b * ey + c * ez - off
+            if e < best:
+                best, bn = e, (a, b, c)
+        n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
+        return best, (bn[0] / n, bn[1] / n, bn[2] / n)
+
+    def nearest_sample(self, x: float, y: float, z: float) -> tuple[float, tuple[float, float, float]]:
+        """Distance to the nearest wall sample, mm, and the sample."""
+        dist, idx = self.tree.query((x, y, z))
+        wx, wy, wz = self.wall[idx].tolist()
+        return float(dist), (wx, wy, wz)
 
 
 class Simulator:
@@ -202,18 +268,16 @@ class Simulator:
             m.moment_A_m2, m.diameter_mm * 1e-3, m.length_mm * 1e-3, self.settings.field_model
         )
         geo = world.geometry
-        self._sdf = _FastSDF(np.asarray(geo.sdf.values_mm), np.asarray(geo.sdf.origin_mm), geo.sdf.pitch_mm)
         # Per physics step the robot moves at most one radius (plus half a radius settling), less
         # than a wall plus a robot diameter: it cannot tunnel into a neighbouring channel.
         self._max_step_mm = self.robot.radius_m * 1e3
-        self._wall = np.asarray(geo.wall_points_mm)
-        self._wall_tree = geo.wall_tree
         # Trilinear error is below a quarter voxel: beyond half a voxel of contact it is exact enough.
         self._near_mm = self.robot.radius_m * 1e3 + 0.5 * geo.pitch_mm
+        self._walls = _WallField(geo, self._near_mm)
         # Wall samples lie up to about their spacing apart: a probe that far from one is on the wall.
         self._probe_mm = 0.1 + min(geo.pitch_mm, 0.5)
         self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
-        self._gravity = np.asarray(self.settings.gravity, float)
+        self._gravity_t = tuple(float(c) for c in self.settings.gravity)
         self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
         self._flow: tuple[FloatArray, FloatArray, FloatArray] | None = None
         if self.settings.flow_mean_mm_s:
@@ -228,8 +292,8 @@ class Simulator:
         self._state: SimState | None = None
         self._sliding = False
         self._stepped_out = False
-        self._last_sdf: tuple[FloatArray, float, FloatArray] | None = None
-        self._last_field: FieldAtRobot | None = None
+        # Wall distance at the robot's last position, keyed by that position (x, y, z), mm.
+        self._last_sdf: tuple[tuple[float, float, float], tuple[float, float, float, float]] | None = None
 
     # -- Gymnasium-like API ---------------------------------------------------
 
@@ -241,7 +305,7 @@ class Simulator:
         if s.start_jitter_mm:
             for _ in range(100):
                 q = p + self._rng.normal(0.0, s.start_jitter_mm, 3)
-                if self._sdf(q)[0] > 0:
+                if self._walls(*q.tolist())[0] > 0:
                     p = q
                     break
         home = self.limits.project_workspace(np.array(self.world.arm.home_mm, float))
@@ -251,7 +315,6 @@ class Simulator:
         self._sliding = False
         self._stepped_out = False
         self._last_sdf = None
-        self._last_field = None
         self._state = self._make_state(0.0, p, heading, arm, 0.0)
         return self._state
 
@@ -300,11 +363,11 @@ class Simulator:
         self._state = state
         terminated = False
         if s.goal_mm is not None:
-            e: FloatArray = p - np.asarray(s.goal_mm)
+            e = [a - float(b) for a, b in zip(p.tolist(), s.goal_mm, strict=True)]
             if s.goal_plane_normal is not None:
-                gn = np.asarray(s.goal_plane_normal, float)
-                e = e - float(e @ gn) * gn
-            terminated = bool(np.linalg.norm(e) <= s.goal_tolerance_mm)
+                en = sum(a * b for a, b in zip(e, s.goal_plane_normal, strict=True))
+                e = [a - en * b for a, b in zip(e, s.goal_plane_normal, strict=True)]
+            terminated = math.sqrt(sum(a * a for a in e)) <= s.goal_tolerance_mm
         if terminated:
             events.append("goal reached")
         truncated = bool(t >= s.max_time_s and not terminated)
@@ -313,7 +376,10 @@ class Simulator:
     # -- physics --------------------------------------------------------------
 
     def _make_state(self, t: float, p: FloatArray, heading: FloatArray, arm: ArmState, speed: float) -> SimState:
-        d, g = self._sdf(p)
+        xyz = tuple(p.tolist())
+        cached = self._last_sdf
+        d, gx, gy, gz = cached[1] if cached is not None and cached[0] == xyz else self._walls(*xyz)
+        g = np.array([gx, gy, gz])
         contact = d <= self.robot.radius_m * 1e3 + 0.05
         fa = self.field.at((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
         f_so = self.robot.step_out_hz(fa.b_min_T)
@@ -340,43 +406,34 @@ class Simulator:
         mean = s.flow_mean_mm_s * (1 + s.flow_pulse_amplitude * math.sin(2 * math.pi * s.flow_pulse_hz * t))
         return tang[i] * 2.0 * mean * max(0.0, 1.0 - (off / r) ** 2)
 
-    def _dist(self, q: FloatArray) -> tuple[float, FloatArray]:
-        """Signed wall distance and inward normal: trilinear far from the wall, exact near it.
-
-        The trilinear field rounds concave corners (floor meets wall) by up to a quarter
-        voxel; within a radius plus half a voxel of the wall the nearest wall sample is used.
-        """
-        d, n = self._sdf(q)
-        if d < self._near_mm:
-            dist, idx = self._wall_tree.query(q)
-            w = self._wall[idx]
-            v = q - w if d >= 0 else w - q
-            nv = math.sqrt(float(v @ v))
-            if nv > 1e-12:
-                return (dist if d >= 0 else -dist), v / nv
-        return d, n
-
-    def _confine(self, q: FloatArray, r_mm: float) -> tuple[FloatArray, float, FloatArray]:
+    def _confine(
+        self, x: float, y: float, z: float, r_mm: float
+    ) -> tuple[float, float, float, tuple[float, float, float, float]]:
         """Push a point out of the wall until its clearance is the robot radius (a few iterations)."""
-        dq, nq = self._dist(q)
+        dn = self._walls(x, y, z)
         for _ in range(4):
-            if dq >= r_mm:
+            if dn[0] >= r_mm:
                 break
-            q = q + (r_mm - dq + 1e-3) * nq  # a micrometre beyond, so one push usually suffices
-            dq, nq = self._dist(q)
-        return q, dq, nq
+            push = r_mm - dn[0] + 1e-3  # a micrometre beyond, so one push usually suffices
+            x, y, z = x + push * dn[1], y + push * dn[2], z + push * dn[3]
+            dn = self._walls(x, y, z)
+        return x, y, z, dn
 
     def _robot_step(
         self, p: FloatArray, arm: ArmState, dt: float, t: float
     ) -> tuple[FloatArray, FloatArray, bool, list[str]]:
+        # Plain floats throughout: this is the simulator's hot loop and numpy on 3-vectors
+        # costs more than the arithmetic. Forces N, velocities m/s, positions mm.
         rb = self.robot
         events: list[str] = []
-        fa = self.field.at((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
+        rel = (p - arm.position_mm) * 1e-3
+        fa = self.field.at(rel, arm.axis, arm.phase_rad)
         spinning = abs(arm.frequency_hz) > 0.05
-        load = self._weight_N * self._gravity
-        v = np.zeros(3)  # m/s: propulsion, rolling, sliding
-        v_settle = np.zeros(3)  # m/s: moving through the fluid toward or away from a wall
-        heading = fa.n_h
+        gw = self._weight_N
+        lx, ly, lz = (gw * c for c in self._gravity_t)
+        vx = vy = vz = 0.0  # propulsion, rolling, sliding
+        sx = sy = sz = 0.0  # moving through the fluid toward or away from a wall
+        hx, hy, hz = fa.n_h.tolist()
         if rb.kind == "helix":
             f_so = rb.step_out_hz(fa.b_min_T)
             f_bar = mean_spin_frequency(arm.frequency_hz, f_so)
@@ -388,76 +445,90 @@ class Simulator:
                     else f"back in step at {t:.2f} s"
                 )
                 self._stepped_out = out
-            v = v + rb.handedness * rb.m_per_rev * f_bar * fa.n_h
+            k = rb.handedness * rb.m_per_rev * f_bar
+            vx, vy, vz = k * hx, k * hy, k * hz
         # Gradient pull: cycle-averaged when spinning, the static field's otherwise (the moment aligns with B).
-        if spinning:
-            load = load + rb.moment_A_m2 * fa.force_per_moment
-        else:
-            fs = self.field.static_force_per_moment((p - arm.position_mm) * 1e-3, arm.axis, arm.phase_rad)
-            load = load + rb.moment_A_m2 * fs
+        fpm = fa.force_per_moment if spinning else self.field.static_force_per_moment(rel, arm.axis, arm.phase_rad)
+        fx, fy, fz = fpm.tolist()
+        m = rb.moment_A_m2
+        lx, ly, lz = lx + m * fx, ly + m * fy, lz + m * fz
+        px, py, pz = p.tolist()
         cached = self._last_sdf
-        if cached is not None and cached[0] is p:
-            d, n_in = cached[1], cached[2]  # computed at the end of the previous physics step
-        else:
-            d, n_in = self._dist(p)
+        dn = cached[1] if cached is not None and cached[0] == (px, py, pz) else self._walls(px, py, pz)
+        d, nx, ny, nz = dn  # computed at the end of the previous physics step
         r_mm = rb.radius_m * 1e3
         contact = d <= r_mm + 0.05
         if contact:
             # The supporting wall is the one the load presses on: in a corner the nearest wall
             # can be a side wall while the weight and pull rest on the floor.
-            lmag = math.sqrt(float(load @ load))
+            lmag = math.sqrt(lx * lx + ly * ly + lz * lz)
             if lmag > 0:
-                ld = load / lmag
+                ux, uy, uz = lx / lmag, ly / lmag, lz / lmag
                 # Probe where the robot would touch a wall along the load; if a wall is there, its
                 # own normal (centre minus the wall point) is the support normal.
-                if float(ld @ n_in) > -0.7:
-                    dist_p, j = self._wall_tree.query(p + ld * r_mm)
-                    if dist_p <= self._probe_mm:
-                        sn = p - self._wall[j]
-                        sn_n = math.sqrt(float(sn @ sn))
-                        if sn_n > 1e-9:
-                            n_in = sn / sn_n
-            f_n = float(load @ n_in)
+                if ux * nx + uy * ny + uz * nz > -0.7:
+                    sup = self._walls.support(px, py, pz, ux * r_mm, uy * r_mm, uz * r_mm)
+                    if sup is not None:
+                        if sup[0] <= self._probe_mm:
+                            nx, ny, nz = sup[1]
+                    else:
+                        dist_p, (wx, wy, wz) = self._walls.nearest_sample(
+                            px + ux * r_mm, py + uy * r_mm, pz + uz * r_mm
+                        )
+                        if dist_p <= self._probe_mm:
+                            ex, ey, ez = px - wx, py - wy, pz - wz
+                            en = math.sqrt(ex * ex + ey * ey + ez * ez)
+                            if en > 1e-9:
+                                nx, ny, nz = ex / en, ey / en, ez / en
+            f_n = lx * nx + ly * ny + lz * nz
             normal = max(0.0, -f_n)
-            f_t = load - f_n * n_in
-            ft = math.sqrt(float(f_t @ f_t))
+            tx, ty, tz = lx - f_n * nx, ly - f_n * ny, lz - f_n * nz
+            ft = math.sqrt(tx * tx + ty * ty + tz * tz)
             mu = rb.mu_kinetic if self._sliding else rb.mu_static
             excess = ft - mu * normal
             self._sliding = excess > 0
             if excess > 0 and ft > 0:
-                v = v + f_t / ft * excess / rb.slide_drag_N_s_m
+                c = excess / (ft * rb.slide_drag_N_s_m)
+                vx, vy, vz = vx + c * tx, vy + c * ty, vz + c * tz
             if f_n > 0:
-                v_settle = v_settle + f_n * n_in / self._free_drag
+                c = f_n / self._free_drag
+                sx, sy, sz = c * nx, c * ny, c * nz
             if spinning and normal > 0:
                 # Rolling on the wall: v = eta R (omega x n_in), omega = 2 pi f n_h.
-                omega = 2 * math.pi * arm.frequency_hz * fa.n_h
-                v = v + rb.roll_efficiency * rb.radius_m * _cross(omega, n_in)
+                c = rb.roll_efficiency * rb.radius_m * 2 * math.pi * arm.frequency_hz
+                vx += c * (hy * nz - hz * ny)
+                vy += c * (hz * nx - hx * nz)
+                vz += c * (hx * ny - hy * nx)
         else:
             self._sliding = False
-            v_settle = v_settle + load / self._free_drag
-        step_mm = v * (1e3 * dt)
+            c = 1.0 / self._free_drag
+            sx, sy, sz = c * lx, c * ly, c * lz
+        k = 1e3 * dt
+        mx, my, mz = vx * k, vy * k, vz * k
         # Settling across the fluid onto a wall is fast (free drag is tiny): it is capped on its
         # own, so it cannot scale down propulsion.
-        settle_mm = v_settle * (1e3 * dt)
-        ls = math.sqrt(float(settle_mm @ settle_mm))
-        if ls > 0.5 * self._max_step_mm:
-            settle_mm = settle_mm * (0.5 * self._max_step_mm / ls)
+        sx, sy, sz = sx * k, sy * k, sz * k
+        ls = math.sqrt(sx * sx + sy * sy + sz * sz)
+        cap = 0.5 * self._max_step_mm
+        if ls > cap:
+            sx, sy, sz = sx * (cap / ls), sy * (cap / ls), sz * (cap / ls)
         if self._flow is not None:
-            step_mm = step_mm + self._flow_velocity(p, t) * dt
+            fvx, fvy, fvz = self._flow_velocity(p, t).tolist()
+            mx, my, mz = mx + fvx * dt, my + fvy * dt, mz + fvz * dt
         if self.settings.noise_mm_per_sqrt_s:
-            step_mm = step_mm + self._rng.normal(0.0, self.settings.noise_mm_per_sqrt_s * math.sqrt(dt), 3)
-        ln = math.sqrt(float(step_mm @ step_mm))
+            nx_, ny_, nz_ = self._rng.normal(0.0, self.settings.noise_mm_per_sqrt_s * math.sqrt(dt), 3).tolist()
+            mx, my, mz = mx + nx_, my + ny_, mz + nz_
+        ln = math.sqrt(mx * mx + my * my + mz * mz)
         if ln > self._max_step_mm:
-            step_mm = step_mm * (self._max_step_mm / ln)
-        q, dq, nq = self._confine(p + step_mm + settle_mm, r_mm)
+            c = self._max_step_mm / ln
+            mx, my, mz = mx * c, my * c, mz * c
+        qx, qy, qz, dq = self._confine(px + mx + sx, py + my + sy, pz + mz + sz, r_mm)
         # Invariant: clearance never drops below min(robot radius, where it already was); the centre stays inside.
-        if dq < min(r_mm, d) - 1e-3 or dq <= 0:
-            q, dq, nq = self._confine(p + step_mm, r_mm)  # without settling into the wall
-            if dq < min(r_mm, d) - 1e-3 or dq <= 0:
-                q, dq, nq = p, d, n_in
-        self._last_sdf = (q, dq, nq)
-        self._last_field = fa
-        if rb.kind == "bead" and not spinning:
-            b_dir = fa.n_h
-            heading = b_dir
+        if dq[0] < min(r_mm, d) - 1e-3 or dq[0] <= 0:
+            qx, qy, qz, dq = self._confine(px + mx, py + my, pz + mz, r_mm)  # without settling into the wall
+            if dq[0] < min(r_mm, d) - 1e-3 or dq[0] <= 0:
+                qx, qy, qz, dq = px, py, pz, dn
+        q = np.array([qx, qy, qz])
+        self._last_sdf = ((qx, qy, qz), dq)
+        heading = fa.n_h
         return q, heading, contact, events

@@ -9,13 +9,15 @@ import sys
 
 import numpy as np
 import pytest
+import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from autonav.control.magnetics import magnet_axis_for_field_axis
 from autonav.errors import SettingsError
+from autonav.geometry import LumenMesh, lumen_geometry
 from autonav.messages import MagnetCommand
-from autonav.sim.simulator import SimSettings, Simulator
+from autonav.sim.simulator import SimSettings, Simulator, _WallField
 from autonav.world import FluidSpec
 
 
@@ -204,3 +206,55 @@ def test_background_flow_carries_the_robot_downstream(worlds):
     dx = s.robot_position_mm[0] - x0
     # Poiseuille: at most twice the mean on the axis, less off-axis; 3 s of flow.
     assert 0.3 < dx <= 2 * 2.0 * 1.5 * 3.0
+
+
+def _l_prism(height_mm: float = 6.0):
+    """An L-shaped channel (two 8 mm arms, 20 mm long): flat walls, concave corners, one convex edge."""
+    corners = [(0, 0), (20, 0), (20, 8), (8, 8), (8, 20), (0, 20)]
+    n = len(corners)
+    v = [(x, y, 0.0) for x, y in corners] + [(x, y, height_mm) for x, y in corners]
+    caps = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
+    f = [(a, c, b) for a, b, c in caps] + [(a + n, b + n, c + n) for a, b, c in caps]
+    for i in range(n):
+        j = (i + 1) % n
+        f += [(i, j, j + n), (i, j + n, i + n)]
+    return trimesh.Trimesh(np.array(v, float), np.array(f), process=False), corners
+
+
+def _l_distance(q, corners, height_mm):
+    d = min(q[2], height_mm - q[2])
+    for i, a in enumerate(corners):
+        a = np.asarray(a, float)
+        b = np.asarray(corners[(i + 1) % len(corners)], float)
+        t = np.clip(np.dot(q[:2] - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        d = min(d, float(np.linalg.norm(q[:2] - (a + t * (b - a)))))
+    return d
+
+
+def test_wall_distance_is_exact_at_walls_and_corners_and_safe_at_edges():
+    mesh, corners = _l_prism()
+    assert mesh.is_watertight and mesh.volume > 0
+    geo = lumen_geometry(LumenMesh(mesh, (), np.zeros((0, 3)), "L prism"), pitch_mm=0.5)
+    walls = _WallField(geo, near_mm=2.5)
+    rng = np.random.default_rng(0)
+    on_faces, at_edge, close = [], [], []
+    while len(on_faces) + len(at_edge) + len(close) < 3000:
+        q = rng.uniform([0, 0, 0], [20, 20, 6])
+        if q[0] > 8 and q[1] > 8:
+            continue  # outside the L
+        t = _l_distance(q, corners, 6.0)
+        if not 0.3 < t < 2.0:
+            continue
+        err = walls(*q)[0] - t
+        if t < 0.9:  # a corner of the voxel may be outside: then the nearest wall sample
+            close.append(err)
+        elif np.hypot(q[0] - 8, q[1] - 8) < t + 1.0:  # near the convex edge at (8, 8)
+            at_edge.append(err)
+        else:
+            on_faces.append(err)
+    on_faces, at_edge, close = map(np.array, (on_faces, at_edge, close))
+    assert len(at_edge) > 20 and len(close) > 100
+    assert np.abs(on_faces).max() < 1e-4  # flat walls and concave corners (floor meets wall): exact
+    assert at_edge.max() < 1e-4 and at_edge.min() > -0.5  # convex edge: never farther than truth
+    # Within the 0.5 mm sample spacing's error (samples lie on the wall: never nearer than it).
+    assert close.max() < 0.15 and close.min() > -0.5
