@@ -212,22 +212,35 @@ def yolo_size_session():
     return ort.InferenceSession(str(path), o, providers=["CPUExecutionProvider"]), f"{n_params} params"
 
 
-def part_latency(reps: int) -> dict:
-    w = resolve_world("maze-v1")
-    cal = world_calibration(w)
-    cam = XRayCamera(w, XRaySettings(pps=30.0), seed=HELD_OUT_SEED + 400)
+def _moving_clip(world: World, reps: int, seed: int) -> list:
+    """Frames of the robot moving back and forth along x near the start (0.1 mm per frame)."""
+    cam = XRayCamera(world, XRaySettings(pps=30.0), seed=seed)
+    start = np.asarray(world.start.position_mm, float) if world.robot.kind == "helix" else np.array([5.0, 0.0, -1.0])
     frames = []
     for k in range(reps + 1):
-        p = np.array([5.0 + 0.1 * k, 0.0, -1.0])
-        frames.append(cam.render(k / 30.0, k, p, np.array([1.0, 0, 0])))
+        x = 0.1 * k if world.robot.kind == "bead" else 15.0 - abs(15.0 - (0.1 * k) % 30.0)
+        frames.append(cam.render(k / 30.0, k, start + np.array([x, 0.0, 0.0]), np.array([1.0, 0, 0])))
+    return frames
+
+
+def part_latency(reps: int) -> dict:
     res = {}
-    for kind in ("learned", "classical"):
-        loc = make_localizer(w, cal, kind)
-        loc.step(frames[0])  # acquisition
-        it = iter(frames[1:])
-        res[f"localizer/{kind}/window (detect+calibrate+track)"] = _timeit(
-            lambda loc=loc, it=it: loc.step(next(it)), reps
-        )
+    clips = {}
+    for wid in ("maze-v1", "branch-v1"):  # the bead (one view) and the helix (four views)
+        w = resolve_world(wid)
+        cal = world_calibration(w)
+        frames = clips[wid] = _moving_clip(w, reps, HELD_OUT_SEED + 400)
+        for kind in ("learned", "classical"):
+            loc = make_localizer(w, cal, kind)
+            loc.step(frames[0])  # acquisition
+            it = iter(frames[1:])
+            tag = "" if wid == "maze-v1" else f" [{wid} helix]"
+            res[f"localizer/{kind}/window (detect+calibrate+track){tag}"] = _timeit(
+                lambda loc=loc, it=it: loc.step(next(it)), reps
+            )
+    w = resolve_world("maze-v1")
+    cal = world_calibration(w)
+    frames = clips["maze-v1"]
     full = make_detector(w, cal, "learned")
     img = frames[-1].image
     res["learned/full frame 640x480"] = _timeit(lambda: full(img, None, 1.0), max(20, reps // 10))

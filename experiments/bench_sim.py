@@ -66,5 +66,6 @@ def main() -> None:
             f"robot reached x = {reached[model]:.1f} mm)"
         )
 
+
 if __name__ == "__main__":
     main()

@@ -4,6 +4,31 @@
     python experiments/detector_data.py --n 48000 --seed 1000       # training crops
     python experiments/train_detector.py --iters 4000                 # -> autonav/models/heatmap_v1.onnx
 
+The shipped model was made in four stages, each starting from the last one's weights
+(``experiments/out/detector/heatmap_stage*.pt``; logs ``train_stage*.log`` there):
+
+    D=experiments/out/detector
+    # 1. pixel-space crops
+    python experiments/detector_data.py --n 48000 --seed 1000 --out $D/crops.npz
+    python experiments/train_detector.py --iters 4000 --out /tmp/s1/heatmap_v1.onnx      # -> stage1.pt
+    # 2. helix-heavy pixel-space crops
+    python experiments/detector_data.py --n 24000 --seed 2000 --helix-frac 0.8 --out $D/crops_helix.npz
+    python experiments/train_detector.py --init $D/heatmap_stage1.pt --data $D/crops.npz $D/crops_helix.npz \
+        --iters 2000 --out /tmp/s2/heatmap_v1.onnx                                        # -> stage2.pt
+    # 3. helices rendered by the simulator's camera (experiments/detector_data_sim.py, seeds 7000+)
+    python experiments/detector_data_sim.py --n 16000 --out $D/crops_sim.npz
+    python experiments/train_detector.py --init $D/heatmap_stage2.pt \
+        --data $D/crops_sim.npz $D/crops_helix.npz $D/crops.npz --mix 0.45 0.3 0.25 \
+        --iters 1500 --lr 1e-3 --seed 3 --out /tmp/s3/heatmap_v1.onnx                     # -> stage3.pt
+    # 4. thin helices, DS-heavy (seeds 8000+)
+    python experiments/detector_data_sim.py --n 16000 --seed 8000 --ds-frac 0.6 --max-diameter-px 8 \
+        --out $D/crops_sim_thin.npz
+    python experiments/train_detector.py --init $D/heatmap_stage3.pt \
+        --data $D/crops_sim_thin.npz $D/crops_sim.npz $D/crops_helix.npz $D/crops.npz --mix 0.35 0.25 0.2 0.2 \
+        --iters 2500 --lr 7e-4 --seed 4 --out autonav/models/heatmap_v1.onnx
+
+Each run also writes its weights to ``$D/<out stem>.pt``; copy them to ``heatmap_stageN.pt``.
+
 The net (about 45k parameters) is fully convolutional: stride-2 output with two channels,
 
 - channel 0: location logits; a softmax over a window gives the sub-pixel centre (DSNT),
@@ -129,6 +154,24 @@ def augment(imgs: np.ndarray, centers: np.ndarray, rng: np.random.Generator) -> 
     return out, c
 
 
+def export_onnx(net: HeatNet, path: Path) -> None:
+    """Export for onnxruntime: uint8-valued float input (n, 1, h, w), any n, h, w."""
+    net.eval()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    dummy = torch.zeros(1, 1, 96, 96)
+    torch.onnx.export(
+        net,
+        (dummy,),
+        str(path),
+        input_names=["image_u8"],
+        output_names=["logits"],
+        # A dynamic batch lets the detector run its test-time views in one call.
+        dynamic_axes={"image_u8": {0: "n", 2: "h", 3: "w"}, "logits": {0: "n", 2: "h2", 3: "w2"}},
+        opset_version=17,
+        dynamo=False,
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, nargs="+", default=[Path("experiments/out/detector/crops.npz")])
@@ -139,17 +182,40 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("autonav/models/heatmap_v1.onnx"))
+    ap.add_argument(
+        "--mix",
+        type=float,
+        nargs="+",
+        default=None,
+        help="sampling weight per --data file (default: uniform over all crops); with it, the first "
+        "500 crops of every file are the validation set",
+    )
     a = ap.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     rng = np.random.default_rng(a.seed)
     parts = [np.load(p) for p in a.data]
-    imgs = np.concatenate([d["images"] for d in parts])
-    centers = np.concatenate([d["centers_px"] for d in parts])
-    presence = np.concatenate([d["presence"] for d in parts])
-    n_val = 1000
-    vi, vc, vp = imgs[:n_val], centers[:n_val], presence[:n_val]
-    ti, tc, tp = imgs[n_val:], centers[n_val:], presence[n_val:]
+    if a.mix is None:
+        imgs = np.concatenate([d["images"] for d in parts])
+        centers = np.concatenate([d["centers_px"] for d in parts])
+        presence = np.concatenate([d["presence"] for d in parts])
+        n_val = 1000
+        vi, vc, vp = imgs[:n_val], centers[:n_val], presence[:n_val]
+        ti, tc, tp = imgs[n_val:], centers[n_val:], presence[n_val:]
+        weights = np.full(len(ti), 1.0 / len(ti))
+    else:
+        if len(a.mix) != len(parts) or min(a.mix) < 0 or sum(a.mix) <= 0:
+            ap.error("--mix needs one non-negative weight per --data file")
+        n_val = 500
+        vi = np.concatenate([d["images"][:n_val] for d in parts])
+        vc = np.concatenate([d["centers_px"][:n_val] for d in parts])
+        vp = np.concatenate([d["presence"][:n_val] for d in parts])
+        ti = np.concatenate([d["images"][n_val:] for d in parts])
+        tc = np.concatenate([d["centers_px"][n_val:] for d in parts])
+        tp = np.concatenate([d["presence"][n_val:] for d in parts])
+        sizes = [len(d["presence"]) - n_val for d in parts]
+        weights = np.concatenate([np.full(n, w / n) for n, w in zip(sizes, a.mix, strict=True)])
+        weights /= weights.sum()
     net = HeatNet()
     if a.init is not None:
         net.load_state_dict(torch.load(a.init))
@@ -158,7 +224,7 @@ def main() -> None:
     t0 = time.time()
     log = []
     for it in range(a.iters):
-        idx = rng.integers(0, len(ti), a.batch)
+        idx = rng.integers(0, len(ti), a.batch) if a.mix is None else rng.choice(len(ti), a.batch, p=weights)
         bi, bc = augment(ti[idx], tc[idx], rng)
         x = torch.from_numpy(bi[:, None].astype(np.float32))
         net.train()
@@ -175,19 +241,7 @@ def main() -> None:
             rec = {"iter": it, "s": round(time.time() - t0, 1), "train": parts, "val": vparts}
             log.append(rec)
             print(json.dumps(rec), flush=True)
-    net.eval()
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    dummy = torch.zeros(1, 1, 96, 96)
-    torch.onnx.export(
-        net,
-        (dummy,),
-        str(a.out),
-        input_names=["image_u8"],
-        output_names=["logits"],
-        dynamic_axes={"image_u8": {2: "h", 3: "w"}, "logits": {2: "h2", 3: "w2"}},
-        opset_version=17,
-        dynamo=False,
-    )
+    export_onnx(net, a.out)
     n_params = sum(p.numel() for p in net.parameters())
     meta = {
         "params": n_params,
@@ -196,6 +250,7 @@ def main() -> None:
         "batch": a.batch,
         "train_seconds": round(time.time() - t0, 1),
         "data": [str(p) for p in a.data],
+        "mix": a.mix,
         "init": None if a.init is None else str(a.init),
         "final": log[-1],
     }

@@ -13,9 +13,11 @@ Pixel convention: x right, y down, pixel centres at integer coordinates.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -58,7 +60,13 @@ class LearnedSettings:
         Half-size of the reported bounding box when the blob's extent cannot be measured, px.
     flip_average : bool
         Also run the net on the image turned by 180 degrees and average the two centres
-        (twice the time; halves the spread on thin, low-contrast helices).
+        (twice the time; halves the spread on thin, low-contrast helices). Same as ``views=2``.
+    views : {1, 2, 4}
+        Average the centres found in this many views of the image: as is, turned by 180
+        degrees, and mirrored left-right and top-bottom (each view costs one more net run).
+    view_px : int
+        Side of the crop around the first answer that the other views look at, px of the net's
+        input (0: the whole input).
     """
 
     model_path: Path | None = None
@@ -69,12 +77,18 @@ class LearnedSettings:
     invert: bool = False
     extent_px: float = 8.0
     flip_average: bool = False
+    views: int = 1
+    view_px: int = 0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.presence_threshold < 1.0):
             raise SettingsError(f"presence_threshold must be in (0, 1), got {self.presence_threshold}")
         if self.window_cells < 1 or not (0.0 < self.scale <= 1.0) or self.threads < 1 or self.extent_px <= 0:
             raise SettingsError("window_cells >= 1, 0 < scale <= 1, threads >= 1 and extent_px > 0 required")
+        if self.views not in (1, 2, 4):
+            raise SettingsError(f"views must be 1, 2 or 4, got {self.views}")
+        if self.view_px < 0 or self.view_px % 4:
+            raise SettingsError(f"view_px must be 0 or a positive multiple of 4, got {self.view_px}")
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise SettingsError(f"{self.model_path}: model file not found")
 
@@ -150,6 +164,21 @@ def blob_bbox(img: NDArray[np.uint8], center_px: FloatArray, max_half_px: float)
     return (float(x0 + xs.min()), float(y0 + ys.min()), float(x0 + xs.max()), float(y0 + ys.max()))
 
 
+def _pt(x: float, y: float) -> FloatArray:
+    return np.array([x, y], dtype=np.float64)
+
+
+# Test-time views: (image -> view, view point -> image point for an image w px wide, h high).
+# The net is not exactly equivariant to turns and mirrors; averaging its answers over a few
+# of them cancels much of the error that depends on the helix's orientation in the image.
+_VIEWS: tuple[tuple[Callable[[NDArray[Any]], NDArray[Any]], Callable[[FloatArray, int, int], FloatArray]], ...] = (
+    (lambda a: a, lambda c, w, h: c),
+    (lambda a: a[::-1, ::-1], lambda c, w, h: _pt(w - 1 - c[0], h - 1 - c[1])),
+    (lambda a: a[:, ::-1], lambda c, w, h: _pt(w - 1 - c[0], c[1])),
+    (lambda a: a[::-1, :], lambda c, w, h: _pt(c[0], h - 1 - c[1])),
+)
+
+
 class LearnedDetector:
     """Heatmap net via onnxruntime behind the :class:`~autonav.perception.detect.Detector` protocol."""
 
@@ -208,13 +237,29 @@ class LearnedDetector:
 
     def _locate(self, img: NDArray[np.uint8], allowed: NDArray[np.bool_] | None = None) -> tuple[FloatArray, float]:
         c, presence = decode(self.logits(img), self.s.window_cells, allowed)
-        if self.s.flip_average and presence >= self.s.presence_threshold:
+        n_views = max(self.s.views, 2 if self.s.flip_average else 1)
+        if n_views > 1 and presence >= self.s.presence_threshold:
+            # The other views look at a crop around the first answer only (each view is a net run).
             h, w = img.shape
-            flipped = None if allowed is None else np.ascontiguousarray(allowed[::-1, ::-1])
-            c2, p2 = decode(self.logits(np.ascontiguousarray(img[::-1, ::-1])), self.s.window_cells, flipped)
-            c2 = np.array([w - 1 - c2[0], h - 1 - c2[1]])
-            if p2 >= self.s.presence_threshold and float(np.hypot(*(c2 - c))) < 3.0:
-                c = 0.5 * (c + c2)
+            half = self.s.view_px // 2 if self.s.view_px else max(h, w)
+            x0 = 2 * (max(0, min(int(round(c[0])) - half, w - 2 * half)) // 2)  # even: keeps the cell grid
+            y0 = 2 * (max(0, min(int(round(c[1])) - half, h - 2 * half)) // 2)
+            sub = img[y0 : y0 + 2 * half, x0 : x0 + 2 * half]
+            sub_allowed = None
+            if allowed is not None:
+                sub_allowed = allowed[
+                    y0 // 2 : y0 // 2 + (sub.shape[0] + 1) // 2, x0 // 2 : x0 // 2 + (sub.shape[1] + 1) // 2
+                ]
+            sh, sw = sub.shape
+            acc, n = c.copy(), 1
+            for view, back in _VIEWS[1:n_views]:
+                a = None if sub_allowed is None else np.ascontiguousarray(view(sub_allowed))
+                cv, pv = decode(self.logits(np.ascontiguousarray(view(sub))), self.s.window_cells, a)
+                cv = back(cv, sw, sh) + (x0, y0)
+                if pv >= self.s.presence_threshold and float(np.hypot(*(cv - c))) < 3.0:
+                    acc += cv
+                    n += 1
+            c = acc / n
         return c, presence
 
     def __call__(

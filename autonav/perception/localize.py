@@ -256,8 +256,19 @@ def make_detector(world: World, calibration: Calibration, kind: str = "learned",
 
     ext = robot_extent_px(world, calibration)
     if kind == "learned":
+        # A helix is thin and low in contrast: averaging the net's answers on the window and on
+        # a 64 px crop around it turned by 180 degrees cancels much of its orientation-dependent
+        # error (held-out median 0.31 -> 0.28 px in DS, bench_perception.py) for one more
+        # small net run (about 0.5 ms). A bead is accurate in one view.
+        views, view_px = (2, 64) if world.robot.kind == "helix" else (1, 0)
         return LearnedDetector(
-            LearnedSettings(invert=invert, extent_px=0.5 * ext, scale=detector_scale(world, calibration))
+            LearnedSettings(
+                invert=invert,
+                extent_px=0.5 * ext,
+                scale=detector_scale(world, calibration),
+                views=views,
+                view_px=view_px,
+            )
         )
     if kind == "classical":
         r = world.robot.radius_mm * calibration.px_per_mm
@@ -286,7 +297,13 @@ def make_localizer(
     det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
     ext = robot_extent_px(world, calibration)
     scale = detector_scale(world, calibration) if det.name == "learned" else 0.5
-    win = int(max(64, 3 * ext + 32))
+    # The tracking window (full-resolution px) holds the robot with a margin; a helix's window
+    # is smaller, as its detector looks at it twice (each view is one net run).
+    win = (
+        int(max(64, 2 * ext + 24))
+        if world.robot.kind == "helix" and det.name == "learned"
+        else int(max(64, 3 * ext + 32))
+    )
     depth = float(world.start.position_mm[2])
     if tracker is None:
         # Measurement noise from the detector's accuracy: about half a pixel.

@@ -107,3 +107,29 @@ def test_webcam_at_the_monitor_still_detected(worlds):
         d = det(fr.image, (c[0] - 48, c[1] - 48, c[0] + 48, c[1] + 48), detector_scale(w, cal))
         errs.append(float(np.linalg.norm(d.center_px - fr.truth_center_px)))
     assert max(errs) < 1.0, errs
+
+
+def test_four_views_make_the_detector_mirror_equivariant(worlds):
+    """Averaging over (as is, turned, two mirrors) is a group average: mirroring the image
+    mirrors the answer exactly (a 96 px crop, a multiple of 4, so padding is symmetric)."""
+    w = worlds["branch-v1"]
+    fr = _frames(w, 1, seed=92_000)[0]
+    c = fr.truth_center_px.astype(int)
+    crop = np.ascontiguousarray(fr.image[c[1] - 48 : c[1] + 48, c[0] - 48 : c[0] + 48])
+    four = LearnedDetector(LearnedSettings(views=4))
+    one = LearnedDetector(LearnedSettings(views=1))
+    a, m = four(crop), four(np.ascontiguousarray(crop[:, ::-1]))
+    assert a.found and m.found
+    assert m.center_px == pytest.approx([95 - a.center_px[0], a.center_px[1]], abs=1e-4)
+    # One view is not equivariant: its own answers to the two images disagree.
+    b, n = one(crop), one(np.ascontiguousarray(crop[:, ::-1]))
+    assert abs(n.center_px[0] - (95 - b.center_px[0])) > 1e-3
+    truth = fr.truth_center_px - (c - 48)
+    assert float(np.linalg.norm(a.center_px - truth)) < 1.0
+
+
+def test_views_settings_are_validated():
+    with pytest.raises(SettingsError, match="views"):
+        LearnedSettings(views=3)
+    with pytest.raises(SettingsError, match="view_px"):
+        LearnedSettings(view_px=50)
