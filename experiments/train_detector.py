@@ -4,7 +4,7 @@
     python experiments/detector_data.py --n 48000 --seed 1000       # training crops
     python experiments/train_detector.py --iters 4000                 # -> autonav/models/heatmap_v1.onnx
 
-The shipped model was made in four stages, each starting from the last one's weights
+The shipped models were made in four stages, each starting from the last one's weights
 (``experiments/out/detector/heatmap_stage*.pt``; logs ``train_stage*.log`` there):
 
     D=experiments/out/detector
@@ -14,7 +14,7 @@ The shipped model was made in four stages, each starting from the last one's wei
     # 2. helix-heavy pixel-space crops
     python experiments/detector_data.py --n 24000 --seed 2000 --helix-frac 0.8 --out $D/crops_helix.npz
     python experiments/train_detector.py --init $D/heatmap_stage1.pt --data $D/crops.npz $D/crops_helix.npz \
-        --iters 2000 --out /tmp/s2/heatmap_v1.onnx                                        # -> stage2.pt
+        --iters 2000 --out autonav/models/heatmap_v1.onnx                                 # -> stage2.pt
     # 3. helices rendered by the simulator's camera (experiments/detector_data_sim.py, seeds 7000+)
     python experiments/detector_data_sim.py --n 16000 --out $D/crops_sim.npz
     python experiments/train_detector.py --init $D/heatmap_stage2.pt \
@@ -25,7 +25,10 @@ The shipped model was made in four stages, each starting from the last one's wei
         --out $D/crops_sim_thin.npz
     python experiments/train_detector.py --init $D/heatmap_stage3.pt \
         --data $D/crops_sim_thin.npz $D/crops_sim.npz $D/crops_helix.npz $D/crops.npz --mix 0.35 0.25 0.2 0.2 \
-        --iters 2500 --lr 7e-4 --seed 4 --out autonav/models/heatmap_v1.onnx
+        --iters 2500 --lr 7e-4 --seed 4 --out autonav/models/heatmap_helix_v1.onnx
+
+Stage 2's net is the default model (``heatmap_v1.onnx``); stage 4's (``heatmap_helix_v1.onnx``)
+is used for helices: it is better on them and worse on beads.
 
 Each run also writes its weights to ``$D/<out stem>.pt``; copy them to ``heatmap_stageN.pt``.
 

@@ -31,9 +31,16 @@ FloatArray = NDArray[np.float64]
 STRIDE = 2
 
 
-def default_model_path() -> Path:
-    """The packaged model file."""
-    return Path(str(resources.files("autonav") / "models" / "heatmap_v1.onnx"))
+def default_model_path(robot_kind: str | None = None) -> Path:
+    """The packaged model file for a robot kind.
+
+    ``heatmap_v1.onnx`` (beads, helices, any round dark object; stages 1-2 of
+    ``experiments/train_detector.py``) is the default; ``heatmap_helix_v1.onnx`` is that net
+    fine-tuned on helices rendered by the simulator's camera (stages 3-4): about 0.25 px
+    instead of 0.35 px on helices, but twice the error on beads, so each kind gets its own.
+    """
+    name = "heatmap_helix_v1.onnx" if robot_kind == "helix" else "heatmap_v1.onnx"
+    return Path(str(resources.files("autonav") / "models" / name))
 
 
 @dataclass(frozen=True)

@@ -252,7 +252,7 @@ def detector_scale(world: World, calibration: Calibration) -> float:
 def make_detector(world: World, calibration: Calibration, kind: str = "learned", invert: bool = False) -> Detector:
     """A detector sized for the world's robot: "learned" (ONNX net) or "classical"."""
     from autonav.perception.detect import ClassicalDetector, ClassicalSettings
-    from autonav.perception.learned import LearnedDetector, LearnedSettings
+    from autonav.perception.learned import LearnedDetector, LearnedSettings, default_model_path
 
     ext = robot_extent_px(world, calibration)
     if kind == "learned":
@@ -263,6 +263,7 @@ def make_detector(world: World, calibration: Calibration, kind: str = "learned",
         views, view_px = (2, 64) if world.robot.kind == "helix" else (1, 0)
         return LearnedDetector(
             LearnedSettings(
+                model_path=default_model_path(world.robot.kind),
                 invert=invert,
                 extent_px=0.5 * ext,
                 scale=detector_scale(world, calibration),

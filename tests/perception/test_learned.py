@@ -14,11 +14,14 @@ from autonav.perception.localize import detector_scale, make_detector
 from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
 
 
-def test_model_is_shipped_small_and_documented():
-    p = default_model_path()
-    assert p.is_file() and p.stat().st_size <= 1_000_000
-    meta = json.loads(p.with_suffix(".json").read_text())
-    assert 10_000 < meta["params"] < 250_000 and meta["stride"] == 2
+def test_models_are_shipped_small_and_documented():
+    paths = {default_model_path(), default_model_path("bead"), default_model_path("helix")}
+    assert len(paths) == 2 and default_model_path("bead") == default_model_path()
+    assert sum(p.stat().st_size for p in paths) <= 1_000_000
+    for p in paths:
+        meta = json.loads(p.with_suffix(".json").read_text())
+        assert 10_000 < meta["params"] < 250_000 and meta["stride"] == 2
+    assert "heatmap_stage3" in json.loads(default_model_path("helix").with_suffix(".json").read_text())["init"]
 
 
 def test_decode_finds_a_subpixel_peak():
