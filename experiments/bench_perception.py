@@ -12,7 +12,8 @@ from the built-in worlds with seeds from 50000 up; the net was trained only on t
    and the helices (branch-v1, straight-v1), cine and DS, with the magnet in the beam beside
    the phantom (occluder + brightness-control gain jump) in half of the frames.
 2. The same against dose, 30-3000 photons/px.
-3. False detections on robot-free frames.
+3. False detections on robot-free frames (cine and DS at normal dose, cine at 100 and DS at
+   300 photons/px).
 4. Tracking error (mm RMS) at 5 mm/s vs pulse rate 30/15/7.5/3.75 pps, camera at 30 fps:
    Kalman filter vs holding the last detection.
 5. Latency per 640x480 frame on one core (detect + calibrate + track), p50/p99, side by side:
@@ -148,7 +149,7 @@ def part_false(n: int) -> dict:
         for kind in ("learned", "classical"):
             fp, tot = 0, 0
             loc = make_localizer(w, cal, kind)
-            for mode, dose in (("cine", 2000.0), ("ds", 2000.0), ("cine", 100.0)):
+            for mode, dose in (("cine", 2000.0), ("ds", 2000.0), ("cine", 100.0), ("ds", 300.0)):
                 for img, _ in render_set(w, mode, dose, HELD_OUT_SEED + 250, n, present=False):
                     loc.tracker.reset()
                     d, _ = loc.detect(img, 0.0)

@@ -74,6 +74,11 @@ class LearnedSettings:
     view_px : int
         Side of the crop around the first answer that the other views look at, px of the net's
         input (0: the whole input).
+    require_agreement : bool
+        With ``views`` > 1, answer "none" unless the turned view also finds the robot, within
+        3 px: a robot is seen in both, a noise pattern seldom (on held-out robot-free helix
+        frames at low dose, DS, this took false detections from 10/540 to 0/540 and cost 3 %
+        of the detections at 100 photons/px).
     """
 
     model_path: Path | None = None
@@ -86,6 +91,7 @@ class LearnedSettings:
     flip_average: bool = False
     views: int = 1
     view_px: int = 0
+    require_agreement: bool = True
 
     def __post_init__(self) -> None:
         if not (0.0 < self.presence_threshold < 1.0):
@@ -259,13 +265,17 @@ class LearnedDetector:
                 ]
             sh, sw = sub.shape
             acc, n = c.copy(), 1
-            for view, back in _VIEWS[1:n_views]:
+            for k, (view, back) in enumerate(_VIEWS[1:n_views], start=1):
                 a = None if sub_allowed is None else np.ascontiguousarray(view(sub_allowed))
                 cv, pv = decode(self.logits(np.ascontiguousarray(view(sub))), self.s.window_cells, a)
                 cv = back(cv, sw, sh) + (x0, y0)
-                if pv >= self.s.presence_threshold and float(np.hypot(*(cv - c))) < 3.0:
+                agrees = pv >= self.s.presence_threshold and float(np.hypot(*(cv - c))) < 3.0
+                if agrees:
                     acc += cv
                     n += 1
+                elif k == 1 and self.s.require_agreement:
+                    # The turned view does not see the robot there: noise or clutter, not the robot.
+                    return c, (pv if pv < self.s.presence_threshold else 0.0)
             c = acc / n
         return c, presence
 

@@ -136,3 +136,24 @@ def test_views_settings_are_validated():
         LearnedSettings(views=3)
     with pytest.raises(SettingsError, match="view_px"):
         LearnedSettings(view_px=50)
+
+
+def test_a_detection_the_turned_view_does_not_confirm_is_refused(monkeypatch):
+    """With two views, the robot must be found in both (noise seldom is)."""
+    h, w = 48, 48
+    ys = np.arange(h // 2)[:, None] * 2 + 0.5
+    xs = np.arange(w // 2)[None, :] * 2 + 0.5
+    d2 = (xs - 20.0) ** 2 + (ys - 26.0) ** 2
+    peak = np.stack([-d2 / 8.0, 6.0 - 0.5 * d2]).astype(np.float32)
+    flat = np.stack([np.zeros_like(d2), np.full_like(d2, -6.0)]).astype(np.float32)
+    img = np.full((h, w), 128, np.uint8)
+    for agree, expect in ((True, False), (False, True)):
+        det = LearnedDetector(LearnedSettings(views=2, require_agreement=agree))
+        calls = iter([peak, flat])
+        monkeypatch.setattr(det, "logits", lambda image, calls=calls: next(calls))
+        d = det(img)
+        assert d.found is expect
+        if expect:
+            assert d.center_px == pytest.approx([20.0, 26.0], abs=0.05)
+        else:
+            assert d.confidence < 0.8
