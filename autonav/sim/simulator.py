@@ -135,11 +135,6 @@ class StepResult:
     command: MagnetCommand = field(repr=False, default=None)  # type: ignore[assignment]
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    # np.cross costs ~20 us on 3-vectors; this is the hot loop.
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
 @lru_cache(maxsize=8)
 def _table(moment: float, diameter_m: float, length_m: float, source: str) -> CylinderField:
     return CylinderField(moment, diameter_m, length_m, source=source)
@@ -151,7 +146,7 @@ class _WallField:
     Hot loop, so plain floats. Far from the wall: trilinear interpolation of the SDF. Within
     ``near_mm`` of it, where the trilinear field rounds concave corners (floor meets wall) by
     up to a quarter voxel, the nearest of the wall tangent planes stored at the eight corners
-    of the point's voxel (:attr:`LumenGeometry.wall_planes`): exact at flat walls and in
+    of the point's voxel (:meth:`LumenGeometry.wall_planes`): exact at flat walls and in
     concave corners, on the safe side at convex edges. Where a corner lies outside the lumen
     (the wall runs through the voxel, or a neighbouring channel is that close), the nearest
     wall sample from the k-d tree is used instead.
@@ -190,16 +185,8 @@ class _WallField:
         c1 = c01 * gy_ + c11 * fy
         d = c0 * gz_ + c1 * fz
         if d < self.near_mm:
-            best = math.inf
-            bn = (0.0, 0.0, 0.0)
-            for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
-                if off == -math.inf:
-                    return self._exact(x, y, z, d)
-                e = a * x + b * y + c * z - off
-                if e < best:
-                    best, bn = e, (a, b, c)
-            n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
-            return best, bn[0] / n, bn[1] / n, bn[2] / n
+            near = self._nearest_plane(i, j, k, x, y, z)
+            return near if near is not None else self._exact(x, y, z, d)
         dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
         dy = (c10 - c00) * gz_ + (c11 - c01) * fz
         dz = c1 - c0
@@ -208,18 +195,33 @@ class _WallField:
             return d, dx / n, dy / n, dz / n
         return d, 0.0, 0.0, 0.0
 
+    def _nearest_plane(
+        self, i: int, j: int, k: int, x: float, y: float, z: float
+    ) -> tuple[float, float, float, float] | None:
+        """Lowest signed distance of (x, y, z) from the planes at the corners of voxel (i, j, k),
+        and that plane's normal; None when a corner is outside the lumen."""
+        best = math.inf
+        bn = (0.0, 0.0, 0.0)
+        for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
+            if off == -math.inf:
+                return None
+            e = a * x + b * y + c * z - off
+            if e < best:
+                best, bn = e, (a, b, c)
+        n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
+        return best, bn[0] / n, bn[1] / n, bn[2] / n
+
     def _exact(self, x: float, y: float, z: float, d_trilinear: float) -> tuple[float, float, float, float]:
-        dist, idx = self.tree.query((x, y, z))
-        wx, wy, wz = self.wall[idx].tolist()
+        dist, (wx, wy, wz) = self.nearest_sample(x, y, z)
         vx, vy, vz = (x - wx, y - wy, z - wz) if d_trilinear >= 0 else (wx - x, wy - y, wz - z)
         nv = math.sqrt(vx * vx + vy * vy + vz * vz)
         if nv > 1e-12:
-            return (float(dist) if d_trilinear >= 0 else -float(dist)), vx / nv, vy / nv, vz / nv
+            return (dist if d_trilinear >= 0 else -dist), vx / nv, vy / nv, vz / nv
         return d_trilinear, 0.0, 0.0, 0.0
 
     def support(
         self, x: float, y: float, z: float, dx: float, dy: float, dz: float
-    ) -> tuple[float, tuple[float, float, float]] | None:
+    ) -> tuple[float, float, float, float] | None:
         """The wall a probe from (x, y, z) to (x + dx, y + dy, z + dz) comes nearest to or enters.
 
         Uses the tangent planes of the voxel around (x, y, z) (the robot's centre), evaluated
@@ -230,17 +232,7 @@ class _WallField:
         i = min(max(int(math.floor((x - self.ox) / h)), 0), self.nx)
         j = min(max(int(math.floor((y - self.oy) / h)), 0), self.ny)
         k = min(max(int(math.floor((z - self.oz) / h)), 0), self.nz)
-        ex, ey, ez = x + dx, y + dy, z + dz
-        best = math.inf
-        bn = (0.0, 0.0, 0.0)
-        for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
-            if off == -math.inf:
-                return None
-            e = a * ex + b * ey + c * ez - off
-            if e < best:
-                best, bn = e, (a, b, c)
-        n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
-        return best, (bn[0] / n, bn[1] / n, bn[2] / n)
+        return self._nearest_plane(i, j, k, x + dx, y + dy, z + dz)
 
     def nearest_sample(self, x: float, y: float, z: float) -> tuple[float, tuple[float, float, float]]:
         """Distance to the nearest wall sample, mm, and the sample."""
@@ -470,7 +462,7 @@ class Simulator:
                     sup = self._walls.support(px, py, pz, ux * r_mm, uy * r_mm, uz * r_mm)
                     if sup is not None:
                         if sup[0] <= self._probe_mm:
-                            nx, ny, nz = sup[1]
+                            nx, ny, nz = sup[1:]
                     else:
                         dist_p, (wx, wy, wz) = self._walls.nearest_sample(
                             px + ux * r_mm, py + uy * r_mm, pz + uz * r_mm
