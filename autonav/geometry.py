@@ -384,6 +384,7 @@ class LumenGeometry:
     origin_mm: FloatArray
     sdf: SignedDistanceField
     wall_points_mm: FloatArray
+    wall_faces: NDArray[np.int64] | None = None  # mesh face of each wall sample
 
     @cached_property
     def _tree(self) -> cKDTree:
@@ -441,7 +442,9 @@ class LumenGeometry:
             x = self.origin_mm + idx * self.pitch_mm
             # Candidate faces: those of the few nearest wall samples (samples on a shared edge
             # come from both faces); the exact closest point on each, the nearest of them wins.
-            _, faces_of = surface_samples(mesh, spacing_mm=min(self.pitch_mm, 0.5), return_faces=True)
+            faces_of = self.wall_faces
+            if faces_of is None:
+                _, faces_of = surface_samples(mesh, spacing_mm=min(self.pitch_mm, 0.5), return_faces=True)
             _, js = self._tree.query(x, k=4)
             tri = mesh.triangles
             best_d = np.full(len(x), np.inf)
@@ -507,7 +510,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     band_vox = 3
     sdf = np.where(mask, d_in - 0.5 * pitch, -band_vox * pitch)
-    wall = surface_samples(lumen.mesh, spacing_mm=min(pitch, 0.5))
+    wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=min(pitch, 0.5), return_faces=True)
     tree = cKDTree(wall)
     near_out = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
     band = near_out | (mask & (sdf < band_vox * pitch))
@@ -518,6 +521,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     field = SignedDistanceField(sdf.astype(np.float64), origin, pitch)
     mask.setflags(write=False)
     wall.setflags(write=False)
-    geo = LumenGeometry(lumen, pitch, mask, origin, field, wall)
+    wall_faces.setflags(write=False)
+    geo = LumenGeometry(lumen, pitch, mask, origin, field, wall, wall_faces)
     geo.__dict__["_tree"] = tree  # reuse the tree built above for wall_distance
     return geo

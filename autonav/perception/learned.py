@@ -65,9 +65,6 @@ class LearnedSettings:
         Dense objects are bright in the source (the net expects them dark, as on a C-arm monitor).
     extent_px : float
         Half-size of the reported bounding box when the blob's extent cannot be measured, px.
-    flip_average : bool
-        Also run the net on the image turned by 180 degrees and average the two centres
-        (twice the time; halves the spread on thin, low-contrast helices). Same as ``views=2``.
     views : {1, 2, 4}
         Average the centres found in this many views of the image: as is, turned by 180
         degrees, and mirrored left-right and top-bottom (each view costs one more net run).
@@ -88,7 +85,6 @@ class LearnedSettings:
     threads: int = 1
     invert: bool = False
     extent_px: float = 8.0
-    flip_average: bool = False
     views: int = 1
     view_px: int = 0
     require_agreement: bool = True
@@ -250,7 +246,7 @@ class LearnedDetector:
 
     def _locate(self, img: NDArray[np.uint8], allowed: NDArray[np.bool_] | None = None) -> tuple[FloatArray, float]:
         c, presence = decode(self.logits(img), self.s.window_cells, allowed)
-        n_views = max(self.s.views, 2 if self.s.flip_average else 1)
+        n_views = self.s.views
         if n_views > 1 and presence >= self.s.presence_threshold:
             # The other views look at a crop around the first answer only (each view is a net run).
             h, w = img.shape
