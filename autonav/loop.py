@@ -1,12 +1,12 @@
-"""The navigator: frame -> detect -> twin -> track -> (re)plan -> control -> supervisor -> command.
+"""The navigator: frame -> detect -> twin -> track -> (re)plan -> policy -> arbiter -> actuation -> supervisor.
 
 The loop owns no physics and no drawing. :class:`Navigator` turns one frame (or a dropped
-frame, or a truth estimate when debugging) into one validated magnet command and the stage
-timings; :class:`Supervisor` sits between the controller and the command sink and stops the
-rotation within the frame in which the robot has been lost for longer than its timeout, or a
-planning, calibration or solver fault happens, and re-validates every command against the
-arm's limits. The simulator run that wires these to the camera, the physics and the sinks is
-:func:`autonav.runner.run_episode`.
+frame, or a truth estimate when debugging) and, optionally, an operator's input into one
+validated magnet command and the stage timings; :class:`Supervisor` sits between the
+actuation and the command sink and stops the rotation within the frame in which the robot
+has been lost for longer than its timeout, or a planning, calibration or solver fault
+happens, and re-validates every command against the arm's limits. The simulator run that
+wires these to the camera, the physics and the sinks is :mod:`autonav.episode`.
 """
 
 from __future__ import annotations
@@ -14,17 +14,20 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from autonav.control.actuation import hold_command
 from autonav.control.arm import ArmLimits, ArmState
-from autonav.control.controller import Controller, ControlOutput
+from autonav.control.stack import ControlStack, ControlStep
 from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError, SettingsError
-from autonav.messages import Estimate, Frame, MagnetCommand, Route
+from autonav.messages import NO_CONTACT, Contact, ControlStatus, Estimate, Frame, MagnetCommand, OperatorInput, Route
 from autonav.perception.localize import Localization, Localizer
+from autonav.perception.track import Estimator
 from autonav.planning.centerline import CenterlineGraph
-from autonav.planning.route import plan_route
+from autonav.planning.route import RouteIndex, plan_route
 from autonav.world import RobotSpec
 
 FloatArray = NDArray[np.float64]
@@ -75,7 +78,7 @@ class Supervisor:
 
     def hold(self, arm: ArmState, t_s: float) -> MagnetCommand:
         """No rotation; the magnet stays at the arm's current pose."""
-        return MagnetCommand(arm.position_mm, arm.axis, 0.0, t_s)
+        return hold_command(arm, t_s)
 
     def __call__(
         self,
@@ -104,7 +107,8 @@ class Supervisor:
         if self.stopped_reason is not None:
             self.events.append(SafetyEvent(t_s, "resume", f"after {self.stopped_reason}"))
             self.stopped_reason = None
-        assert proposed is not None
+        if proposed is None:  # unreachable: "no command" is a hold above
+            raise SettingsError("supervisor: no command to pass")
         return proposed, None
 
 
@@ -129,6 +133,12 @@ class NavigatorSettings:
             raise SettingsError("replan_margin_mm and replan_interval_s must be >= 0")
 
 
+class ContactQuery(Protocol):
+    """The wall the load presses the robot onto at a position (:class:`autonav.control.contact.ContactModel`)."""
+
+    def at(self, p_mm: FloatArray) -> Contact: ...
+
+
 @dataclass(frozen=True)
 class NavStep:
     """What the navigator did with one frame.
@@ -143,12 +153,18 @@ class NavStep:
     localization : Localization or None
         Perception's answer (None with truth feedback or a dropped frame).
     status : str
-        Controller status, or "hold: <why>" from the supervisor.
+        "ok", "hold: <why>" (the policy's or the supervisor's), "fallback: <why>", or "idle".
     safety_hold : str or None
         Why the supervisor held the magnet.
     replanned : bool
     timings_ms : dict
         Wall time of each stage, ms: perception, estimation, planning, control, total.
+    control : ControlStep or None
+        The policy's, arbiter's and actuation's answers (None without a route).
+    control_status : ControlStatus
+        The control stages' status (HOLD also when there was nothing to control).
+    contact : Contact
+        The wall the control assumed the robot rests on.
     """
 
     time_s: float
@@ -159,32 +175,71 @@ class NavStep:
     safety_hold: str | None
     replanned: bool
     timings_ms: dict[str, float]
+    control: ControlStep | None = None
+    control_status: ControlStatus = ControlStatus.HOLD
+    contact: Contact = NO_CONTACT
+
+
+def _status_text(c: ControlStep | None) -> str:
+    if c is None:
+        return "idle"
+    a = c.actuation
+    return "ok" if a.status is ControlStatus.OK else f"{a.status.value}: {a.detail}"
 
 
 class Navigator:
-    """One frame in, one command out (state: the route, the controller's and tracker's)."""
+    """One frame in, one command out (state: the route, the control stack's and the estimator's).
+
+    Parameters
+    ----------
+    graph : CenterlineGraph
+        Where routes are planned.
+    robot : RobotSpec
+    control : ControlStack
+        Policy -> arbiter -> actuator.
+    supervisor : Supervisor
+    goal_mm : (3,) float
+    localizer : Localizer, optional
+        Perception (detector, calibration, search); without it each step takes a truth estimate.
+    settings : NavigatorSettings, optional
+    contact : ContactQuery, optional
+        The contact model; without it the control assumes no contact.
+    estimator : Estimator, optional
+        What predicts through dropped frames; the localizer's tracker when omitted.
+    route_index : RouteIndex, optional
+        The graph's planning index (built once per world); built here when omitted.
+    """
 
     def __init__(
         self,
         graph: CenterlineGraph,
         robot: RobotSpec,
-        controller: Controller,
+        control: ControlStack,
         supervisor: Supervisor,
         goal_mm: FloatArray,
         localizer: Localizer | None = None,
         settings: NavigatorSettings | None = None,
+        contact: ContactQuery | None = None,
+        estimator: Estimator | None = None,
+        route_index: RouteIndex | None = None,
     ) -> None:
         self.graph = graph
         self.robot = robot
-        self.controller = controller
+        self.control = control
         self.supervisor = supervisor
         self.localizer = localizer
+        self.estimator: Estimator | None = (
+            estimator if estimator is not None else (localizer.tracker if localizer is not None else None)
+        )
+        self.contact = contact
+        self.index = route_index if route_index is not None else RouteIndex.of(graph)
         self.s = settings or NavigatorSettings()
         self.goal_mm = np.asarray(goal_mm, float)
         self.route: Route | None = None
         self.replans = 0
         self.moves_done = 0
         self.plan_error: str | None = None
+        self._move: int | None = None  # 0-based straight move of the current route (stepwise policies)
         self._last_plan_t = -math.inf
 
     def set_goal(self, goal_mm: FloatArray) -> None:
@@ -194,23 +249,16 @@ class Navigator:
 
     def plan(self, from_mm: FloatArray, t_s: float) -> Route:
         """Plan from ``from_mm`` to the goal (raises NoRouteError / InfeasibleRouteError)."""
-        route = plan_route(self.graph, from_mm, self.goal_mm, self.robot)
+        route = plan_route(self.graph, from_mm, self.goal_mm, self.robot, index=self.index)
         if self.route is not None:
-            self.moves_done += int(getattr(self.controller, "move", 0))
+            self.moves_done += self._move or 0
             self.replans += 1
-        self.controller.reset()
+        if self._move is not None:
+            self._move = 0
+        self.control.reset()
         self.route = route
         self._last_plan_t = t_s
         return route
-
-    def _with_depth(self, est: Estimate) -> Estimate:
-        """Single-plane fluoroscopy does not see depth: take z from the route (centerline)."""
-        if self.route is None or not est.valid:
-            return est
-        k, _ = self.route.closest(est.position_mm)
-        p = est.position_mm.copy()
-        p[2] = self.route.points_mm[k, 2]
-        return Estimate(est.time_s, p, est.velocity_mm_s, est.covariance_mm2, est.valid, est.source)
 
     def _needs_replan(self, est: Estimate, t_s: float) -> bool:
         if self.route is None:
@@ -227,6 +275,7 @@ class Navigator:
         frame: Frame | None = None,
         truth: Estimate | None = None,
         fault: str | None = None,
+        operator: OperatorInput | None = None,
     ) -> NavStep:
         """Process one frame (None: dropped) or, without a localizer, a truth estimate."""
         tf = time.perf_counter()
@@ -237,11 +286,13 @@ class Navigator:
                 loc = self.localizer.step(frame)
                 est = loc.estimate
                 t_perc, t_est = loc.detect_ms, loc.track_ms
-            else:  # dropped frame: the tracker only predicts
+            else:  # dropped frame: the estimator only predicts
+                if self.estimator is None:
+                    raise SettingsError("a navigator with a localizer needs an estimator")
                 t0 = time.perf_counter()
-                est = self.localizer.tracker.update(t_s, None)
+                est = self.estimator.update(t_s, None)
                 t_perc, t_est = 0.0, 1e3 * (time.perf_counter() - t0)
-            last_seen = self.localizer.tracker.last_seen_s
+            last_seen = self.estimator.last_seen_s if self.estimator is not None else None
         else:
             if truth is None:
                 raise SettingsError("a navigator without a localizer needs the truth estimate")
@@ -258,19 +309,24 @@ class Navigator:
                 # An estimate outside the lumen (a false detection) or an unreachable goal: hold, keep going.
                 self.plan_error = str(exc)
         t_plan = 1e3 * (time.perf_counter() - tp)
-        est = self._with_depth(est)
         tc = time.perf_counter()
-        out: ControlOutput | None = None
+        ctl: ControlStep | None = None
+        contact = NO_CONTACT
         if self.route is not None:
-            out = self.controller(est, self.route, arm, t_s)
+            if self.contact is not None and est.valid:
+                contact = self.contact.at(est.position_mm)
+            ctl = self.control(est, self.route, arm, contact, t_s, operator)
+            if ctl.proposed.move is not None:
+                self._move = ctl.proposed.move - 1
         t_ctrl = 1e3 * (time.perf_counter() - tc)
         if fault is None and self.plan_error is not None and self.route is None:
             fault = f"no route: {self.plan_error}"
-        if fault is None and out is not None and out.status.startswith("fallback"):
-            fault = f"solver fault ({out.status})"
-        cmd, why = self.supervisor(t_s, None if out is None else out.command, arm, last_seen, fault)
+        if fault is None and ctl is not None and ctl.actuation.status is ControlStatus.FALLBACK:
+            fault = f"solver fault ({_status_text(ctl)})"
+        cmd, why = self.supervisor(t_s, None if ctl is None else ctl.actuation.command, arm, last_seen, fault)
         total = 1e3 * (time.perf_counter() - tf)
-        status = f"hold: {why}" if why is not None else (out.status if out is not None else "idle")
+        status = f"hold: {why}" if why is not None else _status_text(ctl)
+        cstat = ctl.actuation.status if ctl is not None else ControlStatus.HOLD
         return NavStep(
             t_s,
             cmd,
@@ -280,10 +336,12 @@ class Navigator:
             why,
             replanned,
             {"perception": t_perc, "estimation": t_est, "planning": t_plan, "control": t_ctrl, "total": total},
+            ctl,
+            cstat,
+            contact,
         )
 
     @property
     def moves(self) -> int | None:
-        """Straight moves made so far (bead controller), across replans."""
-        m = getattr(self.controller, "move", None)
-        return None if m is None else self.moves_done + int(m)
+        """Straight moves made so far (0-based: the one being made), across replans; None for a policy without moves."""
+        return None if self._move is None else self.moves_done + self._move

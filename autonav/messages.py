@@ -6,7 +6,12 @@ another stage already received.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -192,3 +197,138 @@ class Detection:
             "confidence": round(float(self.confidence), 4),
             "detector": self.detector,
         }
+
+
+class ControlStatus(enum.Enum):
+    """What a control stage did (replaces parsing status strings)."""
+
+    OK = "ok"
+    HOLD = "hold"  # nothing to do or must not move (robot lost, at the goal, no contact to act on)
+    FALLBACK = "fallback"  # a solver failed: magnet held, rotation stopped
+
+
+def _frozen_info(info: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return MappingProxyType(dict(info or {}))
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The wall the load (weight and magnetic pull) presses the robot onto, twin frame.
+
+    Attributes
+    ----------
+    normal : (3,) float or None
+        Unit inward normal of that wall, None when the robot touches no wall (no load, or
+        the load points nowhere the lumen ends).
+    wall_point_mm : (3,) float or None
+        Where the load's line from the robot meets the wall, mm.
+    gap_mm : float
+        Distance from the robot's centre to that wall along the load, mm (inf without contact).
+    """
+
+    normal: FloatArray | None
+    wall_point_mm: FloatArray | None = None
+    gap_mm: float = math.inf
+
+    def __post_init__(self) -> None:
+        _freeze(self)
+
+    @property
+    def touching(self) -> bool:
+        return self.normal is not None
+
+
+NO_CONTACT = Contact(None)
+
+
+@dataclass(frozen=True)
+class DesiredMotion:
+    """A policy's answer (and an arbiter's): how the robot should move now, twin frame.
+
+    Attributes
+    ----------
+    time_s : float
+    velocity_mm_s : (3,) float
+        Desired robot velocity, mm/s.
+    horizon_mm : (n, 3) float
+        Where the policy expects the robot over its horizon, mm (for the NMPC and display;
+        empty for a policy without one).
+    corridor_mm : (n,) float
+        Lateral half-width allowed around each horizon point (lumen radius - robot radius -
+        margin), mm.
+    status : ControlStatus
+    detail : str
+        Why (for ``HOLD`` and ``FALLBACK``), or "" when OK.
+    solve_ms : float
+        Wall time of the policy, ms.
+    move : int or None
+        Straight move being made (1-based, stepwise bead policy), None otherwise.
+    info : mapping
+        Diagnostics (solver iterations, speed bound...), read-only.
+    """
+
+    time_s: float
+    velocity_mm_s: FloatArray
+    horizon_mm: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    corridor_mm: FloatArray = field(default_factory=lambda: np.zeros(0))
+    status: ControlStatus = ControlStatus.OK
+    detail: str = ""
+    solve_ms: float = 0.0
+    move: int | None = None
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _freeze(self)
+        object.__setattr__(self, "info", _frozen_info(self.info))
+
+    @classmethod
+    def hold(cls, t_s: float, why: str, move: int | None = None) -> DesiredMotion:
+        """Do not move (zero velocity), with the reason."""
+        return cls(t_s, np.zeros(3), status=ControlStatus.HOLD, detail=why, move=move)
+
+
+@dataclass(frozen=True)
+class Actuation:
+    """What the actuation stage made of a desired motion.
+
+    Attributes
+    ----------
+    command : MagnetCommand
+        Within the arm's limits (the supervisor checks again).
+    status : ControlStatus
+    detail : str
+    solve_ms : float
+        Wall time of the actuation stage, ms.
+    info : mapping
+        Diagnostics (frequency limit, magnet distance, axis alignment...), read-only.
+    """
+
+    command: MagnetCommand
+    status: ControlStatus = ControlStatus.OK
+    detail: str = ""
+    solve_ms: float = 0.0
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "info", _frozen_info(self.info))
+
+
+@dataclass(frozen=True)
+class OperatorInput:
+    """A person's command at one instant (keyboard, gamepad, 3-D mouse...), twin frame.
+
+    Attributes
+    ----------
+    time_s : float
+    velocity_mm_s : (3,) float
+        Requested robot velocity, mm/s.
+    deadman : bool
+        The enabling switch is held; released means stop.
+    """
+
+    time_s: float
+    velocity_mm_s: FloatArray
+    deadman: bool = True
+
+    def __post_init__(self) -> None:
+        _freeze(self)

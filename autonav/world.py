@@ -9,6 +9,7 @@ Units: mm and degrees in the twin frame, SI for magnetic and material values
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 import tomllib
@@ -512,18 +513,30 @@ def load_world(path: str | Path) -> World:
 
 
 def worlds_dir() -> Path:
-    """Folder of built-in worlds: ``$AUTONAV_WORLDS``, else ``worlds/`` beside the package."""
-    env = os.environ.get("AUTONAV_WORLDS")
-    if env:
-        return Path(env)
+    """Folder of the built-in worlds (installed as the package data ``autonav.builtin_worlds``)."""
+    try:
+        spec = importlib.util.find_spec("autonav.builtin_worlds")
+    except ModuleNotFoundError:
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    # A source tree on sys.path without an install: worlds/ beside the package.
     return Path(__file__).resolve().parent.parent / "worlds"
 
 
+def world_search_path() -> list[Path]:
+    """Folders searched for a world id: each folder in ``$AUTONAV_WORLDS`` (os.pathsep-separated), then the built-ins."""
+    extra = [Path(p) for p in os.environ.get("AUTONAV_WORLDS", "").split(os.pathsep) if p]
+    return [*extra, worlds_dir()]
+
+
 def list_world_ids() -> list[str]:
-    d = worlds_dir()
-    if not d.is_dir():
-        return []
-    return sorted(p.parent.name for p in d.glob("*/world.toml"))
+    """Ids of every world on :func:`world_search_path` (a folder earlier on the path wins)."""
+    ids: set[str] = set()
+    for d in world_search_path():
+        if d.is_dir():
+            ids.update(p.parent.name for p in d.glob("*/world.toml"))
+    return sorted(ids)
 
 
 def resolve_world(name: str | Path) -> World:
@@ -531,7 +544,8 @@ def resolve_world(name: str | Path) -> World:
     p = Path(name)
     if p.suffix == ".toml" or p.is_dir() or os.sep in str(name):
         return load_world(p)
-    cand = worlds_dir() / str(name) / "world.toml"
-    if cand.is_file():
-        return load_world(cand)
+    for d in world_search_path():
+        cand = d / str(name) / "world.toml"
+        if cand.is_file():
+            return load_world(cand)
     raise UnknownWorldError(f"unknown world {str(name)!r} (built-in: {', '.join(list_world_ids()) or 'none'})")

@@ -22,7 +22,7 @@ from autonav.errors import SettingsError
 from autonav.messages import Detection, Estimate, Frame
 from autonav.perception.calibrate import Calibration
 from autonav.perception.detect import Detector
-from autonav.perception.track import Tracker, TrackerSettings
+from autonav.perception.track import ConstantDepth, DepthModel, Tracker, TrackerSettings
 from autonav.world import World
 
 FloatArray = NDArray[np.float64]
@@ -65,7 +65,7 @@ class Localization:
     detection : Detection
         Image-space answer (px).
     measurement_mm : (3,) float or None
-        The detection mapped into the twin frame, mm.
+        The detection mapped into the twin frame, mm; z is NaN (a single plane does not see depth).
     estimate : Estimate
         The tracker's estimate after this frame (twin frame, mm).
     mode : str
@@ -138,14 +138,12 @@ class Localizer:
         calibration: Calibration,
         tracker: Tracker | None = None,
         settings: SearchSettings | None = None,
-        depth_mm: float = 0.0,
         footprint: NDArray[np.bool_] | None = None,
     ) -> None:
         self.detector = detector
         self.cal = calibration
         self.tracker = tracker or Tracker()
         self.s = settings or SearchSettings()
-        self.depth_mm = depth_mm
         self.footprint = footprint
         self.rejected_outside = 0
         if footprint is not None and hasattr(detector, "allowed"):
@@ -217,7 +215,7 @@ class Localizer:
         meas = None
         if det.center_px is not None:
             xy = self.cal.image_to_twin(det.center_px[None])[0]
-            meas = np.array([xy[0], xy[1], self.depth_mm])
+            meas = np.array([xy[0], xy[1], np.nan])
         t1 = time.perf_counter()
         est = self.tracker.update(frame.time_s, meas, frame_id=key)
         t2 = time.perf_counter()
@@ -286,6 +284,7 @@ def make_localizer(
     invert: bool = False,
     tracker: Tracker | None = None,
     use_footprint: bool = True,
+    depth: DepthModel | None = None,
 ) -> Localizer:
     """The perception stage for a world: detector, search sized to its robot, tracker.
 
@@ -293,7 +292,8 @@ def make_localizer(
     training size); acquisition searches the whole frame at that resolution, or at half
     resolution for the classical detector, and tracking searches a window around the
     prediction. With ``use_footprint`` detections outside the lumen's image footprint are
-    refused (the robot cannot be there).
+    refused (the robot cannot be there). ``depth`` gives the tracker's z (default: the
+    start's depth, known to a sixth of the lumen's depth extent).
     """
     det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
     ext = robot_extent_px(world, calibration)
@@ -305,15 +305,16 @@ def make_localizer(
         if world.robot.kind == "helix" and det.name == "learned"
         else int(max(64, 3 * ext + 32))
     )
-    depth = float(world.start.position_mm[2])
     if tracker is None:
+        if depth is None:
+            lo, hi = world.lumen.mesh.bounds
+            depth = ConstantDepth(float(world.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
         # Measurement noise from the detector's accuracy: about half a pixel.
-        tracker = Tracker(TrackerSettings(measurement_sigma_mm=max(0.02, 0.5 / calibration.px_per_mm)))
+        tracker = Tracker(TrackerSettings(measurement_sigma_mm=max(0.02, 0.5 / calibration.px_per_mm)), depth)
     return Localizer(
         det,
         calibration,
         tracker,
         SearchSettings(acquire_scale=scale, window_scale=scale if det.name == "learned" else 1.0, window_px=win),
-        depth_mm=depth,
         footprint=lumen_footprint(world, calibration) if use_footprint else None,
     )

@@ -1,9 +1,12 @@
-"""Kalman tracking of the robot in the twin's image plane (filterpy).
+"""Kalman tracking of the robot in the twin's image plane (filterpy), with depth from a prior.
 
 Constant-velocity model in x-y (mm), dt from the frame timestamps, Mahalanobis gating of
 measurements, misses bridged by prediction, re-acquisition after consecutive misses, held
-(duplicated) frames recognised and not counted as new evidence. Out come estimates with
-covariance and the seed's three velocities: instantaneous, 1 s and 10 s averages (mm/s).
+(duplicated) frames recognised and not counted as new evidence. Single-plane fluoroscopy
+does not observe depth: z comes from a :class:`DepthModel` (the lumen's centerline under the
+estimate, or a constant), with that model's uncertainty in the covariance, never zero. Out
+come 3-D estimates with covariance and the seed's three velocities: instantaneous, 1 s and
+10 s averages (mm/s).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -38,8 +42,9 @@ class TrackerSettings:
         After this many consecutive gated-out or missing measurements the next one restarts the track.
     lost_after_s : float
         With no accepted measurement for this long the estimate is marked invalid.
-    depth_mm : float
-        z of the estimate (single-plane fluoroscopy does not observe depth).
+    depth_mm, depth_sigma_mm : float
+        z of the estimate and its standard deviation when no :class:`DepthModel` is given, mm
+        (single-plane fluoroscopy does not observe depth).
     """
 
     measurement_sigma_mm: float = 0.2
@@ -48,19 +53,60 @@ class TrackerSettings:
     reacquire_after: int = 5
     lost_after_s: float = 1.0
     depth_mm: float = 0.0
+    depth_sigma_mm: float = 10.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.depth_mm) and self.depth_sigma_mm > 0):
+            raise SettingsError("depth_mm must be finite and depth_sigma_mm positive")
         if self.measurement_sigma_mm <= 0 or self.accel_sigma_mm_s2 <= 0 or self.gate_chi2 <= 0:
             raise SettingsError("tracker noise levels and gate must be positive")
         if self.reacquire_after < 1 or self.lost_after_s <= 0:
             raise SettingsError("reacquire_after must be >= 1 and lost_after_s > 0")
 
 
-class Tracker:
-    """The estimator between detection and control (state is real: the filter)."""
+class DepthModel(Protocol):
+    """Depth (z, mm) of the robot where the image sees it at (x, y), and its standard deviation, mm."""
 
-    def __init__(self, settings: TrackerSettings | None = None) -> None:
+    def __call__(self, x_mm: float, y_mm: float) -> tuple[float, float]: ...
+
+
+@dataclass(frozen=True)
+class ConstantDepth:
+    """The same depth everywhere (a flat phantom whose depth is known to ``sigma_mm``)."""
+
+    z_mm: float
+    sigma_mm: float
+
+    def __call__(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+        return self.z_mm, self.sigma_mm
+
+
+class Estimator(Protocol):
+    """What the navigator needs from the estimator between detection and control."""
+
+    @property
+    def last_seen_s(self) -> float | None: ...
+
+    def update(self, t_s: float, measurement_mm: FloatArray | None, frame_id: object = None) -> Estimate: ...
+
+    def current(self, t_s: float) -> Estimate: ...
+
+    def velocities(self) -> dict[str, float]: ...
+
+
+class Tracker:
+    """The estimator between detection and control (state is real: the filter).
+
+    Parameters
+    ----------
+    settings : TrackerSettings, optional
+    depth : DepthModel, optional
+        Where z comes from; :class:`ConstantDepth` from the settings when omitted.
+    """
+
+    def __init__(self, settings: TrackerSettings | None = None, depth: DepthModel | None = None) -> None:
         self.s = settings or TrackerSettings()
+        self.depth: DepthModel = depth or ConstantDepth(self.s.depth_mm, self.s.depth_sigma_mm)
         self._kf: KalmanFilter | None = None
         self._t: float | None = None
         self._t_seen: float | None = None
@@ -70,7 +116,7 @@ class Tracker:
         self.rejected = 0
 
     def reset(self) -> None:
-        self.__init__(self.s)  # type: ignore[misc]
+        self.__init__(self.s, self.depth)  # type: ignore[misc]
 
     def _start(self, z: FloatArray, t: float) -> None:
         kf = KalmanFilter(dim_x=4, dim_z=2)
@@ -93,6 +139,9 @@ class Tracker:
 
     def update(self, t_s: float, measurement_mm: FloatArray | None, frame_id: object = None) -> Estimate:
         """Advance to ``t_s`` and fuse a measurement (x, y[, z] mm, twin frame) or a miss (None).
+
+        Only x and y are used: a z in the measurement (NaN from single-plane images) is ignored
+        and the estimate's z comes from the depth model.
 
         ``frame_id``: an identifier of the image content (e.g. a hash); a frame equal to the
         previous one is a held frame (the C-arm repeats the last pulse) and adds no evidence.
@@ -159,12 +208,12 @@ class Tracker:
             return Estimate(t, np.full(3, np.nan), np.zeros(3), np.full((3, 3), np.inf), False, "tracker")
         x = self._kf.x
         P = self._kf.P
+        z, sz = self.depth(float(x[0]), float(x[1]))
         cov = np.zeros((3, 3))
         cov[:2, :2] = P[:2, :2]
+        cov[2, 2] = sz * sz  # the depth prior's uncertainty, independent of the image-plane filter
         valid = self._t_seen is not None and (t - self._t_seen) <= self.s.lost_after_s
-        return Estimate(
-            t, np.array([x[0], x[1], self.s.depth_mm]), np.array([x[2], x[3], 0.0]), cov, bool(valid), "tracker"
-        )
+        return Estimate(t, np.array([x[0], x[1], z]), np.array([x[2], x[3], 0.0]), cov, bool(valid), "tracker")
 
     def velocities(self) -> dict[str, float]:
         """The seed's three speeds, mm/s: instantaneous (filter), and 1 s and 10 s averages."""

@@ -8,6 +8,7 @@ decomposition keeps the robot's clearance to the wall.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -54,54 +55,64 @@ class RouteSettings:
             raise SettingsError("spacing_mm and check_step_mm must be positive")
 
 
-@dataclass(frozen=True)
-class _Index:
-    """Point-level index of the centerline polylines and shortest node-to-node distances (cached per graph)."""
+class RouteIndex:
+    """Point-level index of a graph's centerline polylines and its shortest node-to-node paths.
 
-    tree: cKDTree
-    edge_of: NDArray[np.int64]
-    pos_of: NDArray[np.int64]
-    edges: list[tuple[int, int, int]]
-    apsp: dict[float, tuple[dict, dict]]
+    Built once per graph (:meth:`of` keeps it on the graph object, so it lives and dies with
+    the graph; no process-wide cache) and shared read-only; the shortest paths for each
+    clearance are computed on first use under a lock, so threads may plan on one graph.
+    """
+
+    def __init__(self, cl: CenterlineGraph) -> None:
+        edges = list(cl.graph.edges(keys=True))
+        pts, eo, po = [], [], []
+        for e, (u, v, k) in enumerate(edges):
+            p = cl.graph.edges[u, v, k]["points_mm"]
+            pts.append(p)
+            eo.append(np.full(len(p), e))
+            po.append(np.arange(len(p)))
+        if not pts:
+            raise NoRouteError("the centerline graph has no branches to plan on")
+        self.tree = cKDTree(np.vstack(pts))
+        self.edge_of: NDArray[np.int64] = np.concatenate(eo)
+        self.pos_of: NDArray[np.int64] = np.concatenate(po)
+        self.edges: list[tuple[int, int, int]] = edges
+        self._apsp: dict[float, tuple[dict, dict]] = {}
+        self._lock = threading.Lock()
+
+    @classmethod
+    def of(cls, cl: CenterlineGraph) -> RouteIndex:
+        """The graph's index, built on first use and kept on the graph."""
+        with _BUILD_LOCK:
+            ix = cl.__dict__.get("_route_index")
+            if ix is None:
+                ix = cls(cl)
+                cl.__dict__["_route_index"] = ix  # a frozen dataclass: cached like a cached_property
+        return ix  # type: ignore[no-any-return]
+
+    def shortest(self, cl: CenterlineGraph, need: float) -> tuple[dict, dict]:
+        """All-pairs shortest paths over branches whose radius stays >= need (cached per need)."""
+        key = round(need, 6)
+        with self._lock:
+            hit = self._apsp.get(key)
+            if hit is None:
+                g = nx.Graph()
+                g.add_nodes_from(cl.graph.nodes)
+                for e, (u, v, k) in enumerate(self.edges):
+                    d = cl.graph.edges[u, v, k]
+                    if u == v or d["min_radius_mm"] < need:
+                        continue
+                    if not g.has_edge(u, v) or g[u][v]["weight"] > d["length_mm"]:
+                        g.add_edge(u, v, weight=d["length_mm"], e=e)
+                dist, paths = {}, {}
+                for n, (dd, pp) in nx.all_pairs_dijkstra(g, weight="weight"):
+                    dist[n], paths[n] = dd, pp
+                hit = (dist, {"paths": paths, "graph": g})
+                self._apsp[key] = hit
+        return hit
 
 
-_INDEX_CACHE: dict[int, tuple[CenterlineGraph, _Index]] = {}
-
-
-def _index(cl: CenterlineGraph) -> _Index:
-    hit = _INDEX_CACHE.get(id(cl))
-    if hit is not None and hit[0] is cl:
-        return hit[1]
-    edges = list(cl.graph.edges(keys=True))
-    pts, eo, po = [], [], []
-    for e, (u, v, k) in enumerate(edges):
-        p = cl.graph.edges[u, v, k]["points_mm"]
-        pts.append(p)
-        eo.append(np.full(len(p), e))
-        po.append(np.arange(len(p)))
-    idx = _Index(cKDTree(np.vstack(pts)), np.concatenate(eo), np.concatenate(po), edges, {})
-    _INDEX_CACHE.clear()  # keep one graph: planning runs on one world at a time
-    _INDEX_CACHE[id(cl)] = (cl, idx)
-    return idx
-
-
-def _shortest(cl: CenterlineGraph, ix: _Index, need: float) -> tuple[dict, dict]:
-    """All-pairs shortest paths over branches whose radius stays >= need (cached per need)."""
-    key = round(need, 6)
-    if key not in ix.apsp:
-        g = nx.Graph()
-        g.add_nodes_from(cl.graph.nodes)
-        for e, (u, v, k) in enumerate(ix.edges):
-            d = cl.graph.edges[u, v, k]
-            if u == v or d["min_radius_mm"] < need:
-                continue
-            if not g.has_edge(u, v) or g[u][v]["weight"] > d["length_mm"]:
-                g.add_edge(u, v, weight=d["length_mm"], e=e)
-        dist, paths = {}, {}
-        for n, (dd, pp) in nx.all_pairs_dijkstra(g, weight="weight"):
-            dist[n], paths[n] = dd, pp
-        ix.apsp[key] = (dist, {"paths": paths, "graph": g})
-    return ix.apsp[key]
+_BUILD_LOCK = threading.Lock()
 
 
 def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance: float, step: float) -> bool:
@@ -116,7 +127,7 @@ def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance:
     return bool(np.all(d >= need))
 
 
-def _snap(cl: CenterlineGraph, name: str, p: FloatArray, ix: _Index) -> tuple[int, int, FloatArray]:
+def _snap(cl: CenterlineGraph, name: str, p: FloatArray, ix: RouteIndex) -> tuple[int, int, FloatArray]:
     """Edge index and point index of the nearest visible centerline point."""
     if float(cl.geometry.sdf(p[None])[0]) <= 0:
         raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
@@ -180,7 +191,7 @@ def straight_moves(cl: CenterlineGraph, points: FloatArray, clearance_mm: float,
 
 
 def _best_path(
-    cl: CenterlineGraph, ix: _Index, snap_s: tuple[int, int], snap_g: tuple[int, int], need: float
+    cl: CenterlineGraph, ix: RouteIndex, snap_s: tuple[int, int], snap_g: tuple[int, int], need: float
 ) -> tuple[FloatArray, FloatArray] | None:
     """Shortest centerline polyline (points, radius) between two snap points, or None."""
     g = cl.graph
@@ -204,7 +215,7 @@ def _best_path(
     # Start leg to either end of its branch, goal leg from either end of its branch.
     legs_s = [(us, Ps[ps::-1], Rs[ps::-1]), (vs, Ps[ps:], Rs[ps:])]
     legs_g = [(ug, Pg[: pg + 1], Rg[: pg + 1]), (vg, Pg[pg:][::-1], Rg[pg:][::-1])]
-    dist, extra = _shortest(cl, ix, need)
+    dist, extra = ix.shortest(cl, need)
     paths, sg = extra["paths"], extra["graph"]
     for a, pa, ra in legs_s:
         if ra.min() < need:
@@ -239,6 +250,7 @@ def plan_route(
     goal_mm: FloatArray,
     robot: HasRadius | float,
     settings: RouteSettings | None = None,
+    index: RouteIndex | None = None,
 ) -> Route:
     """Plan the shortest feasible route from ``start_mm`` to ``goal_mm``.
 
@@ -251,6 +263,8 @@ def plan_route(
     robot : object with ``radius_mm``, or float
         The robot (or its radius, mm).
     settings : RouteSettings, optional
+    index : RouteIndex, optional
+        The graph's index (:meth:`RouteIndex.of` when omitted).
 
     Raises
     ------
@@ -266,7 +280,7 @@ def plan_route(
     need = r_robot + s.margin_mm
     start = np.asarray(start_mm, float)
     goal = np.asarray(goal_mm, float)
-    ix = _index(cl)
+    ix = index if index is not None else RouteIndex.of(cl)
     es, ps, qs = _snap(cl, "start", start, ix)
     eg, pg, qg = _snap(cl, "goal", goal, ix)
     best = _best_path(cl, ix, (es, ps), (eg, pg), need)

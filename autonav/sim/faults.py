@@ -5,9 +5,16 @@ Faults are drawn from a generator made from the run's seed, so a faulty run repe
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+from numpy.typing import NDArray
+
 from autonav.errors import SettingsError
+from autonav.messages import Frame
+
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -80,3 +87,53 @@ class FaultSettings:
 
     def to_json(self) -> dict[str, float]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class FaultInjector:
+    """Draws the faults of one run from its own generator (state: the generator, the last image).
+
+    The draws happen in a fixed order per frame (clutter, frozen, drop, then the latency
+    spike after the navigator's step), so a run repeats exactly with one seed.
+    """
+
+    def __init__(self, settings: FaultSettings, seed: int) -> None:
+        self.s = settings
+        self.rng = np.random.default_rng([seed, 0xFA017])
+        self._prev: Frame | None = None
+
+    def hidden(self, t_s: float) -> bool:
+        """Whether the robot is hidden from the camera at ``t_s``."""
+        s = self.s
+        return s.hide_s > 0 and s.hide_at_s <= t_s < s.hide_at_s + s.hide_s
+
+    def calibration_offset_mm(self) -> FloatArray | None:
+        """A calibration error of ``calib_mm`` in a random direction (x, y mm), or None."""
+        if self.s.calib_mm <= 0:
+            return None
+        th = self.rng.uniform(0, 2 * math.pi)
+        return self.s.calib_mm * np.array([math.cos(th), math.sin(th)])
+
+    def clutter_mm(self, bounds_mm: FloatArray) -> FloatArray | None:
+        """(1, 2) x-y of a robot-like false object in this frame, mm, or None; ``bounds_mm`` (2, 3) of the lumen."""
+        s = self.s
+        if s.false_positive and self.rng.random() < s.false_positive:
+            lo, hi = bounds_mm
+            return np.array([[self.rng.uniform(lo[0], hi[0]), self.rng.uniform(lo[1], hi[1])]])
+        return None
+
+    def deliver(self, frame: Frame, t_s: float, index: int) -> Frame | None:
+        """The frame as it reaches the navigator: frozen (the previous image again) or dropped (None)."""
+        s = self.s
+        if s.frozen and self._prev is not None and self.rng.random() < s.frozen:
+            p = self._prev
+            frame = Frame(p.image, t_s, index, p.pulse, p.truth_center_px)
+        out: Frame | None = frame
+        if s.drop and self.rng.random() < s.drop:
+            out = None
+        if out is not None:
+            self._prev = out
+        return out
+
+    def spike(self) -> bool:
+        """Whether this frame's command arrives late (a latency spike of ``spike_ms``)."""
+        return self.s.spike_ms > 0 and self.rng.random() < self.s.spike_rate

@@ -19,10 +19,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, command_clips
+from autonav.control.contact import WallField
+from autonav.control.locomotion import Locomotion, velocity_mm_s
 from autonav.control.magnetics import mean_spin_frequency
 from autonav.control.robots import RobotParams, params_from_spec
 from autonav.errors import SettingsError
-from autonav.geometry import LumenGeometry
 from autonav.messages import MagnetCommand
 from autonav.sim.field import CylinderField, FieldModel
 from autonav.world import World
@@ -140,107 +141,6 @@ def _table(moment: float, diameter_m: float, length_m: float, source: str) -> Cy
     return CylinderField(moment, diameter_m, length_m, source=source)
 
 
-class _WallField:
-    """Signed wall distance (mm, positive inside) and unit inward normal at one point.
-
-    Hot loop, so plain floats. Far from the wall: trilinear interpolation of the SDF. Within
-    ``near_mm`` of it, where the trilinear field rounds concave corners (floor meets wall) by
-    up to a quarter voxel, the nearest of the wall tangent planes stored at the eight corners
-    of the point's voxel (:meth:`LumenGeometry.wall_planes`): exact at flat walls and in
-    concave corners, on the safe side at convex edges. Where a corner lies outside the lumen
-    (the wall runs through the voxel, or a neighbouring channel is that close), the nearest
-    wall sample from the k-d tree is used instead.
-    """
-
-    def __init__(self, geo: LumenGeometry, near_mm: float) -> None:
-        values = np.asarray(geo.sdf.values_mm)
-        self.v = np.ascontiguousarray(values)
-        self.h = float(geo.sdf.pitch_mm)
-        # Any corner of a voxel whose trilinear value is below near_mm lies within about a
-        # diagonal of it (plus the inner field's half-voxel bias).
-        self.planes = geo.wall_planes(near_mm + 2.5 * self.h)
-        self.ox, self.oy, self.oz = (float(x) for x in geo.sdf.origin_mm)
-        self.nx, self.ny, self.nz = (int(n) - 2 for n in values.shape)
-        self.near_mm = float(near_mm)
-        self.tree = geo.wall_tree
-        self.wall = np.asarray(geo.wall_points_mm)
-
-    def __call__(self, x: float, y: float, z: float) -> tuple[float, float, float, float]:
-        """(d, n_x, n_y, n_z) at the point (x, y, z), mm, twin frame."""
-        h = self.h
-        u, v_, w = (x - self.ox) / h, (y - self.oy) / h, (z - self.oz) / h
-        i = min(max(int(math.floor(u)), 0), self.nx)
-        j = min(max(int(math.floor(v_)), 0), self.ny)
-        k = min(max(int(math.floor(w)), 0), self.nz)
-        fx = min(max(u - i, 0.0), 1.0)
-        fy = min(max(v_ - j, 0.0), 1.0)
-        fz = min(max(w - k, 0.0), 1.0)
-        c000, c001, c010, c011, c100, c101, c110, c111 = self.v[i : i + 2, j : j + 2, k : k + 2].ravel().tolist()
-        gx_, gy_, gz_ = 1 - fx, 1 - fy, 1 - fz
-        c00 = c000 * gx_ + c100 * fx
-        c01 = c001 * gx_ + c101 * fx
-        c10 = c010 * gx_ + c110 * fx
-        c11 = c011 * gx_ + c111 * fx
-        c0 = c00 * gy_ + c10 * fy
-        c1 = c01 * gy_ + c11 * fy
-        d = c0 * gz_ + c1 * fz
-        if d < self.near_mm:
-            near = self._nearest_plane(i, j, k, x, y, z)
-            return near if near is not None else self._exact(x, y, z, d)
-        dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
-        dy = (c10 - c00) * gz_ + (c11 - c01) * fz
-        dz = c1 - c0
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if n > 0:
-            return d, dx / n, dy / n, dz / n
-        return d, 0.0, 0.0, 0.0
-
-    def _nearest_plane(
-        self, i: int, j: int, k: int, x: float, y: float, z: float
-    ) -> tuple[float, float, float, float] | None:
-        """Lowest signed distance of (x, y, z) from the planes at the corners of voxel (i, j, k),
-        and that plane's normal; None when a corner is outside the lumen."""
-        best = math.inf
-        bn = (0.0, 0.0, 0.0)
-        for a, b, c, off in self.planes[i : i + 2, j : j + 2, k : k + 2].reshape(8, 4).tolist():
-            if off == -math.inf:
-                return None
-            e = a * x + b * y + c * z - off
-            if e < best:
-                best, bn = e, (a, b, c)
-        n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
-        return best, bn[0] / n, bn[1] / n, bn[2] / n
-
-    def _exact(self, x: float, y: float, z: float, d_trilinear: float) -> tuple[float, float, float, float]:
-        dist, (wx, wy, wz) = self.nearest_sample(x, y, z)
-        vx, vy, vz = (x - wx, y - wy, z - wz) if d_trilinear >= 0 else (wx - x, wy - y, wz - z)
-        nv = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if nv > 1e-12:
-            return (dist if d_trilinear >= 0 else -dist), vx / nv, vy / nv, vz / nv
-        return d_trilinear, 0.0, 0.0, 0.0
-
-    def support(
-        self, x: float, y: float, z: float, dx: float, dy: float, dz: float
-    ) -> tuple[float, float, float, float] | None:
-        """The wall a probe from (x, y, z) to (x + dx, y + dy, z + dz) comes nearest to or enters.
-
-        Uses the tangent planes of the voxel around (x, y, z) (the robot's centre), evaluated
-        at the probe's end: (signed distance of the end from that wall, mm; its inward normal).
-        None when a corner of that voxel is outside the lumen (then ask the k-d tree).
-        """
-        h = self.h
-        i = min(max(int(math.floor((x - self.ox) / h)), 0), self.nx)
-        j = min(max(int(math.floor((y - self.oy) / h)), 0), self.ny)
-        k = min(max(int(math.floor((z - self.oz) / h)), 0), self.nz)
-        return self._nearest_plane(i, j, k, x + dx, y + dy, z + dz)
-
-    def nearest_sample(self, x: float, y: float, z: float) -> tuple[float, tuple[float, float, float]]:
-        """Distance to the nearest wall sample, mm, and the sample."""
-        dist, idx = self.tree.query((x, y, z))
-        wx, wy, wz = self.wall[idx].tolist()
-        return float(dist), (wx, wy, wz)
-
-
 class Simulator:
     """The rig: world, arm, magnet and robot.
 
@@ -265,10 +165,11 @@ class Simulator:
         self._max_step_mm = self.robot.radius_m * 1e3
         # Trilinear error is below a quarter voxel: beyond half a voxel of contact it is exact enough.
         self._near_mm = self.robot.radius_m * 1e3 + 0.5 * geo.pitch_mm
-        self._walls = _WallField(geo, self._near_mm)
+        self._walls = WallField(geo, self._near_mm)
         # Wall samples lie up to about their spacing apart: a probe that far from one is on the wall.
         self._probe_mm = 0.1 + min(geo.pitch_mm, 0.5)
         self._weight_N = self.robot.submerged_weight_N(world.fluid.density_kg_m3)
+        self._locomotion = Locomotion.of(self.robot)
         self._gravity_t = tuple(float(c) for c in self.settings.gravity)
         self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
         self._flow: tuple[FloatArray, FloatArray, FloatArray] | None = None
@@ -423,9 +324,11 @@ class Simulator:
         spinning = abs(arm.frequency_hz) > 0.05
         gw = self._weight_N
         lx, ly, lz = (gw * c for c in self._gravity_t)
-        vx = vy = vz = 0.0  # propulsion, rolling, sliding
+        vx = vy = vz = 0.0  # sliding, m/s
         sx = sy = sz = 0.0  # moving through the fluid toward or away from a wall
         hx, hy, hz = fa.n_h.tolist()
+        f_swim = 0.0
+        roll_n = (0.0, 0.0, 0.0)  # the wall it rolls on: none unless spinning while pressed on one
         if rb.kind == "helix":
             f_so = rb.step_out_hz(fa.b_min_T)
             f_bar = mean_spin_frequency(arm.frequency_hz, f_so)
@@ -437,8 +340,7 @@ class Simulator:
                     else f"back in step at {t:.2f} s"
                 )
                 self._stepped_out = out
-            k = rb.handedness * rb.m_per_rev * f_bar
-            vx, vy, vz = k * hx, k * hy, k * hz
+            f_swim = f_bar
         # Gradient pull: cycle-averaged when spinning, the static field's otherwise (the moment aligns with B).
         fpm = fa.force_per_moment if spinning else self.field.static_force_per_moment(rel, arm.axis, arm.phase_rad)
         fx, fy, fz = fpm.tolist()
@@ -486,17 +388,15 @@ class Simulator:
                 c = f_n / self._free_drag
                 sx, sy, sz = c * nx, c * ny, c * nz
             if spinning and normal > 0:
-                # Rolling on the wall: v = eta R (omega x n_in), omega = 2 pi f n_h.
-                c = rb.roll_efficiency * rb.radius_m * 2 * math.pi * arm.frequency_hz
-                vx += c * (hy * nz - hz * ny)
-                vy += c * (hz * nx - hx * nz)
-                vz += c * (hx * ny - hy * nx)
+                roll_n = (nx, ny, nz)
         else:
             self._sliding = False
             c = 1.0 / self._free_drag
             sx, sy, sz = c * lx, c * ly, c * lz
+        # Swimming along n_h and rolling on the wall: the locomotion model the controllers invert.
+        lx_, ly_, lz_ = velocity_mm_s(self._locomotion, (hx, hy, hz), roll_n, f_swim, arm.frequency_hz)
         k = 1e3 * dt
-        mx, my, mz = vx * k, vy * k, vz * k
+        mx, my, mz = vx * k + lx_ * dt, vy * k + ly_ * dt, vz * k + lz_ * dt
         # Settling across the fluid onto a wall is fast (free drag is tiny): it is capped on its
         # own, so it cannot scale down propulsion.
         sx, sy, sz = sx * k, sy * k, sz * k

@@ -185,7 +185,7 @@ class TwinSink:
         import meshcat.geometry as g
         import meshcat.transformations as tf
 
-        from autonav.runner import centerline_for
+        from autonav.episode.assets import centerline_for
 
         cl = centerline_for(world)
         for i, (_, _, d) in enumerate(cl.graph.edges(data=True)):

@@ -1,12 +1,15 @@
-"""Full nonlinear MPC in CasADi: magnet pose, spin axis and signed frequency on one horizon.
+"""Full nonlinear MPC in CasADi, as an actuator: magnet pose, spin axis and signed frequency on one horizon.
 
-The model is the shared magnetics (:mod:`autonav.control.magnetics`, evaluated on CasADi
-symbols, not a second copy of the physics): the robot moves at f (k_v n_h + b n_h x n_floor)
-with n_h the field axis the magnet's axis produces at the robot; the magnet moves with the
-commanded velocity and its axis turns with the commanded angular rate.
+The model is the shared physics evaluated on CasADi symbols, not a second copy: the
+locomotion model (:mod:`autonav.control.locomotion`: v = f (a n_h + b n_h x n_contact)) with
+n_h the field axis the magnet's axis produces at the robot (:mod:`autonav.control.magnetics`);
+the magnet moves with the commanded velocity and its axis turns with the commanded angular
+rate. The contact normal is a parameter (zeros: no contact).
 
-Path following is a contouring formulation with a progress variable s: the reference is the
-route linearized at N points (parameters), so one NLP serves every route and segment.
+The reference is the arbitrated motion (:class:`~autonav.messages.DesiredMotion`): its
+horizon points, or, for a motion without a horizon, the straight line its velocity draws.
+Path following is a contouring formulation with a progress variable s along that reference
+(parameters), so one NLP serves every route, segment and blend.
 Variables are scaled (mm, mm/s, Hz, rad/s). Solvers: warm-started ipopt, or one SQP
 iteration per period with qrqp (real-time iteration) after an ipopt cold start.
 """
@@ -22,30 +25,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonav.control import magnetics as mg
+from autonav.control.actuation import ActuationMap, hold_command
 from autonav.control.arm import ArmState
-from autonav.control.controller import (
-    Actuation,
-    ControlOutput,
-    MPCSettings,
-    _hold,
-    _progress,
-    _unit,
-    floor_normal,
-    horizon_reference,
-    stop_reason,
-)
-from autonav.messages import Estimate, MagnetCommand, Route
+from autonav.control.locomotion import velocity_mm_s
+from autonav.control.reference import unit
+from autonav.control.settings import MPCSettings
+from autonav.messages import Actuation, Contact, ControlStatus, DesiredMotion, Estimate, MagnetCommand
 
 FloatArray = NDArray[np.float64]
 NX, NU = 10, 8  # x = [p_s(3), p_m(3), n_a(3), s]; u = [v_m(3), w(3), f, v_s]
 
 
+NO_CORRIDOR_MM = 1e3  # the corridor of a reference without one: no lateral bound
+
+
 class NonlinearMPC:
-    """The full NMPC (``"nmpc"``); see the module docstring."""
+    """The full NMPC actuator (``"nmpc"``); see the module docstring."""
 
     name = "nmpc"
 
-    def __init__(self, actuation: Actuation, settings: MPCSettings | None = None) -> None:
+    def __init__(self, actuation: ActuationMap, settings: MPCSettings | None = None) -> None:
         self.act = actuation
         self.cfg = settings or MPCSettings(solver="ipopt")
         if self.cfg.solver not in ("ipopt", "sqp"):
@@ -55,9 +54,6 @@ class NonlinearMPC:
         rb = actuation.robot
         N = self.N = self.cfg.horizon
         dt = s.period_s
-        n_floor = floor_normal(s.magnet_offset_mm)
-        a = rb.m_per_rev * 1e3 * rb.handedness if rb.kind == "helix" else 0.0
-        b = rb.roll_efficiency * 2 * math.pi * rb.radius_m * 1e3
         # Step-out bound |f| <= gamma * K / r^3 (r in mm): K = |m_r| mu0 |m_a| / (4 pi c_eff 2 pi) * 1e9.
         if rb.kind == "helix":
             K = (
@@ -72,13 +68,14 @@ class NonlinearMPC:
             K = 1e30
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
+        n_c = ca.SX.sym("n_c", 3)
         ps, pm, na, sprog = x[0:3], x[3:6], x[6:9], x[9]
         vm, w, f, vs = u[0:3], u[3:6], u[6], u[7]
         n_h = mg.field_axis_for_magnet_axis((ps - pm) * 1e-3, na)
-        v_robot = f * (a * n_h + b * ca.cross(n_h, ca.DM(n_floor)))
+        v_robot = ca.vertcat(*velocity_mm_s(actuation.locomotion, n_h, n_c, f))
         na_next = na + dt * ca.cross(w, na)
         x_next = ca.vertcat(ps + dt * v_robot, pm + dt * vm, na_next / ca.norm_2(na_next), sprog + dt * vs)
-        F = ca.Function("F", [x, u], [x_next])
+        F = ca.Function("F", [x, u, n_c], [x_next])
         self.F = F
         # Decision variables and parameters.
         X = ca.SX.sym("X", NX, N + 1)
@@ -91,6 +88,7 @@ class NonlinearMPC:
         P_W = ca.SX.sym("W", N)
         P_v = ca.SX.sym("vref", N)
         P_f0 = ca.SX.sym("f0")
+        P_n = ca.SX.sym("n_contact", 3)
         c = self.cfg
         J: Any = 0
         g: list[Any] = [X[:, 0] - P_x0]
@@ -103,7 +101,7 @@ class NonlinearMPC:
         z_keep = float(lim.keepout_lo_mm[2] - lim.min_distance_mm)
         for k in range(N):
             xk, uk = X[:, k], U[:, k]
-            g.append(X[:, k + 1] - F(xk, uk))
+            g.append(X[:, k + 1] - F(xk, uk, P_n))
             lbg.append(np.zeros(NX))
             ubg.append(np.zeros(NX))
             xn = X[:, k + 1]
@@ -148,7 +146,7 @@ class NonlinearMPC:
                 lbg.append(np.array([-np.inf]))
                 ubg.append(np.array([(s.gamma * K / 1e6) ** 2]))
         z = ca.vertcat(ca.vec(X), ca.vec(U), E)
-        p = ca.vertcat(P_x0, ca.vec(P_R), ca.vec(P_T), P_sig, P_W, P_v, P_f0)
+        p = ca.vertcat(P_x0, ca.vec(P_R), ca.vec(P_T), P_sig, P_W, P_v, P_f0, P_n)
         nz = z.shape[0]
         lbz = np.full(nz, -np.inf)
         ubz = np.full(nz, np.inf)
@@ -212,32 +210,51 @@ class NonlinearMPC:
         self._f_last = 0.0
         self.failures = 0
 
-    def _params(self, est: Estimate, route: Route, arm: ArmState) -> tuple[FloatArray, FloatArray, float]:
-        s = self.act.settings
+    def _params(
+        self, motion: DesiredMotion, est: Estimate, arm: ArmState, contact: Contact
+    ) -> tuple[FloatArray, FloatArray]:
+        """NLP parameters from the motion: the reference's points, tangents, arc lengths, corridor, speeds."""
+        dt = self.act.settings.period_s
+        N = self.N
         p0 = est.position_mm
-        _, s_here, _ = _progress(route, p0, floor_normal(s.magnet_offset_mm))
-        ra, R, T, W, vref, _ = horizon_reference(self.act, route, p0, self.N)
-        x0 = np.concatenate([p0, arm.position_mm, arm.axis, [s_here]])
-        p = np.concatenate([x0, R.T.ravel(order="F"), T.T.ravel(order="F"), ra, W, vref, [self._f_last]])
-        return p, x0, s_here
+        H = np.asarray(motion.horizon_mm)
+        if len(H) >= N:
+            R = H[:N]
+            W = np.asarray(motion.corridor_mm)[:N] if len(motion.corridor_mm) >= N else np.full(N, NO_CORRIDOR_MM)
+        else:  # no horizon: the straight line the velocity draws
+            R = p0 + np.outer(dt * np.arange(1, N + 1), np.asarray(motion.velocity_mm_s))
+            W = np.full(N, NO_CORRIDOR_MM)
+        seg = np.diff(np.vstack([p0, R]), axis=0)
+        seg_len = np.linalg.norm(seg, axis=1)
+        ra = np.cumsum(seg_len)
+        T = np.array([unit(v) for v in seg])
+        still = seg_len < 1e-9  # a stop on the horizon: keep the previous direction
+        for k in np.flatnonzero(still):
+            T[k] = T[k - 1] if k > 0 else unit(np.asarray(motion.velocity_mm_s))
+        vref = seg_len / dt
+        x0 = np.concatenate([p0, arm.position_mm, arm.axis, [0.0]])
+        n_c = np.zeros(3) if contact.normal is None else np.asarray(contact.normal)
+        p = np.concatenate([x0, R.T.ravel(order="F"), T.T.ravel(order="F"), ra, W, vref, [self._f_last], n_c])
+        return p, x0
 
     def _initial_guess(self, x0: FloatArray, p: FloatArray) -> FloatArray:
-        """Cold start: hold the magnet, spin at the actuation map's frequency, progress at the planned speed."""
+        """Cold start: hold the magnet, no spin, progress at the planned speed."""
         N = self.N
         X = np.tile(x0, (N + 1, 1))
         U = np.zeros((N, NU))
         U[:, 7] = p[NX + 6 * N + 2 * N : NX + 6 * N + 3 * N]
+        n_c = p[-3:]
         for k in range(N):
-            X[k + 1] = np.array(self.F(X[k], U[k])).ravel()
+            X[k + 1] = np.array(self.F(X[k], U[k], n_c)).ravel()
         return np.concatenate([X.ravel(), U.ravel(), np.zeros(N)])
 
-    def __call__(self, est: Estimate, route: Route, arm: ArmState, t_s: float) -> ControlOutput:
+    def __call__(self, motion: DesiredMotion, est: Estimate, arm: ArmState, contact: Contact, t_s: float) -> Actuation:
         t0 = time.perf_counter()
-        why = stop_reason(est, route, self.act)
-        if why:
-            return _hold(arm, t_s, why)
-        s = self.act.settings
-        p, x0, _ = self._params(est, route, arm)
+        if motion.status is not ControlStatus.OK:
+            self._warm = None
+            self._f_last = 0.0
+            return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
+        p, x0 = self._params(motion, est, arm, contact)
         ubg = np.array(self._ubg_p(p)).ravel()
         N = self.N
         if self._warm is None:
@@ -262,29 +279,30 @@ class NonlinearMPC:
             self.failures += 1
             self._warm = None
             self._f_last = 0.0
-            return ControlOutput(
-                MagnetCommand(arm.position_mm, arm.axis, 0.0, t_s),
+            return Actuation(
+                hold_command(arm, t_s),
+                ControlStatus.FALLBACK,
+                f"{self.last_solver} {st.get('return_status', 'failed')}, magnet held, rotation stopped",
                 1e3 * (time.perf_counter() - t0),
-                f"fallback: {self.last_solver} {st.get('return_status', 'failed')}, magnet held, rotation stopped",
             )
         nXv = self._nXv
         X = z[:nXv].reshape(N + 1, NX)
         U = z[nXv : nXv + NU * N].reshape(N, NU)
-        # Shift for the next warm start.
+        # Shift for the next warm start (the progress variable restarts at 0 from the new state).
         Xs = np.vstack([X[1:], X[-1:]])
+        Xs[:, 9] -= X[1, 9]
         Us = np.vstack([U[1:], U[-1:]])
         zs = np.concatenate([Xs.ravel(), Us.ravel(), np.concatenate([z[nXv + NU * N + 1 :], [0.0]])])
         self._warm = {"x0": zs, "lam_x0": np.array(sol["lam_x"]).ravel(), "lam_g0": np.array(sol["lam_g"]).ravel()}
         f = float(U[0, 6])
         self._f_last = f
         pos = self.act.limits.project_workspace(X[1, 3:6])
-        axis = _unit(X[1, 6:9])
+        axis = unit(X[1, 6:9])
         cmd = MagnetCommand(pos, axis, f, t_s)
-        v_des = (X[1, 0:3] - X[0, 0:3]) / s.period_s
-        return ControlOutput(
+        return Actuation(
             cmd,
+            ControlStatus.OK,
+            "",
             1e3 * (time.perf_counter() - t0),
-            "ok",
-            v_des,
             {"solver": self.last_solver, "iterations": st.get("iter_count")},
         )

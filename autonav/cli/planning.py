@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from autonav.cli.common import EXIT_INFEASIBLE, emit
 from autonav.errors import InfeasibleRouteError, NoRouteError, WorldError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
@@ -32,8 +33,6 @@ def _graph(lumen: Any) -> Any:
 
 
 def cmd_centerline(a: argparse.Namespace) -> int:
-    from autonav.cli import _emit
-
     world, lumen = load_target(a.target)
     cl = _graph(lumen)
     out = cl.to_json()
@@ -47,7 +46,7 @@ def cmd_centerline(a: argparse.Namespace) -> int:
                 view.polyline(f"centerline/{i}", d["points_mm"], 0x000000)
             Path(a.html).write_text(view.static_html(), encoding="utf-8")
     if a.json:
-        _emit(out)
+        emit(out)
     else:
         print(
             f"{len(cl.endpoints)} endpoints, {len(cl.junctions)} junctions, {cl.graph.number_of_edges()} branches, "
@@ -76,7 +75,6 @@ def _point(world: Any, text: str, what: str) -> np.ndarray:
 
 
 def cmd_plan(a: argparse.Namespace) -> int:
-    from autonav.cli import EXIT_INFEASIBLE, _emit
     from autonav.planning.route import RouteSettings, plan_route
 
     world, lumen = load_target(a.target)
@@ -107,7 +105,7 @@ def cmd_plan(a: argparse.Namespace) -> int:
             out["narrowest_radius_mm"] = exc.radius_mm
             out["blocked_at_mm"] = list(getattr(exc, "blocked_at_mm", exc.position_mm))
         if a.json:
-            _emit(out)
+            emit(out)
         else:
             print(f"no feasible route: {exc}")
         return EXIT_INFEASIBLE
@@ -122,7 +120,7 @@ def cmd_plan(a: argparse.Namespace) -> int:
         min_radius_mm=round(r.min_radius_mm, 4),
     )
     if a.json:
-        _emit(out)
+        emit(out)
     else:
         print(
             f"route: {r.length_mm:.1f} mm, {r.n_moves} straight move(s), narrowest lumen radius {r.min_radius_mm:.2f} mm"

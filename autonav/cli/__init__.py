@@ -1,0 +1,56 @@
+"""The ``autonav`` command-line tool.
+
+One module per command group, registered from one explicit table (:data:`COMMAND_GROUPS`),
+so ``autonav``, ``python -m autonav`` and ``python -m autonav.cli`` build the same parser.
+Every command prints JSON on stdout with ``--json`` where it outputs data, and exits non-zero
+with a one-line error on stderr on bad input (exit 2). Library code never imports this package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from autonav.cli import perception, planning, run, sim, worlds
+from autonav.cli.common import EXIT_BAD_INPUT, EXIT_GOAL_NOT_REACHED, EXIT_INFEASIBLE, EXIT_OK
+from autonav.errors import AutonavError
+
+__all__ = [
+    "COMMAND_GROUPS",
+    "EXIT_BAD_INPUT",
+    "EXIT_GOAL_NOT_REACHED",
+    "EXIT_INFEASIBLE",
+    "EXIT_OK",
+    "build_parser",
+    "main",
+]
+
+# The command table, in the order ``--help`` lists them: (group, its register function).
+COMMAND_GROUPS: tuple[tuple[str, Callable[[Any], None]], ...] = (
+    ("worlds", worlds.register),  # worlds, show
+    ("planning", planning.register),  # centerline, plan
+    ("sim", sim.register),  # sim
+    ("run", run.register),  # run
+    ("perception", perception.register),  # detect, track
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="autonav", description="Autonomous X-ray-guided magnetic microrobot navigation")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for _, register in COMMAND_GROUPS:
+        register(sub)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        return int(a.func(a))
+    except (AutonavError, ValueError, LookupError, OSError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        sys.stderr.write(f"autonav {a.command}: error: {msg}\n")
+        return EXIT_BAD_INPUT

@@ -1,0 +1,192 @@
+"""``autonav detect`` and ``autonav track``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from autonav.cli.common import EXIT_OK, emit
+
+
+def cmd_detect(a: argparse.Namespace) -> int:
+    import cv2
+    import numpy as np
+
+    from autonav.errors import FrameError
+    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+
+    p = Path(a.image)
+    if not p.is_file():
+        raise FrameError(f"{p}: image not found")
+    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FrameError(f"{p}: not a readable image (corrupt or unsupported format)")
+    if a.detector == "learned":
+        from autonav.perception.learned import LearnedDetector, LearnedSettings
+        from autonav.perception.localize import BEAD_PX
+
+        # Show a round robot at the net's training size; never upsample.
+        scale = max(0.25, min(1.0, 0.5 * BEAD_PX / a.radius_px))
+        d = LearnedDetector(LearnedSettings(invert=a.invert, extent_px=a.radius_px, scale=scale))(
+            np.asarray(img, dtype=np.uint8)
+        )
+    else:
+        det = ClassicalDetector(
+            ClassicalSettings(
+                robot_radius_px=a.radius_px, background_sigma_px=max(3 * a.radius_px, a.radius_px + 1), invert=a.invert
+            )
+        )
+        d = det(np.asarray(img, dtype=np.uint8))
+    if a.json:
+        emit(d.to_json())
+    else:
+        c = d.center_px
+        where = f"robot at ({c[0]:.2f}, {c[1]:.2f}) px" if c is not None else "no robot"
+        print(f"{p.name}: {where}, confidence {d.confidence:.1f}")
+    return EXIT_OK
+
+
+def _register_detect(sub: Any) -> None:
+    p = sub.add_parser("detect", help="find the robot in one image")
+    p.add_argument("image")
+    p.add_argument("--detector", choices=["learned", "classical"], default="learned")
+    p.add_argument("--radius-px", type=float, default=8.0, help="robot radius in the image, px")
+    p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_detect)
+
+
+def cmd_track(a: argparse.Namespace) -> int:
+    import csv
+    import json as _json
+
+    import numpy as np
+
+    from autonav.errors import CalibrationError
+    from autonav.perception.calibrate import Calibration, find_fiducials
+    from autonav.perception.localize import make_localizer
+    from autonav.perception.sources import open_source
+    from autonav.sim.xray import world_calibration
+    from autonav.world import resolve_world
+
+    w = resolve_world(a.world)
+    frames = open_source(a.source, fps=a.fps, invert=a.invert)
+    first = None
+    if a.calib == "auto":
+        first = next(iter(frames), None)
+        if first is None:
+            raise CalibrationError(f"{a.source}: no frame to calibrate from")
+        mm = np.array([f.position_mm for f in w.fiducials]).reshape(-1, 3)
+        dia = np.array([f.diameter_mm for f in w.fiducials])
+        cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+    elif a.calib:
+        try:
+            data = _json.loads(Path(a.calib).read_text())
+            cal = Calibration(
+                np.array(data["T_image_twin"], float),
+                str(data.get("kind", "file")),
+                0.0,
+                float(data.get("tre_mm", 0.0)),
+            )
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise CalibrationError(f"{a.calib}: unusable calibration file ({type(exc).__name__}: {exc})") from None
+    else:
+        cal = world_calibration(w)
+    loc = make_localizer(w, cal, a.detector)
+    writer = None
+    rows = []
+
+    def all_frames() -> Any:
+        if first is not None:
+            yield first
+        yield from frames
+
+    try:
+        for fr in all_frames():
+            t0 = time.perf_counter()
+            out = loc.step(fr)
+            latency = 1e3 * (time.perf_counter() - t0)
+            d, est = out.detection, out.estimate
+            v = loc.tracker.velocities()
+            rows.append(
+                {
+                    "time_s": round(fr.time_s, 6),
+                    "frame": fr.index,
+                    "u_px": None if d.center_px is None else round(float(d.center_px[0]), 3),
+                    "v_px": None if d.center_px is None else round(float(d.center_px[1]), 3),
+                    "x_mm": round(float(est.position_mm[0]), 4) if est.valid else None,
+                    "y_mm": round(float(est.position_mm[1]), 4) if est.valid else None,
+                    "speed_mm_s": round(v["instant_mm_s"], 4),
+                    "speed_1s_mm_s": round(v["avg_1s_mm_s"], 4),
+                    "speed_10s_mm_s": round(v["avg_10s_mm_s"], 4),
+                    "confidence": round(d.confidence, 3),
+                    "valid": est.valid,
+                    "mode": out.mode,
+                    "latency_ms": round(latency, 3),
+                }
+            )
+            if a.video:
+                import cv2
+
+                img = cv2.cvtColor(np.asarray(fr.image), cv2.COLOR_GRAY2BGR)
+                if writer is None:
+                    fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+                    writer = cv2.VideoWriter(str(a.video), fourcc, float(a.fps), (img.shape[1], img.shape[0]))
+                if d.center_px is not None and d.bbox_px is not None:
+                    x0, y0, x1, y1 = (int(round(q)) for q in d.bbox_px)
+                    cv2.rectangle(img, (x0, y0), (x1, y1), (0, 165, 255), 1)
+                    c = d.center_px
+                    cv2.drawMarker(img, (int(round(c[0])), int(round(c[1]))), (0, 165, 255), cv2.MARKER_CROSS, 8, 1)
+                writer.write(img)
+    finally:
+        if writer is not None:
+            writer.release()
+    if a.out:
+        out_p = Path(a.out)
+        if out_p.suffix.lower() == ".json":
+            out_p.write_text(_json.dumps(rows), encoding="utf-8")
+        else:
+            with open(out_p, "w", newline="", encoding="utf-8") as f:
+                wr = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["time_s"])
+                wr.writeheader()
+                wr.writerows(rows)
+    summary = {
+        "frames": len(rows),
+        "detections": sum(1 for r in rows if r["u_px"] is not None),
+        "out": a.out,
+        "calibration": {"kind": cal.kind, "tre_mm": round(cal.tre_mm, 4)},
+        "latency_ms_p50": float(np.percentile([r["latency_ms"] for r in rows], 50)) if rows else None,
+    }
+    if a.video:
+        summary["video"] = str(a.video)
+    if a.json:
+        emit(summary if a.out else {**summary, "rows": rows})
+    else:
+        print(
+            f"{summary['frames']} frames, {summary['detections']} detections"
+            + (f", written to {a.out}" if a.out else "")
+        )
+    return EXIT_OK
+
+
+def _register_track(sub: Any) -> None:
+    p = sub.add_parser("track", help="detect and track the robot in a video, image folder, DICOM cine or camera:N")
+    p.add_argument("source")
+    p.add_argument("--world", required=True, help="world whose robot and imaging set-up to use")
+    p.add_argument(
+        "--calib", default=None, help="JSON file with T_image_twin (3x3, twin mm -> image px), or 'auto' (fiducials)"
+    )
+    p.add_argument("--detector", choices=["learned", "classical"], default="learned")
+    p.add_argument("--video", default=None, help="MP4 with the bounding box and centre drawn")
+    p.add_argument("--fps", type=float, default=15.0, help="frame rate of an image folder")
+    p.add_argument("--invert", action="store_true", help="dense objects are bright in this source")
+    p.add_argument("--out", default=None, help="per-frame CSV (or .json)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_track)
+
+
+def register(sub: Any) -> None:
+    _register_detect(sub)
+    _register_track(sub)

@@ -1,0 +1,162 @@
+"""``autonav run``: a closed-loop run on the simulator."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+from autonav.cli.common import EXIT_GOAL_NOT_REACHED, EXIT_INTERRUPTED, EXIT_OK, emit
+
+
+class Progress:
+    """A one-line progress bar on stderr (simulated time against the limit)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._last = -1
+
+    def __call__(self, info: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        frac = min(1.0, float(info["t_s"]) / float(info["max_time_s"]))
+        pct = int(100 * frac)
+        if pct == self._last:
+            return
+        self._last = pct
+        bar = "#" * (pct // 4)
+        sys.stderr.write(f"\r  [{bar:<25}] {info['t_s']:6.1f} s simulated")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled and self._last >= 0:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from autonav.runner import RunSettings, run_episode
+    from autonav.sim.faults import FaultSettings
+    from autonav.world import resolve_world
+
+    w = resolve_world(a.world)
+    rs = RunSettings(
+        goal=a.goal,
+        controller=a.controller,
+        seed=a.seed,
+        max_time_s=a.max_time,
+        pps=a.pps,
+        perception=a.perception,
+        detector=a.detector,
+        mode=a.mode,
+        dose_photons_per_px=a.dose,
+        lost_timeout_s=a.lost_timeout,
+        faults=FaultSettings.parse(a.faults),
+    )
+    if a.goal:
+        for name in a.goal.split(","):
+            w.goal(name.strip())  # named error before anything runs
+    sinks: list[Any] = []
+    twin = None
+    if a.view or a.record:
+        from autonav.viz.meshcat_twin import TwinSink
+
+        twin = TwinSink(w, record=a.record)
+        sinks.append(twin)
+        if a.view:
+            print(f"twin: {twin.url}", file=sys.stderr)
+    if a.video:
+        if rs.perception != "xray":
+            from autonav.errors import SettingsError
+
+            raise SettingsError("--video needs X-ray perception (frames to draw on)")
+        from autonav.viz.video import VideoSink
+
+        sinks.append(VideoSink(a.video))
+    show_progress = a.progress if a.progress is not None else (sys.stderr.isatty() and not a.json)
+    progress = Progress(show_progress)
+    try:
+        summary, _ = run_episode(w, rs, on_frame=progress, sinks=sinks)
+    finally:
+        progress.done()
+        if twin is not None and not a.view:
+            twin.view.close()
+    summary.pop("_control_ms", None)
+    summary.pop("_total_ms", None)
+    if a.record:
+        summary["record"] = str(a.record)
+    if a.video:
+        summary["video"] = str(a.video)
+    if a.json:
+        emit(summary)
+    else:
+        s = summary
+        print(
+            f"{s['world']} -> {s['goal']} ({s['controller']}, perception {s['perception']}, seed {s['seed']}): "
+            f"{'SUCCESS' if s['success'] else 'FAILED'} - {s['reason']}"
+        )
+        if s["success"]:
+            print(
+                f"  time to goal {s['time_to_goal_s']:.1f} s, path {s['path_length_mm']:.1f} mm (route {s['route_length_mm']:.1f} mm)"
+            )
+        if s["lateral_error_rms_mm"] is not None:
+            print(
+                f"  lateral error rms {s['lateral_error_rms_mm']:.3f} mm, max {s['lateral_error_max_mm']:.3f} mm (image plane)"
+            )
+        if s.get("twin_error_rms_mm") is not None and s["perception"] != "truth":
+            print(f"  twin error (estimate vs truth) rms {s['twin_error_rms_mm']:.3f} mm over {s['frames']} frames")
+        if s["moves"] is not None:
+            print(f"  straight moves: {s['moves']} (route: {s['route_moves']})")
+        print(
+            f"  clipped commands {s['clipped_commands']}, solver failures {s['solver_failures']}, "
+            f"wall contact {s['wall_contact_s']:.1f} s, wall penetrations {s['wall_penetrations']}"
+        )
+        lat = s["latency_ms"]
+        print(
+            f"  frame->command latency p50 {lat['total']['p50']:.2f} ms, p99 {lat['total']['p99']:.2f} ms "
+            f"(perception p50 {lat['perception']['p50']:.2f}, control p50 {lat['control']['p50']:.2f} ms)"
+        )
+        for e in s["safety_events"][:5]:
+            print(f"  safety: {e}")
+        if a.view and twin is not None:
+            print(f"  twin still served at {twin.url} (Ctrl-C to quit)")
+    if a.view and twin is not None:
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            twin.view.close()
+    if summary["reason"] == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("run", help="closed-loop navigation run on the simulator; exit 0 success, 4 goal not reached")
+    p.add_argument("world")
+    p.add_argument("--goal", default=None, help="goal name, or names visited in turn: END,LEFT (default: first goal)")
+    p.add_argument("--controller", choices=["mpc", "nmpc", "pursuit"], default="mpc")
+    p.add_argument(
+        "--perception", choices=["xray", "truth"], default="xray", help="simulated X-ray frames (default) or the truth"
+    )
+    p.add_argument("--detector", choices=["learned", "classical"], default="learned")
+    p.add_argument("--mode", choices=["cine", "ds"], default="cine", help="C-arm display: cine or digital subtraction")
+    p.add_argument("--dose", type=float, default=2000.0, help="dose per pulse, photons per pixel")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pps", type=float, default=None, help="imaging/control rate (default: the world's)")
+    p.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before giving up")
+    p.add_argument(
+        "--lost-timeout", type=float, default=0.5, help="stop the magnet when the robot is unseen this long, s"
+    )
+    p.add_argument(
+        "--faults", default=None, help="e.g. drop=0.3,spike_ms=80,false_positive=0.1,frozen=0.05,calib_mm=0.5,hide_s=2"
+    )
+    p.add_argument("--view", action="store_true", help="serve the live twin in meshcat (127.0.0.1)")
+    p.add_argument("--record", default=None, help="write a self-contained HTML replay of the run")
+    p.add_argument("--video", default=None, help="write the X-ray frames with overlays to this MP4")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar on stderr")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)

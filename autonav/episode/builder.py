@@ -1,0 +1,186 @@
+"""Build an episode from its spec: world assets, simulator, camera, calibration, perception, control, safety.
+
+Every component can be handed in as an instance instead (tests, benchmarks, a generated
+world); what is not given is built from the spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.control.arm import ArmLimits
+from autonav.control.robots import params_from_spec
+from autonav.control.settings import ControlSettings, MPCSettings
+from autonav.control.stack import ControlStack, make_control
+from autonav.episode.assets import WorldAssets
+from autonav.episode.spec import EpisodeSpec
+from autonav.errors import CalibrationError
+from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
+from autonav.messages import Route
+from autonav.perception.calibrate import Calibration, find_fiducials
+from autonav.perception.localize import Localizer, make_localizer
+from autonav.perception.track import ConstantDepth, DepthModel
+from autonav.sim.faults import FaultInjector
+from autonav.sim.simulator import SimSettings, SimState, Simulator
+from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
+from autonav.world import NamedPoint, World, resolve_world
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Episode:
+    """A built episode, ready for :func:`autonav.episode.loop.run_loop` (its parts keep their own state)."""
+
+    spec: EpisodeSpec
+    world: World
+    assets: WorldAssets
+    goals: list[NamedPoint]
+    period_s: float
+    control_settings: ControlSettings
+    limits: ArmLimits
+    sim: Simulator
+    state: SimState
+    camera: XRayCamera | None
+    calibration: Calibration
+    localizer: Localizer | None
+    navigator: Navigator
+    supervisor: Supervisor
+    faults: FaultInjector
+    infeasible: str | None  # why no feasible route exists (the run is refused), or None
+
+    @property
+    def goal_label(self) -> str:
+        return ",".join(g.name for g in self.goals)
+
+    @property
+    def route(self) -> Route | None:
+        return self.navigator.route
+
+
+def _offset_calibration(cal: Calibration, offset_mm: FloatArray) -> Calibration:
+    """The calibration with the twin shifted by ``offset_mm`` (a calibration error)."""
+    T = cal.T_image_twin @ np.array([[1.0, 0, offset_mm[0]], [0, 1.0, offset_mm[1]], [0, 0, 1.0]])
+    return Calibration(T, cal.kind, cal.residual_rms_px, cal.tre_mm)
+
+
+def build_episode(
+    spec: EpisodeSpec,
+    *,
+    world: World | None = None,
+    assets: WorldAssets | None = None,
+    control: ControlStack | None = None,
+    control_settings: ControlSettings | None = None,
+    mpc: MPCSettings | None = None,
+    localizer: Localizer | None = None,
+) -> Episode:
+    """Build the components of ``spec`` (or take the ones given) and reset the simulator.
+
+    Feasibility comes first: when no feasible route joins the start and the goals, the
+    episode is built with ``infeasible`` set and nothing moves when it is run.
+    """
+    from autonav.errors import InfeasibleRouteError, NoRouteError
+    from autonav.planning.route import plan_route
+
+    w = world if world is not None else resolve_world(spec.world)
+    wa = assets if assets is not None else WorldAssets.of(w)
+    goals = [w.goal(n.strip()) for n in spec.goal.split(",")] if spec.goal else [w.goals[0]]
+    pps = spec.pps or w.imaging.pulse_rate_pps
+    period = 1.0 / pps
+    cs = control_settings or ControlSettings(period_s=period)
+    if abs(cs.period_s - period) > 1e-12:
+        cs = ControlSettings(**{**cs.__dict__, "period_s": period})
+    robot = params_from_spec(w.robot, w.fluid.viscosity_Pa_s)
+    limits = ArmLimits.from_world(w)
+    stack = control or make_control(spec.policy.controller, robot, limits, w.magnet.moment_A_m2, cs, mpc)
+    contact = wa.contact_model(cs.magnet_offset_mm)
+    goal = goals[-1]
+    # The goal counts as reached within the tolerance in the plane of the wall the robot rests on there.
+    gc = contact.at(np.asarray(goal.position_mm, float))
+    rig = spec.rig
+    sim = Simulator(
+        w,
+        SimSettings(
+            step_s=period,
+            dt_s=min(1.0 / 60.0, period),
+            field_model=rig.field_model,
+            start_jitter_mm=rig.start_jitter_mm,
+            noise_mm_per_sqrt_s=rig.noise_mm_per_sqrt_s,
+            goal_mm=goal.position_mm if len(goals) == 1 else None,  # several goals: the loop checks them
+            goal_tolerance_mm=cs.goal_tolerance_mm,
+            goal_plane_normal=None if gc.normal is None else tuple(float(x) for x in gc.normal),  # type: ignore[arg-type]
+            max_time_s=spec.max_time_s,
+        ),
+    )
+    state = sim.reset(seed=spec.seed)
+    infeasible = None
+    try:
+        frm = state.robot_position_mm
+        for g in goals:
+            plan_route(wa.centerline, frm, np.asarray(g.position_mm), w.robot, index=wa.route_index)
+            frm = np.asarray(g.position_mm)
+    except (InfeasibleRouteError, NoRouteError) as exc:
+        infeasible = str(exc)
+    faults = FaultInjector(spec.faults, spec.seed)
+    cam: XRayCamera | None = None
+    cal = world_calibration(w)
+    loc = localizer
+    per = spec.perception
+    if per.kind == "xray" and infeasible is None:
+        cam = XRayCamera(
+            w, XRaySettings(dose_photons_per_px=per.dose_photons_per_px, mode=per.mode, pps=pps), seed=spec.seed
+        )
+        if per.auto_calibrate:
+            # The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
+            # the C-arm image of the phantom taken at set-up).
+            first = cam.render(-period, -1, None, state.robot_heading)
+            mm = np.array([f.position_mm for f in w.fiducials])
+            dia = np.array([f.diameter_mm for f in w.fiducials])
+            if len(mm) < 2:
+                raise CalibrationError(f"world {w.id} has {len(mm)} fiducial(s): automatic calibration needs 2")
+            cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+            cam.reset(seed=spec.seed)  # the run's clip starts afresh, as if the set-up image had not been taken
+        off = faults.calibration_offset_mm()
+        if off is not None:
+            cal = _offset_calibration(cal, off)
+        if loc is None:
+            depth: DepthModel
+            if spec.estimator.depth == "centerline":
+                depth = wa.depth
+            else:
+                lo, hi = w.lumen.mesh.bounds
+                depth = ConstantDepth(float(w.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
+            loc = make_localizer(w, cal, per.detector, depth=depth)
+    supervisor = Supervisor(limits, SupervisorSettings(spec.safety.lost_timeout_s))
+    nav = Navigator(
+        wa.centerline,
+        w.robot,
+        stack,
+        supervisor,
+        np.asarray(goals[0].position_mm),
+        loc if per.kind == "xray" else None,
+        NavigatorSettings(spec.planner.replan_margin_mm, spec.planner.replan_interval_s),
+        contact=contact,
+        route_index=wa.route_index,
+    )
+    return Episode(
+        spec,
+        w,
+        wa,
+        goals,
+        period,
+        cs,
+        limits,
+        sim,
+        state,
+        cam,
+        cal,
+        loc if per.kind == "xray" else None,
+        nav,
+        supervisor,
+        faults,
+        infeasible,
+    )

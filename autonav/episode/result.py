@@ -1,0 +1,66 @@
+"""The typed result of an episode; ``autonav run --json`` is its serialization."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What a run achieved. Field names are the JSON keys (units in the names: mm, s, ms).
+
+    Optional parts (``legs``, ``detector``, ``mode``, ``calibration``, ``faults``) are None
+    when they do not apply and are then left out of the JSON, as before.
+    """
+
+    world: str
+    goal: str
+    controller: str
+    perception: str
+    seed: int
+    success: bool
+    reason: str
+    time_to_goal_s: float | None
+    path_length_mm: float
+    route_length_mm: float | None
+    lateral_error_rms_mm: float | None
+    lateral_error_max_mm: float | None
+    lateral_error_3d_rms_mm: float | None
+    wall_contact_s: float
+    wall_penetrations: int
+    clipped_commands: int
+    moves: int | None
+    route_moves: int | None
+    replans: int
+    solver_failures: int
+    latency_ms: dict[str, dict[str, float]]
+    safety_events: list[str]
+    frames: int
+    twin_error_rms_mm: float | None
+    dose: dict[str, Any]
+    final_position_mm: list[float]
+    final_distance_to_goal_mm: float
+    episode_id: str
+    legs: list[dict[str, Any]] | None = None
+    detector: str | None = None
+    mode: str | None = None
+    calibration: dict[str, Any] | None = None
+    faults: dict[str, float] | None = None
+    # Raw per-frame control and total times for benchmarks (underscored: not part of the JSON contract).
+    control_ms: list[float] = field(default_factory=list, repr=False)
+    total_ms: list[float] = field(default_factory=list, repr=False)
+
+    _OPTIONAL = ("legs", "detector", "mode", "calibration", "faults")
+
+    def to_json(self, raw: bool = True) -> dict[str, Any]:
+        """The summary dict (``raw``: with the underscored per-frame times ``_control_ms``, ``_total_ms``)."""
+        out: dict[str, Any] = {}
+        for k, v in self.__dict__.items():
+            if k in ("control_ms", "total_ms") or (k in self._OPTIONAL and v is None):
+                continue
+            out[k] = v
+        if raw:
+            out["_control_ms"] = list(self.control_ms)
+            out["_total_ms"] = list(self.total_ms)
+        return out

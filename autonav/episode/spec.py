@@ -1,0 +1,255 @@
+"""The episode spec: everything that defines a closed-loop run, as plain data.
+
+An :class:`EpisodeSpec` names the world (an id or a path; a generated world is passed to the
+builder as a :class:`~autonav.world.World`) and the seed, and holds one small spec per
+component. It is frozen, validated on construction, serializable to JSON and TOML and back,
+and hashes to a stable id (the same spec gives the same id in any process), so benchmarks
+can store and deduplicate runs by it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from autonav.control.stack import CONTROLLERS
+from autonav.errors import SettingsError
+from autonav.sim.faults import FaultSettings
+
+PERCEPTIONS = ("xray", "truth")
+DETECTORS = ("learned", "classical")
+MODES = ("cine", "ds")
+FIELD_MODELS = ("cylinder", "dipole")
+SPEC_SCHEMA = 1
+
+
+@dataclass(frozen=True)
+class PerceptionSpec:
+    """Simulated X-ray frames through the detector and tracker (``"xray"``), or the true position (``"truth"``)."""
+
+    kind: str = "xray"
+    detector: str = "learned"
+    mode: str = "cine"
+    dose_photons_per_px: float = 2000.0
+    auto_calibrate: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in PERCEPTIONS:
+            raise SettingsError(f"unknown perception {self.kind!r} ({', '.join(PERCEPTIONS)})")
+        if self.detector not in DETECTORS:
+            raise SettingsError(f"unknown detector {self.detector!r} ({', '.join(DETECTORS)})")
+        if self.mode not in MODES:
+            raise SettingsError(f"mode must be 'cine' or 'ds', got {self.mode!r}")
+        if not (self.dose_photons_per_px > 0 and math.isfinite(self.dose_photons_per_px)):
+            raise SettingsError("dose_photons_per_px must be positive")
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """The Kalman tracker; depth from the centerline under the estimate."""
+
+    kind: str = "kalman"
+    depth: str = "centerline"
+
+    def __post_init__(self) -> None:
+        if self.kind != "kalman":
+            raise SettingsError(f"unknown estimator {self.kind!r} (kalman)")
+        if self.depth not in ("centerline", "start"):
+            raise SettingsError(f"unknown depth prior {self.depth!r} (centerline, start)")
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """Route planning and replanning."""
+
+    replan_margin_mm: float = 1.0
+    replan_interval_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (self.replan_margin_mm >= 0 and self.replan_interval_s >= 0):
+            raise SettingsError("replan_margin_mm and replan_interval_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """The controller: ``mpc`` (cascaded QP), ``nmpc`` (QP plan + full NMPC actuation) or ``pursuit``."""
+
+    controller: str = "mpc"
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise SettingsError(f"unknown controller {self.controller!r} ({', '.join(CONTROLLERS)})")
+
+
+@dataclass(frozen=True)
+class ArbiterSpec:
+    """What blends the policy with an operator: ``identity`` (autonomous)."""
+
+    kind: str = "identity"
+
+    def __post_init__(self) -> None:
+        if self.kind != "identity":
+            raise SettingsError(f"unknown arbiter {self.kind!r} (identity)")
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """The supervisor: the magnet stops when the robot is unseen for longer than ``lost_timeout_s``."""
+
+    lost_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.lost_timeout_s <= 30.0):
+            raise SettingsError(f"lost_timeout_s must be in (0, 30] s, got {self.lost_timeout_s}")
+
+
+@dataclass(frozen=True)
+class RigSpec:
+    """The simulated rig: field model and its randomness."""
+
+    field_model: str = "cylinder"
+    start_jitter_mm: float = 0.3
+    noise_mm_per_sqrt_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.field_model not in FIELD_MODELS:
+            raise SettingsError(f"field_model must be 'cylinder' or 'dipole', got {self.field_model!r}")
+        if not (self.start_jitter_mm >= 0 and self.noise_mm_per_sqrt_s >= 0):
+            raise SettingsError("start_jitter_mm and noise_mm_per_sqrt_s must be >= 0")
+
+
+_COMPONENTS: dict[str, type] = {
+    "perception": PerceptionSpec,
+    "estimator": EstimatorSpec,
+    "planner": PlannerSpec,
+    "policy": PolicySpec,
+    "arbiter": ArbiterSpec,
+    "safety": SafetySpec,
+    "rig": RigSpec,
+    "faults": FaultSettings,
+}
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One closed-loop run, as plain data.
+
+    Attributes
+    ----------
+    world : str
+        World id (``maze-v1``) or path to a world.toml; for a world given to the builder as
+        an object, its id.
+    seed : int
+    goal : str or None
+        Goal name (the world's first when None), or several separated by commas, visited in turn.
+    max_time_s : float
+    pps : float or None
+        Imaging (and control) rate, pulses per second (the world's when None).
+    perception, estimator, planner, policy, arbiter, safety, rig, faults
+        The component specs.
+    """
+
+    world: str
+    seed: int = 0
+    goal: str | None = None
+    max_time_s: float = 120.0
+    pps: float | None = None
+    perception: PerceptionSpec = field(default_factory=PerceptionSpec)
+    estimator: EstimatorSpec = field(default_factory=EstimatorSpec)
+    planner: PlannerSpec = field(default_factory=PlannerSpec)
+    policy: PolicySpec = field(default_factory=PolicySpec)
+    arbiter: ArbiterSpec = field(default_factory=ArbiterSpec)
+    safety: SafetySpec = field(default_factory=SafetySpec)
+    rig: RigSpec = field(default_factory=RigSpec)
+    faults: FaultSettings = field(default_factory=FaultSettings)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.world, str) or not self.world:
+            raise SettingsError("EpisodeSpec.world must be a world id or path")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise SettingsError(f"seed must be an integer, got {self.seed!r}")
+        if not (self.max_time_s > 0 and math.isfinite(self.max_time_s)):
+            raise SettingsError("max_time_s must be positive and finite")
+        if self.pps is not None and not (0.5 <= self.pps <= 120):
+            raise SettingsError("pps must be in [0.5, 120]")
+
+    # -- serialization ----------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (nested dicts of str, int, float, bool, None)."""
+        return {"schema": SPEC_SCHEMA, **dataclasses.asdict(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EpisodeSpec:
+        """The spec from :meth:`to_dict`'s shape; unknown keys are refused by name, missing ones take defaults."""
+        if not isinstance(data, dict):
+            raise SettingsError("an episode spec must be a table")
+        d = dict(data)
+        schema = d.pop("schema", SPEC_SCHEMA)
+        if schema != SPEC_SCHEMA:
+            raise SettingsError(f"unsupported episode spec schema {schema!r} (this autonav reads {SPEC_SCHEMA})")
+        top = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - top)
+        if unknown:
+            raise SettingsError(f"unknown episode spec key(s): {', '.join(unknown)}")
+        for name, typ in _COMPONENTS.items():
+            if name in d:
+                sub = d[name]
+                if not isinstance(sub, dict):
+                    raise SettingsError(f"[{name}] must be a table")
+                known = {f.name for f in fields(typ)}
+                bad = sorted(set(sub) - known)
+                if bad:
+                    raise SettingsError(f"[{name}] unknown key(s): {', '.join(bad)}")
+                d[name] = typ(**sub)
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise SettingsError(f"bad episode spec: {exc}") from None
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys, compact): equal specs give equal text."""
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str) -> EpisodeSpec:
+        try:
+            return cls.from_dict(json.loads(text))
+        except json.JSONDecodeError as exc:
+            raise SettingsError(f"episode spec is not valid JSON ({exc})") from None
+
+    def to_toml(self) -> str:
+        """TOML text (None values are left out: they are the defaults)."""
+        d = self.to_dict()
+        lines = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict) and v is not None]
+        for k, v in d.items():
+            if isinstance(v, dict):
+                lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None]
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, text: str) -> EpisodeSpec:
+        try:
+            return cls.from_dict(tomllib.loads(text))
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"episode spec is not valid TOML ({exc})") from None
+
+    @property
+    def id(self) -> str:
+        """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            return "inf" if v > 0 else ("-inf" if v < 0 else "nan")
+        return repr(v)
+    return json.dumps(str(v))  # a basic TOML string is a JSON string
