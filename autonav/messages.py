@@ -223,14 +223,23 @@ class Contact:
     wall_point_mm : (3,) float or None
         Where the load's line from the robot meets the wall, mm.
     gap_mm : float
-        Distance from the robot's centre to that wall along the load, mm (inf without contact).
+        Distance from the robot's surface to that wall along the load, mm (inf without contact).
+    support_normal : (3,) float or None
+        Unit direction the wall holds the robot against, opposite the load (None without
+        contact). The controllers track in the plane normal to it and roll with it: a robot
+        pressed onto a curved wall settles where the wall faces the load (a round channel's
+        bottom line), so the steep side under an off-centre estimate is not where it moves.
+        In a flat phantom it equals ``normal``.
     """
 
     normal: FloatArray | None
     wall_point_mm: FloatArray | None = None
     gap_mm: float = math.inf
+    support_normal: FloatArray | None = None
 
     def __post_init__(self) -> None:
+        if self.support_normal is None and self.normal is not None:
+            object.__setattr__(self, "support_normal", self.normal)
         _freeze(self)
 
     @property

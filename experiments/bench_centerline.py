@@ -20,7 +20,7 @@ import numpy as np
 
 from autonav.planning.centerline import extract_centerline
 from autonav.planning.compare import score_against_pieces, score_against_polylines
-from autonav.planning.route import _best_path, _index, _snap, plan_route
+from autonav.planning.route import RouteIndex, best_path, plan_route, snap_to_centerline
 from autonav.world import resolve_world, worlds_dir
 
 WORLDS = ["straight-v1", "branch-v1", "maze-v1", "aorta-v1"]
@@ -50,14 +50,14 @@ def main() -> None:
             row["vs_vmtk"] = score_against_polylines(cl, pts, rad).as_dict()
         row["endpoints"], row["junctions"] = len(cl.endpoints), len(cl.junctions)
         q_times, full_times, routes = [], [], {}
-        ix = _index(cl)
+        ix = RouteIndex.of(cl)
         need = w.robot.radius_mm + 0.1
         for g in w.goals:
             for _ in range(50):
                 t0 = time.perf_counter()
-                es, ps, _ = _snap(cl, "start", np.asarray(w.start.position_mm), ix)
-                eg, pg, _ = _snap(cl, "goal", np.asarray(g.position_mm), ix)
-                _best_path(cl, ix, (es, ps), (eg, pg), need)
+                es, ps, _ = snap_to_centerline(cl, "start", np.asarray(w.start.position_mm), ix)
+                eg, pg, _ = snap_to_centerline(cl, "goal", np.asarray(g.position_mm), ix)
+                best_path(cl, ix, (es, ps), (eg, pg), need)
                 q_times.append(time.perf_counter() - t0)
             for _ in range(20):
                 t0 = time.perf_counter()

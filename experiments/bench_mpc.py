@@ -15,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from autonav.control.controller import MPCSettings
+from autonav.control.settings import MPCSettings
 from autonav.runner import RunSettings, run_episode
 from autonav.world import resolve_world
 

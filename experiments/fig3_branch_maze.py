@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from autonav.runner import RunSettings, centerline_for, run_episode
+from autonav.episode.assets import centerline_for
+from autonav.runner import RunSettings, run_episode
 from autonav.world import resolve_world
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from autonav.control.arm import ArmLimits, ArmState
-from autonav.control.controller import ControlOutput
+from autonav.control.stack import ControlStack
+from autonav.episode.assets import centerline_for
 from autonav.errors import SettingsError
 from autonav.loop import Navigator, Supervisor, SupervisorSettings
-from autonav.messages import Detection, Estimate, Frame, MagnetCommand
+from autonav.messages import Actuation, DesiredMotion, Detection, Estimate, Frame, MagnetCommand
 from autonav.perception.localize import Localizer
-from autonav.runner import centerline_for
 from autonav.sim.xray import world_calibration
 
 
@@ -24,21 +24,39 @@ def _arm(limits):
     return ArmState(limits.project_workspace(np.array([20.0, 0.0, -150.0])), np.array([0.0, 0.0, 1.0]), 0.0, 0.0)
 
 
-class SpinController:
-    """A fake controller: always asks for 10 Hz at the arm's pose."""
+class ForwardPolicy:
+    """A fake policy: always asks to move along +x at 1 mm/s."""
 
     name = "fake"
 
-    def __init__(self, f_hz: float = 10.0) -> None:
-        self.f = f_hz
+    def __init__(self) -> None:
         self.calls = 0
 
     def reset(self) -> None:
         return None
 
-    def __call__(self, est, route, arm, t_s):
+    def __call__(self, est, route, arm, contact, t_s):
         self.calls += 1
-        return ControlOutput(MagnetCommand(arm.position_mm, arm.axis, self.f, t_s), 1.0, "track")
+        return DesiredMotion(t_s, np.array([1.0, 0.0, 0.0]))
+
+
+class SpinActuator:
+    """A fake actuator: always asks for a fixed frequency at the arm's pose."""
+
+    name = "spin"
+
+    def __init__(self, f_hz: float = 10.0) -> None:
+        self.f = f_hz
+
+    def reset(self) -> None:
+        return None
+
+    def __call__(self, motion, est, arm, contact, t_s):
+        return Actuation(MagnetCommand(arm.position_mm, arm.axis, self.f, t_s))
+
+
+def SpinController(f_hz: float = 10.0) -> ControlStack:
+    return ControlStack(ForwardPolicy(), SpinActuator(f_hz))
 
 
 class ScriptedDetector:

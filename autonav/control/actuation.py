@@ -144,6 +144,8 @@ class ActuationMap:
         if motion.status is not ControlStatus.OK:
             return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
         p = est.position_mm
-        n_h, f = self.field_for_velocity(np.asarray(motion.velocity_mm_s), current_field_axis(p, arm), contact.normal)
+        n_h, f = self.field_for_velocity(
+            np.asarray(motion.velocity_mm_s), current_field_axis(p, arm), contact.support_normal
+        )
         cmd, info = self.command(p, arm, n_h, f, t_s)
         return Actuation(cmd, ControlStatus.OK, "", 1e3 * (time.perf_counter() - t0), info)

@@ -127,7 +127,7 @@ class CascadedMPC:
     def __call__(self, est: Estimate, route: Route, arm: ArmState, contact: Contact, t_s: float) -> DesiredMotion:
         t0 = time.perf_counter()
         s = self.settings
-        n_c = contact.normal
+        n_c = contact.support_normal
         why = stop_reason(est, route, s, n_c)
         if why:
             return DesiredMotion.hold(t_s, why)

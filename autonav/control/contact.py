@@ -4,9 +4,11 @@
 for the simulator's hot loop. :class:`ContactModel` answers the controllers' question: which
 wall does the load (submerged weight plus the magnet's pull) press the robot onto at this
 position, and what is its normal? It follows the load's line from the robot to the wall
-(sphere tracing on the distance field) and takes the tangent plane there. In a flat
-phantom lying in z = 0 with the magnet below, that is the floor, (0, 0, 1); in a vessel it
-is whatever wall lies below (or towards the magnet); with no load there is no contact.
+(marching on the distance field) and takes the exact face there that faces the load. In a
+flat phantom lying in z = 0 with the magnet below, that is the floor, (0, 0, 1); in a vessel
+it is whatever wall lies below (or towards the magnet); with no load, or no wall along the
+load, there is no contact. The controllers move the robot in the plane normal to the load
+(:attr:`~autonav.messages.Contact.support_normal`).
 """
 
 from __future__ import annotations
@@ -257,7 +259,8 @@ class ContactModel:
         if hit is None:
             return NO_CONTACT
         n, c = hit
-        return Contact(n, c, max(0.0, float(np.linalg.norm(c - np.asarray(p_mm, float))) - self.robot_radius_mm))
+        gap = max(0.0, float(np.linalg.norm(c - np.asarray(p_mm, float))) - self.robot_radius_mm)
+        return Contact(n, c, gap, -u)
 
     def _support(self, q: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray] | None:
         """The wall facing the load nearest to ``q``: its inward unit normal and the closest point on it, mm.

@@ -233,7 +233,7 @@ class NonlinearMPC:
             T[k] = T[k - 1] if k > 0 else unit(np.asarray(motion.velocity_mm_s))
         vref = seg_len / dt
         x0 = np.concatenate([p0, arm.position_mm, arm.axis, [0.0]])
-        n_c = np.zeros(3) if contact.normal is None else np.asarray(contact.normal)
+        n_c = np.zeros(3) if contact.support_normal is None else np.asarray(contact.support_normal)
         p = np.concatenate([x0, R.T.ravel(order="F"), T.T.ravel(order="F"), ra, W, vref, [self._f_last], n_c])
         return p, x0
 

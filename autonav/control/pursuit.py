@@ -27,11 +27,11 @@ class PurePursuit:
     def __call__(self, est: Estimate, route: Route, arm: ArmState, contact: Contact, t_s: float) -> DesiredMotion:
         t0 = time.perf_counter()
         s = self.settings
-        why = stop_reason(est, route, s, contact.normal)
+        why = stop_reason(est, route, s, contact.support_normal)
         if why:
             return DesiredMotion.hold(t_s, why)
         p = est.position_mm
-        _, s_here, _ = progress(route, p, contact.normal)
+        _, s_here, _ = progress(route, p, contact.support_normal)
         j = int(np.searchsorted(route.arc_length_mm, s_here + s.lookahead_mm))
         target = route.points_mm[min(j, len(route.points_mm) - 1)]
         v = unit(target - p) * target_speed(s, route.length_mm - s_here, self.v_cap)

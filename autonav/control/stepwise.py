@@ -53,7 +53,7 @@ class StepwiseMoves:
         # rides a radius above the wall, off the centerline's depth).
         while (
             self.move < last
-            and plane_distance(est.position_mm - route.moves_mm[self.move + 1], contact.normal) <= self.tol
+            and plane_distance(est.position_mm - route.moves_mm[self.move + 1], contact.support_normal) <= self.tol
         ):
             self.move += 1
             self._sub = None

@@ -111,7 +111,7 @@ def build_episode(
             noise_mm_per_sqrt_s=rig.noise_mm_per_sqrt_s,
             goal_mm=goal.position_mm if len(goals) == 1 else None,  # several goals: the loop checks them
             goal_tolerance_mm=cs.goal_tolerance_mm,
-            goal_plane_normal=None if gc.normal is None else tuple(float(x) for x in gc.normal),  # type: ignore[arg-type]
+            goal_plane_normal=None if gc.support_normal is None else tuple(float(x) for x in gc.support_normal),  # type: ignore[arg-type]
             max_time_s=spec.max_time_s,
         ),
     )

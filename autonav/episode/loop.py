@@ -126,7 +126,7 @@ def run_loop(
     goals, goal = ep.goals, ep.goals[-1]
     cam, faults = ep.camera, ep.faults
     contact = ep.assets.contact_model(ep.control_settings.magnet_offset_mm)
-    leg_normals = [contact.at(np.asarray(g.position_mm, float)).normal for g in goals]
+    leg_normals = [contact.at(np.asarray(g.position_mm, float)).support_normal for g in goals]
     tol = ep.control_settings.goal_tolerance_mm
     for s in sinks:
         s.start(w, nav.route, ep.calibration)

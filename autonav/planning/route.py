@@ -127,7 +127,7 @@ def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance:
     return bool(np.all(d >= need))
 
 
-def _snap(cl: CenterlineGraph, name: str, p: FloatArray, ix: RouteIndex) -> tuple[int, int, FloatArray]:
+def snap_to_centerline(cl: CenterlineGraph, name: str, p: FloatArray, ix: RouteIndex) -> tuple[int, int, FloatArray]:
     """Edge index and point index of the nearest visible centerline point."""
     if float(cl.geometry.sdf(p[None])[0]) <= 0:
         raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
@@ -190,7 +190,7 @@ def straight_moves(cl: CenterlineGraph, points: FloatArray, clearance_mm: float,
     return points[out]
 
 
-def _best_path(
+def best_path(
     cl: CenterlineGraph, ix: RouteIndex, snap_s: tuple[int, int], snap_g: tuple[int, int], need: float
 ) -> tuple[FloatArray, FloatArray] | None:
     """Shortest centerline polyline (points, radius) between two snap points, or None."""
@@ -281,11 +281,11 @@ def plan_route(
     start = np.asarray(start_mm, float)
     goal = np.asarray(goal_mm, float)
     ix = index if index is not None else RouteIndex.of(cl)
-    es, ps, qs = _snap(cl, "start", start, ix)
-    eg, pg, qg = _snap(cl, "goal", goal, ix)
-    best = _best_path(cl, ix, (es, ps), (eg, pg), need)
+    es, ps, qs = snap_to_centerline(cl, "start", start, ix)
+    eg, pg, qg = snap_to_centerline(cl, "goal", goal, ix)
+    best = best_path(cl, ix, (es, ps), (eg, pg), need)
     if best is None:
-        free = _best_path(cl, ix, (es, ps), (eg, pg), 0.0)
+        free = best_path(cl, ix, (es, ps), (eg, pg), 0.0)
         if free is None:
             raise NoRouteError("start and goal lie in lumens that are not connected")
         pts, rad = free

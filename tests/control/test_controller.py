@@ -9,12 +9,16 @@ import sys
 import numpy as np
 import pytest
 
+from autonav.control.actuation import current_field_axis
 from autonav.control.arm import ArmLimits, ArmState, command_clips
-from autonav.control.controller import CascadedMPC, ControlSettings, current_field_axis, make_controller
+from autonav.control.cmpc import CascadedMPC
 from autonav.control.robots import params_from_spec
-from autonav.messages import Estimate
+from autonav.control.settings import ControlSettings
+from autonav.control.stack import make_control
+from autonav.episode.assets import WorldAssets, centerline_for
+from autonav.messages import ControlStatus, Estimate
 from autonav.planning.route import plan_route
-from autonav.runner import RunSettings, centerline_for, run_episode
+from autonav.runner import RunSettings, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -25,10 +29,14 @@ def branch_setup(worlds):
     return w, route, ArmLimits.from_world(w), params_from_spec(w.robot)
 
 
+def _floor(w, p):
+    return WorldAssets.of(w).contact_model(ControlSettings().magnet_offset_mm).at(p)
+
+
 @pytest.mark.parametrize("name", ["mpc", "pursuit"])
 def test_commands_stay_within_limits_on_random_states(branch_setup, name):
     w, route, limits, robot = branch_setup
-    ctrl = make_controller(name, robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    ctrl = make_control(name, robot, limits, w.magnet.moment_A_m2, ControlSettings())
     rng = np.random.default_rng(5)
     period = ControlSettings().period_s
     for _ in range(60):
@@ -39,14 +47,15 @@ def test_commands_stay_within_limits_on_random_states(branch_setup, name):
         axis /= np.linalg.norm(axis)
         arm = ArmState(arm_pos, axis, float(rng.uniform(-50, 50)), 0.0)
         est = Estimate(0.0, p, rng.normal(0, 3, 3), np.eye(3) * 0.01)
-        out = ctrl(est, route, arm, 0.0)
-        assert limits.violations(out.command) == [], out.status
-        assert command_clips(arm, out.command, limits, period, 0.0) == [], out.status
+        out = ctrl(est, route, arm, _floor(w, p), 0.0).actuation
+        assert limits.violations(out.command) == [], out.detail
+        assert command_clips(arm, out.command, limits, period, 0.0) == [], out.detail
 
 
 def test_solver_failure_falls_back_to_a_safe_command(branch_setup, monkeypatch):
     w, route, limits, robot = branch_setup
-    ctrl = make_controller("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    stack = make_control("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    ctrl = stack.policy
     assert isinstance(ctrl, CascadedMPC)
     arm = ArmState(np.array([20.0, 0.0, -150.0]), np.array([0.0, 0.0, 1.0]), 10.0, 0.0)
     est = Estimate(0.0, route.points_mm[20], np.zeros(3), np.eye(3))
@@ -59,19 +68,20 @@ def test_solver_failure_falls_back_to_a_safe_command(branch_setup, monkeypatch):
         def stats(self):
             return {"success": False, "return_status": "infeasible (injected)"}
 
+    contact = _floor(w, est.position_mm)
     ctrl._qp = Failing()
-    out = ctrl(est, route, arm, 1.0)
-    assert out.status.startswith("fallback") and "rotation stopped" in out.status
+    out = stack(est, route, arm, contact, 1.0).actuation
+    assert out.status is ControlStatus.FALLBACK and "rotation stopped" in out.detail
     assert out.command.frequency_hz == 0.0 and np.allclose(out.command.position_mm, arm.position_mm)
     assert ctrl.failures == 1
     ctrl._qp = real
-    out = ctrl(est, route, arm, 1.1)
-    assert out.status == "ok" and out.command.frequency_hz != 0.0
+    out = stack(est, route, arm, contact, 1.1).actuation
+    assert out.status is ControlStatus.OK and out.command.frequency_hz != 0.0
 
 
 def test_reversal_uses_negative_frequency_not_an_axis_flip(branch_setup):
     w, route, limits, robot = branch_setup
-    ctrl = make_controller("pursuit", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    ctrl = make_control("pursuit", robot, limits, w.magnet.moment_A_m2, ControlSettings())
     p = route.points_mm[40]
     tangent = route.tangent[40]
     # An arm axis whose field at the robot points backwards along the route.
@@ -81,7 +91,7 @@ def test_reversal_uses_negative_frequency_not_an_axis_flip(branch_setup):
     n_h_back = -tangent
     axis = np.asarray(magnet_axis_for_field_axis((p - pos) * 1e-3, n_h_back))
     arm = ArmState(pos, axis, 0.0, 0.0)
-    out = ctrl(Estimate(0.0, p, np.zeros(3), np.eye(3)), route, arm, 0.0)
+    out = ctrl(Estimate(0.0, p, np.zeros(3), np.eye(3)), route, arm, _floor(w, p), 0.0).actuation
     assert out.command.frequency_hz < 0
     # The field axis stays roughly where it was (no 180-degree flip).
     new_field = current_field_axis(p, ArmState(out.command.position_mm, out.command.axis, 0.0, 0.0))

@@ -13,11 +13,12 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from autonav.control.contact import WallField
 from autonav.control.magnetics import magnet_axis_for_field_axis
 from autonav.errors import SettingsError
 from autonav.geometry import LumenMesh, lumen_geometry
 from autonav.messages import MagnetCommand
-from autonav.sim.simulator import SimSettings, Simulator, _WallField
+from autonav.sim.simulator import SimSettings, Simulator
 from autonav.world import FluidSpec
 
 
@@ -235,7 +236,7 @@ def test_wall_distance_is_exact_at_walls_and_corners_and_safe_at_edges():
     mesh, corners = _l_prism()
     assert mesh.is_watertight and mesh.volume > 0
     geo = lumen_geometry(LumenMesh(mesh, (), np.zeros((0, 3)), "L prism"), pitch_mm=0.5)
-    walls = _WallField(geo, near_mm=2.5)
+    walls = WallField(geo, near_mm=2.5)
     rng = np.random.default_rng(0)
     on_faces, at_edge, close = [], [], []
     while len(on_faces) + len(at_edge) + len(close) < 3000:

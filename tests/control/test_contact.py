@@ -1,0 +1,52 @@
+"""The contact model: the wall the load presses the robot onto, against walls with known normals."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from autonav.control.contact import ContactModel, load_direction
+from autonav.control.robots import params_from_spec
+from autonav.episode.assets import WorldAssets
+from autonav.geometry import lumen_geometry, prepare_lumen
+
+
+def test_the_maze_floor_everywhere_even_in_corners(worlds):
+    w = worlds["maze-v1"]
+    cm = WorldAssets.of(w).contact_model((0.0, 0.0, -150.0))
+    pts, _ = WorldAssets.of(w).centerline.all_points()
+    rng = np.random.default_rng(1)
+    q = pts[rng.choice(len(pts), 150)] + np.r_[rng.normal(0, 1.0, 2), 0.0]
+    q = q[w.geometry.sdf(q) > w.robot.radius_mm]  # where the bead fits, corners included
+    floor_z = float(w.lumen.mesh.bounds[0][2])
+    for p in q:
+        c = cm.at(p)
+        assert c.normal is not None and np.allclose(c.normal, [0.0, 0.0, 1.0], atol=1e-9)
+        assert np.allclose(c.support_normal, c.normal)
+        assert abs(float(c.wall_point_mm[2]) - floor_z) < 1e-6
+        assert abs(c.gap_mm - (p[2] - floor_z - w.robot.radius_mm)) < 1e-6
+
+
+def test_a_tilted_tube_and_no_load():
+    # A box channel whose floor is tilted by 20 degrees about x: the support normal is the floor's.
+    box = trimesh.creation.box(extents=(60.0, 10.0, 6.0))
+    R = trimesh.transformations.rotation_matrix(np.radians(20.0), [1, 0, 0])
+    box.apply_transform(R)
+    geo = lumen_geometry(prepare_lumen(box, source="tilted box"), pitch_mm=0.4)
+    down = np.array([0.0, 0.0, -1.0])
+    c = ContactModel(geo, 1.0, down).at(np.array([0.0, 0.0, 0.0]))
+    want = R[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    assert c.normal is not None and np.allclose(c.normal, want, atol=1e-6)
+    assert np.allclose(c.support_normal, [0.0, 0.0, 1.0])  # the wall holds the robot against the load
+    assert ContactModel(geo, 1.0, None).at(np.zeros(3)).normal is None
+
+
+def test_the_load_is_weight_plus_pull(worlds):
+    w = worlds["maze-v1"]
+    rb = params_from_spec(w.robot, w.fluid.viscosity_Pa_s)
+    assert np.allclose(
+        load_direction(rb, w.fluid.density_kg_m3, w.magnet.moment_A_m2, np.array([0, 0, -150.0])), [0, 0, -1]
+    )
+    # Magnet above and strong: the pull lifts the bead onto the ceiling.
+    up = load_direction(rb, w.fluid.density_kg_m3, w.magnet.moment_A_m2, np.array([0, 0, 60.0]))
+    assert up is not None and up[2] > 0.99
