@@ -15,7 +15,7 @@ import trimesh
 
 from autonav.errors import UnknownWorldError, WorldError
 from autonav.geometry import read_mesh
-from autonav.world import load_world, resolve_world, worlds_dir
+from autonav.world import list_world_ids, load_world, resolve_world, worlds_dir
 
 from .conftest import WORLD_IDS
 
@@ -122,6 +122,22 @@ def test_resolve_by_path_and_unknown_id(worlds):
 
 
 # ---------------------------------------------------------------- generator
+
+
+def test_autonav_worlds_adds_a_folder_to_the_built_ins(world_copy, monkeypatch):
+    import re
+
+    toml = world_copy("maze-v1")
+    extra = toml.parent.parent
+    renamed = extra / "my-maze"
+    toml.parent.rename(renamed)
+    text = (renamed / "world.toml").read_text()
+    (renamed / "world.toml").write_text(re.sub(r'^id = ".*"$', 'id = "my-maze"', text, count=1, flags=re.M))
+    monkeypatch.setenv("AUTONAV_WORLDS", str(extra))
+    ids = list_world_ids()
+    assert "my-maze" in ids and {"straight-v1", "branch-v1", "maze-v1", "aorta-v1"} <= set(ids)
+    assert resolve_world("my-maze").id == "my-maze"
+    assert resolve_world("maze-v1").path.parent.parent == worlds_dir()  # built-ins still found
 
 
 def test_generator_is_deterministic_and_matches_committed(tmp_path):

@@ -57,23 +57,18 @@ def cmd_run(a: argparse.Namespace) -> int:
     if a.goal:
         for name in a.goal.split(","):
             w.goal(name.strip())  # named error before anything runs
-    sinks: list[Any] = []
-    twin = None
-    if a.view or a.record:
-        from autonav.viz.meshcat_twin import TwinSink
+    from autonav.episode.spec import SinksSpec
 
-        twin = TwinSink(w, record=a.record)
-        sinks.append(twin)
-        if a.view:
-            print(f"twin: {twin.url}", file=sys.stderr)
-    if a.video:
-        if rs.perception != "xray":
-            from autonav.errors import SettingsError
+    sink_spec = SinksSpec(view=a.view, record=a.record, video=a.video)
+    if a.video and rs.perception != "xray":
+        from autonav.errors import SettingsError
 
-            raise SettingsError("--video needs X-ray perception (frames to draw on)")
-        from autonav.viz.video import VideoSink
+        raise SettingsError("--video needs X-ray perception (frames to draw on)")
+    from autonav.viz.sinks import make_sinks
 
-        sinks.append(VideoSink(a.video))
+    sinks, twin = make_sinks(sink_spec, w)
+    if a.view and twin is not None:
+        print(f"twin: {twin.url}", file=sys.stderr)
     show_progress = a.progress if a.progress is not None else (sys.stderr.isatty() and not a.json)
     progress = Progress(show_progress)
     try:

@@ -23,6 +23,7 @@ from autonav.errors import SettingsError
 from autonav.messages import Actuation, Contact, DesiredMotion, Estimate, OperatorInput, Route
 
 CONTROLLERS = ("mpc", "nmpc", "pursuit")
+ACTUATIONS = ("auto", "map", "nmpc")
 
 
 @dataclass(frozen=True)
@@ -76,23 +77,30 @@ def make_control(
     settings: ControlSettings | None = None,
     mpc: MPCSettings | None = None,
     arbiter: Arbiter | None = None,
+    actuation: str = "auto",
 ) -> ControlStack:
-    """The stack by name: "mpc" (default), "nmpc", "pursuit"; beads get stepwise moves."""
+    """The stack by name: "mpc" (default), "nmpc", "pursuit"; beads get stepwise moves.
+
+    ``actuation`` "auto" is the controller's own (the NMPC for "nmpc", the map otherwise);
+    "map" or "nmpc" puts that actuator behind any policy.
+    """
     cs = settings or ControlSettings()
     act = ActuationMap(robot, limits, cs, magnet_moment_A_m2)
     policy: Policy
     actuator: Actuator = act
-    if name == "mpc":
-        policy = CascadedMPC(act, mpc)
+    if actuation not in ACTUATIONS:
+        raise SettingsError(f"unknown actuation {actuation!r} ({', '.join(ACTUATIONS)})")
+    qp = mpc if mpc is None or mpc.solver in ("qrqp", "osqp") else None  # an NLP solver is the NMPC's
+    if name in ("mpc", "nmpc"):
+        policy = CascadedMPC(act, qp)
     elif name == "pursuit":
         policy = PurePursuit(act)
-    elif name == "nmpc":
-        from autonav.control.nmpc import NonlinearMPC  # builds an NLP: only when asked for
-
-        policy = CascadedMPC(act, mpc if mpc is None or mpc.solver in ("qrqp", "osqp") else None)
-        actuator = NonlinearMPC(act, mpc)
     else:
         raise SettingsError(f"unknown controller {name!r} ({', '.join(CONTROLLERS)})")
+    if actuation == "nmpc" or (actuation == "auto" and name == "nmpc"):
+        from autonav.control.nmpc import NonlinearMPC  # builds an NLP: only when asked for
+
+        actuator = NonlinearMPC(act, mpc)
     if robot.kind == "bead":
         policy = StepwiseMoves(policy, cs.goal_tolerance_mm)
     label = f"stepwise+{name}" if robot.kind == "bead" else name

@@ -50,7 +50,7 @@ class WorldAssets:
     @classmethod
     def build(cls, world: World) -> WorldAssets:
         """Build the assets of ``world`` (extracts the centerline: seconds for a large lumen)."""
-        cl = extract_centerline(world.lumen)
+        cl = extract_centerline(world.lumen, geometry=world.geometry)  # one voxelization per world
         pts, rad = cl.all_points()
         return cls(world, world.geometry, cl, RouteIndex.of(cl), CenterlineDepth(pts, rad))
 

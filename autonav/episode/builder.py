@@ -95,7 +95,9 @@ def build_episode(
         cs = ControlSettings(**{**cs.__dict__, "period_s": period})
     robot = params_from_spec(w.robot, w.fluid.viscosity_Pa_s)
     limits = ArmLimits.from_world(w)
-    stack = control or make_control(spec.policy.controller, robot, limits, w.magnet.moment_A_m2, cs, mpc)
+    stack = control or make_control(
+        spec.policy.controller, robot, limits, w.magnet.moment_A_m2, cs, mpc, actuation=spec.actuation.kind
+    )
     contact = wa.contact_model(cs.magnet_offset_mm)
     goal = goals[-1]
     # The goal counts as reached within the tolerance in the plane of the wall the robot rests on there.

@@ -17,7 +17,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from autonav.control.stack import CONTROLLERS
+from autonav.control.stack import ACTUATIONS, CONTROLLERS
 from autonav.errors import SettingsError
 from autonav.sim.faults import FaultSettings
 
@@ -87,6 +87,36 @@ class PolicySpec:
 
 
 @dataclass(frozen=True)
+class ActuationSpec:
+    """Velocity -> magnet command: ``auto`` (the controller's own: the map, or the NMPC for ``nmpc``), ``map`` or ``nmpc``."""
+
+    kind: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ACTUATIONS:
+            raise SettingsError(f"unknown actuation {self.kind!r} ({', '.join(ACTUATIONS)})")
+
+
+@dataclass(frozen=True)
+class SinksSpec:
+    """Where a run is shown or recorded (not part of the spec's id: they do not change the run).
+
+    Attributes
+    ----------
+    view : bool
+        Serve the live twin in meshcat on 127.0.0.1.
+    record : str or None
+        Path of a self-contained HTML replay.
+    video : str or None
+        Path of an MP4 of the X-ray frames with overlays.
+    """
+
+    view: bool = False
+    record: str | None = None
+    video: str | None = None
+
+
+@dataclass(frozen=True)
 class ArbiterSpec:
     """What blends the policy with an operator: ``identity`` (autonomous)."""
 
@@ -128,7 +158,9 @@ _COMPONENTS: dict[str, type] = {
     "estimator": EstimatorSpec,
     "planner": PlannerSpec,
     "policy": PolicySpec,
+    "actuation": ActuationSpec,
     "arbiter": ArbiterSpec,
+    "sinks": SinksSpec,
     "safety": SafetySpec,
     "rig": RigSpec,
     "faults": FaultSettings,
@@ -150,7 +182,7 @@ class EpisodeSpec:
     max_time_s : float
     pps : float or None
         Imaging (and control) rate, pulses per second (the world's when None).
-    perception, estimator, planner, policy, arbiter, safety, rig, faults
+    perception, estimator, planner, policy, actuation, arbiter, safety, rig, faults, sinks
         The component specs.
     """
 
@@ -163,12 +195,16 @@ class EpisodeSpec:
     estimator: EstimatorSpec = field(default_factory=EstimatorSpec)
     planner: PlannerSpec = field(default_factory=PlannerSpec)
     policy: PolicySpec = field(default_factory=PolicySpec)
+    actuation: ActuationSpec = field(default_factory=ActuationSpec)
     arbiter: ArbiterSpec = field(default_factory=ArbiterSpec)
     safety: SafetySpec = field(default_factory=SafetySpec)
     rig: RigSpec = field(default_factory=RigSpec)
     faults: FaultSettings = field(default_factory=FaultSettings)
+    sinks: SinksSpec = field(default_factory=SinksSpec)
 
     def __post_init__(self) -> None:
+        if self.sinks.video is not None and self.perception.kind != "xray":
+            raise SettingsError("a video needs X-ray perception (frames to draw on)")
         if not isinstance(self.world, str) or not self.world:
             raise SettingsError("EpisodeSpec.world must be a world id or path")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
@@ -241,8 +277,10 @@ class EpisodeSpec:
 
     @property
     def id(self) -> str:
-        """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON."""
-        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+        """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON, sinks left out."""
+        d = self.to_dict()
+        d.pop("sinks")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
 def _toml_value(v: Any) -> str:

@@ -660,7 +660,10 @@ def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> 
 
 
 def extract_centerline(
-    mesh: trimesh.Trimesh | LumenMesh, settings: CenterlineSettings | None = None
+    mesh: trimesh.Trimesh | LumenMesh,
+    settings: CenterlineSettings | None = None,
+    *,
+    geometry: LumenGeometry | None = None,
 ) -> CenterlineGraph:
     """Extract the centerline graph of a lumen.
 
@@ -670,6 +673,9 @@ def extract_centerline(
         Lumen surface, phantom block with a cavity, or open vessel surface, mm.
         A ``LumenMesh`` (already repaired, e.g. ``world.lumen``) is used as is.
     settings : CenterlineSettings, optional
+    geometry : LumenGeometry, optional
+        The lumen's geometry already built with the default pitch (``world.geometry``); reused
+        instead of voxelizing again when it is of this lumen and the settings ask for no other pitch.
 
     Returns
     -------
@@ -683,7 +689,11 @@ def extract_centerline(
     s = settings or CenterlineSettings()
     t0 = time.perf_counter()
     lumen = mesh if isinstance(mesh, LumenMesh) else prepare_lumen(mesh)
-    geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels))
+    default = CenterlineSettings()
+    if geometry is not None and geometry.lumen is lumen and s.pitch_mm is None and s.max_voxels == default.max_voxels:
+        geo = geometry  # built by lumen_geometry(lumen) with the same automatic pitch
+    else:
+        geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels))
     pitch = geo.pitch_mm
     spacing = s.spacing_mm or min(pitch, 0.5)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
