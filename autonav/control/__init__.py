@@ -1,1 +1,1 @@
-"""autonav.control."""
+"""Physics (magnetics, robots, locomotion, contact, arm) and the control stages: policy -> arbiter -> actuation."""

@@ -159,7 +159,11 @@ def load_direction(
         )
     load = weight + pull
     n = float(np.linalg.norm(load))
-    return load / n if n > 1e-15 else None
+    if n <= 1e-15:
+        return None
+    u = load / n
+    u[np.abs(u) < 1e-12] = 0.0  # quadrature dust off the axes: an axis-aligned load stays exactly so
+    return u / float(np.linalg.norm(u))
 
 
 @dataclass(frozen=True)
@@ -204,7 +208,6 @@ class ContactModel:
         # The simulator's near-wall band (robot radius + half a voxel): the tangent planes are shared.
         self._walls = WallField(geometry, self.robot_radius_mm + 0.5 * geometry.pitch_mm)
         self._min_step = 0.25 * geometry.pitch_mm
-        self._stop_mm = 0.5 * geometry.pitch_mm  # near enough to the wall for the exact closest point
         self._geo = geometry
         if geometry.wall_faces is not None:
             self._faces_of = geometry.wall_faces
@@ -220,15 +223,18 @@ class ContactModel:
             return NO_CONTACT
         ux, uy, uz = (float(c) for c in u)
         x, y, z = (float(c) for c in p_mm)
-        # March the centre along the load's line until it meets a wall: each step is at most the
-        # centre's distance to the nearest wall (the trilinear field, not the near-wall planes:
-        # a plane of a curved or neighbouring wall can read negative well inside the lumen).
+        # March the centre along the load's line until it crosses a wall: each step is at most
+        # the centre's distance to the nearest wall (the trilinear field, not the near-wall
+        # planes: a plane of a curved or neighbouring wall can read negative well inside the
+        # lumen), at least a quarter voxel (beside a side wall the nearest wall is not the one ahead).
         dist = self._walls.trilinear
         d = dist(x, y, z)[0]
+        if d <= 0:
+            return NO_CONTACT  # the centre is not in the lumen
         gap = 0.0
         px, py, pz = x, y, z  # the last point known inside
-        for _ in range(1024):
-            if d <= self._stop_mm:
+        for _ in range(4096):
+            if d <= 0:
                 break
             px, py, pz = x, y, z
             step = max(d, self._min_step)
@@ -239,28 +245,49 @@ class ContactModel:
             d = dist(x, y, z)[0]
         else:
             return NO_CONTACT
-        if d <= 0:  # stepped through the wall (the field is approximate): from the last inside point
-            x, y, z = px, py, pz
-        # Refine where the line crosses the wall by bisection, so the wall samples around the
-        # point are the supporting wall's (in a corner the side walls' crowd those farther up).
-        lo = np.array([x, y, z])
-        hi = lo + u * (self._stop_mm + self._geo.pitch_mm)
-        for _ in range(16):
-            if dist(*hi.tolist())[0] <= 0:
-                break
-            hi = hi + u * self._geo.pitch_mm
-        for _ in range(12):
+        # Bisect between the last point inside and the first outside, so the wall samples around
+        # the point are the supporting wall's (in a corner the side walls' crowd those farther up).
+        lo, hi = np.array([px, py, pz]), np.array([x, y, z])
+        for _ in range(6):  # to 1/64 of the last step: well within the wall samples' spacing
             mid = 0.5 * (lo + hi)
             if dist(*mid.tolist())[0] > 0:
                 lo = mid
             else:
                 hi = mid
-        hit = self._support(lo - u * self._min_step, u)  # a little inside: the wall's side is clear
+        # The stored planes need the whole voxel around the point inside: a voxel diagonal back.
+        hit = self._stored_plane(lo - u * (1.8 * self._geo.pitch_mm), u)
+        if hit is None:
+            hit = self._support(lo - u * self._min_step, u)  # a little inside: the wall's side is clear
         if hit is None:
             return NO_CONTACT
         n, c = hit
         gap = max(0.0, float(np.linalg.norm(c - np.asarray(p_mm, float))) - self.robot_radius_mm)
         return Contact(n, c, gap, -u)
+
+    def _stored_plane(self, q: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """The nearest of the tangent planes stored at the corners of ``q``'s voxel that faces the load.
+
+        The planes are the exact faces' (:meth:`LumenGeometry.wall_planes`, shared with the
+        simulator); None when a corner lies outside the lumen or none faces the load (then the
+        mesh is asked, :meth:`_support`).
+        """
+        w = self._walls
+        h = w.h
+        i = min(max(int(math.floor((q[0] - w.ox) / h)), 0), w.nx)
+        j = min(max(int(math.floor((q[1] - w.oy) / h)), 0), w.ny)
+        k = min(max(int(math.floor((q[2] - w.oz) / h)), 0), w.nz)
+        P = np.asarray(w.planes[i : i + 2, j : j + 2, k : k + 2], dtype=float).reshape(8, 4)
+        if not np.all(np.isfinite(P[:, 3])):
+            return None
+        n = P[:, :3]
+        facing = n @ u < -0.1
+        if not facing.any():
+            return None
+        e = n @ q - P[:, 3]
+        e = np.where(facing, np.abs(e), np.inf)
+        b = int(np.argmin(e))
+        nb = n[b] / float(np.linalg.norm(n[b]))
+        return nb, q - (float(nb @ q) - P[b, 3]) * nb
 
     def _support(self, q: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray] | None:
         """The wall facing the load nearest to ``q``: its inward unit normal and the closest point on it, mm.
@@ -273,8 +300,8 @@ class ContactModel:
         geo = self._geo
         # Samples near q and near where the load's line leaves it (in a corner the side walls'
         # samples crowd out the floor's around q itself).
-        probe = np.vstack([q, q + u * (self._stop_mm + self._geo.pitch_mm)])
-        _, js = geo.wall_tree.query(probe, k=16)
+        probe = np.vstack([q, q + u * (1.5 * self._geo.pitch_mm)])
+        _, js = geo.wall_tree.query(probe, k=8)
         faces = np.unique(np.asarray(self._faces_of)[np.ravel(js)])
         cps = trimesh.triangles.closest_point(geo.lumen.mesh.triangles[faces], np.repeat(q[None], len(faces), axis=0))
         # Each face's normal turned to q's side of its plane (q is inside: that is the inward

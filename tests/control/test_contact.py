@@ -38,6 +38,9 @@ def test_a_tilted_tube_and_no_load():
     want = R[:3, :3] @ np.array([0.0, 0.0, 1.0])
     assert c.normal is not None and np.allclose(c.normal, want, atol=1e-6)
     assert np.allclose(c.support_normal, [0.0, 0.0, 1.0])  # the wall holds the robot against the load
+    # Hugging a side wall (0.3 mm from it), the wall under the load is still the floor.
+    side = ContactModel(geo, 1.0, down).at(R[:3, :3] @ np.array([0.0, 4.7, 0.0]))
+    assert side.normal is not None and np.allclose(side.normal, want, atol=1e-6)
     assert ContactModel(geo, 1.0, None).at(np.zeros(3)).normal is None
 
 

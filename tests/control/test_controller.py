@@ -59,7 +59,8 @@ def test_solver_failure_falls_back_to_a_safe_command(branch_setup, monkeypatch):
     assert isinstance(ctrl, CascadedMPC)
     arm = ArmState(np.array([20.0, 0.0, -150.0]), np.array([0.0, 0.0, 1.0]), 10.0, 0.0)
     est = Estimate(0.0, route.points_mm[20], np.zeros(3), np.eye(3))
-    real = ctrl._qp
+    (qp,) = ctrl._problems.values()  # the flat floor's QP, built up front
+    real = qp.solver
 
     class Failing:
         def __call__(self, **kw):
@@ -69,12 +70,12 @@ def test_solver_failure_falls_back_to_a_safe_command(branch_setup, monkeypatch):
             return {"success": False, "return_status": "infeasible (injected)"}
 
     contact = _floor(w, est.position_mm)
-    ctrl._qp = Failing()
+    qp.solver = Failing()
     out = stack(est, route, arm, contact, 1.0).actuation
     assert out.status is ControlStatus.FALLBACK and "rotation stopped" in out.detail
     assert out.command.frequency_hz == 0.0 and np.allclose(out.command.position_mm, arm.position_mm)
     assert ctrl.failures == 1
-    ctrl._qp = real
+    qp.solver = real
     out = stack(est, route, arm, contact, 1.1).actuation
     assert out.status is ControlStatus.OK and out.command.frequency_hz != 0.0
 
