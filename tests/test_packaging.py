@@ -101,7 +101,7 @@ def test_every_package_folder_is_listed_in_pyproject():
     cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
     listed = set(cfg["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(ROOT).parts) for p in PKG.rglob("__init__.py")}
-    assert found | {"autonav.builtin_worlds"} == listed
+    assert found | {"autonav.builtin_worlds", "autonav.models"} == listed
     assert cfg["tool"]["setuptools"]["package-dir"]["autonav.builtin_worlds"] == "worlds"
 
 
