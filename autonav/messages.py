@@ -242,10 +242,6 @@ class Contact:
             object.__setattr__(self, "support_normal", self.normal)
         _freeze(self)
 
-    @property
-    def touching(self) -> bool:
-        return self.normal is not None
-
 
 NO_CONTACT = Contact(None)
 

@@ -56,17 +56,7 @@ class WallField:
 
     def __call__(self, x: float, y: float, z: float) -> tuple[float, float, float, float]:
         """(d, n_x, n_y, n_z) at the point (x, y, z), mm, twin frame."""
-        d, dx, dy, dz, i, j, k = self.trilinear(x, y, z)
-        if d < self.near_mm:
-            near = self._nearest_plane(i, j, k, x, y, z)
-            return near if near is not None else self._exact(x, y, z, d)
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if n > 0:
-            return d, dx / n, dy / n, dz / n
-        return d, 0.0, 0.0, 0.0
-
-    def trilinear(self, x: float, y: float, z: float) -> tuple[float, float, float, float, int, int, int]:
-        """Trilinear SDF at (x, y, z) (mm), its gradient (not normalized) and the voxel (i, j, k)."""
+        # The simulator's hot loop: the interpolation is inlined here (see :meth:`trilinear`).
         h = self.h
         u, v_, w = (x - self.ox) / h, (y - self.oy) / h, (z - self.oz) / h
         i = min(max(int(math.floor(u)), 0), self.nx)
@@ -84,10 +74,31 @@ class WallField:
         c0 = c00 * gy_ + c10 * fy
         c1 = c01 * gy_ + c11 * fy
         d = c0 * gz_ + c1 * fz
+        if d < self.near_mm:
+            near = self._nearest_plane(i, j, k, x, y, z)
+            return near if near is not None else self._exact(x, y, z, d)
         dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
         dy = (c10 - c00) * gz_ + (c11 - c01) * fz
         dz = c1 - c0
-        return d, dx, dy, dz, i, j, k
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if n > 0:
+            return d, dx / n, dy / n, dz / n
+        return d, 0.0, 0.0, 0.0
+
+    def trilinear(self, x: float, y: float, z: float) -> float:
+        """The trilinear SDF at (x, y, z), mm (no near-wall planes: for following a line to a wall)."""
+        h = self.h
+        u, v_, w = (x - self.ox) / h, (y - self.oy) / h, (z - self.oz) / h
+        i = min(max(int(math.floor(u)), 0), self.nx)
+        j = min(max(int(math.floor(v_)), 0), self.ny)
+        k = min(max(int(math.floor(w)), 0), self.nz)
+        fx = min(max(u - i, 0.0), 1.0)
+        fy = min(max(v_ - j, 0.0), 1.0)
+        fz = min(max(w - k, 0.0), 1.0)
+        c = self.v[i : i + 2, j : j + 2, k : k + 2]
+        c = c[0] * (1 - fx) + c[1] * fx
+        c = c[0] * (1 - fy) + c[1] * fy
+        return float(c[0] * (1 - fz) + c[1] * fz)
 
     def _nearest_plane(
         self, i: int, j: int, k: int, x: float, y: float, z: float
@@ -228,7 +239,7 @@ class ContactModel:
         # planes: a plane of a curved or neighbouring wall can read negative well inside the
         # lumen), at least a quarter voxel (beside a side wall the nearest wall is not the one ahead).
         dist = self._walls.trilinear
-        d = dist(x, y, z)[0]
+        d = dist(x, y, z)
         if d <= 0:
             return NO_CONTACT  # the centre is not in the lumen
         gap = 0.0
@@ -242,7 +253,7 @@ class ContactModel:
             if gap > self.s.max_gap_mm:
                 return NO_CONTACT
             x, y, z = x + step * ux, y + step * uy, z + step * uz
-            d = dist(x, y, z)[0]
+            d = dist(x, y, z)
         else:
             return NO_CONTACT
         # Bisect between the last point inside and the first outside, so the wall samples around
@@ -250,7 +261,7 @@ class ContactModel:
         lo, hi = np.array([px, py, pz]), np.array([x, y, z])
         for _ in range(6):  # to 1/64 of the last step: well within the wall samples' spacing
             mid = 0.5 * (lo + hi)
-            if dist(*mid.tolist())[0] > 0:
+            if dist(*mid.tolist()) > 0:
                 lo = mid
             else:
                 hi = mid

@@ -19,7 +19,6 @@ from autonav.episode.assets import WorldAssets
 from autonav.episode.spec import EpisodeSpec
 from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
-from autonav.messages import Route
 from autonav.perception.calibrate import Calibration, find_fiducials
 from autonav.perception.localize import Localizer, make_localizer
 from autonav.perception.track import ConstantDepth, DepthModel
@@ -55,10 +54,6 @@ class Episode:
     @property
     def goal_label(self) -> str:
         return ",".join(g.name for g in self.goals)
-
-    @property
-    def route(self) -> Route | None:
-        return self.navigator.route
 
 
 def _offset_calibration(cal: Calibration, offset_mm: FloatArray) -> Calibration:
