@@ -17,7 +17,7 @@ PKG = ROOT / "autonav"
 # Bottom-up layers: a module may import only from its own layer or those below it.
 LAYERS: list[tuple[str, ...]] = [
     ("autonav", "autonav.errors", "autonav.messages"),
-    ("autonav.geometry", "autonav.world"),
+    ("autonav.geometry", "autonav.world", "autonav.worldgen"),
     (  # physics
         "autonav.control.magnetics",
         "autonav.control.robots",

@@ -2,7 +2,7 @@
 
 Run ``python worlds/generate.py`` (or ``--out DIR`` to write elsewhere). The
 output is byte-for-byte identical between runs. Meshes are built with
-manifold3d, whose booleans give closed, manifold unions of the channel pieces;
+manifold3d (:mod:`autonav.worldgen.build`), whose booleans give closed, manifold unions of the channel pieces;
 each phantom is written twice as a user would have it: the lumen (fluid volume,
 ``lumen.stl``) and the phantom block with the channels as a cavity
 (``twin.obj``, like a Fusion 360 export). Every world also stores its true
@@ -20,117 +20,16 @@ import argparse
 import json
 import math
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import manifold3d as mf
 import numpy as np
 import trimesh
 
+from autonav.worldgen.build import SEGMENTS, Piece, box, cone, imaging_for, to_trimesh, union, write_folder, write_world
+from autonav.worldgen.build import WorldSpec as Spec
+
 HERE = Path(__file__).resolve().parent
-SEGMENTS = 64  # facets around a round channel: MIS radius = r cos(pi/64) = 0.9988 r
-
-
-@dataclass
-class Piece:
-    start: tuple[float, float, float]
-    end: tuple[float, float, float]
-    r0: float
-    r1: float
-
-
-@dataclass
-class Spec:
-    id: str
-    title: str
-    description: str
-    robot: dict[str, object]
-    start: tuple[str, tuple[float, float, float]]
-    goals: list[tuple[str, tuple[float, float, float]]]
-    fiducials: list[tuple[str, tuple[float, float, float], float]]
-    imaging: dict[str, object]
-    pieces: list[Piece]
-    lumen: trimesh.Trimesh | None = None
-    block_margin_mm: float = 10.0
-    extra: dict[str, dict[str, object]] = field(default_factory=dict)
-    write_lumen: bool = True
-
-
-def _frame(direction: np.ndarray) -> np.ndarray:
-    """Rotation taking +z to ``direction``."""
-    z = direction / np.linalg.norm(direction)
-    a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
-    x = np.cross(a, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
-
-
-def cone(a, b, r0: float, r1: float) -> mf.Manifold:
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    d = b - a
-    length = float(np.linalg.norm(d))
-    m = mf.Manifold.cylinder(length, r0, r1, SEGMENTS)
-    t = np.column_stack([_frame(d), a])
-    return m.transform(t)
-
-
-def box(a, b, half_width: float, half_height: float) -> mf.Manifold:
-    """Square-section corridor from a to b (in the xy plane), extended by half a width at both ends."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    d = b - a
-    length = float(np.linalg.norm(d))
-    u = d / length
-    size = (length + 2 * half_width, 2 * half_width, 2 * half_height)
-    m = mf.Manifold.cube(size, center=True)
-    rot = np.column_stack([u, np.cross([0, 0, 1.0], u), [0, 0, 1.0]])
-    c = 0.5 * (a + b)
-    return m.transform(np.column_stack([rot, c]))
-
-
-def to_trimesh(m: mf.Manifold) -> trimesh.Trimesh:
-    mesh = m.to_mesh64()
-    v = np.asarray(mesh.vert_properties)[:, :3].astype(np.float64)
-    f = np.asarray(mesh.tri_verts).astype(np.int64)
-    # Round so the text/STL output does not depend on the last float bits.
-    return trimesh.Trimesh(np.round(v, 6), f, process=False)
-
-
-def union(parts: list[mf.Manifold]) -> trimesh.Trimesh:
-    return to_trimesh(mf.Manifold.batch_boolean(parts, mf.OpType.Add))
-
-
-# --------------------------------------------------------------------------- worlds
-
-MAGNET = {"moment_A_m2": 113.0, "diameter_mm": 50.0, "length_mm": 50.0, "max_frequency_hz": 100.0}
-FLUID_WATER = {"viscosity_Pa_s": 1.0e-3, "density_kg_m3": 1000.0}
-
-
-def arm_for(center: tuple[float, float]) -> dict[str, object]:
-    cx, cy = center
-    return {
-        "base_mm": [cx, cy - 450.0, -100.0],
-        "reach_mm": 800.0,
-        "max_speed_mm_s": 80.0,
-        "max_axis_rate_rad_s": 1.5,
-        "min_magnet_distance_mm": 60.0,
-        "lag_s": 0.03,
-        "home_mm": [cx, cy, -150.0],  # below the phantom: the pull presses the robot on the floor
-    }
-
-
-def imaging_for(bounds: np.ndarray, pixel_mm: float, size=(640, 480), pps=15.0) -> dict[str, object]:
-    c = 0.5 * (bounds[0] + bounds[1])
-    # Image x right = twin +x; image y down = twin -y.
-    ox = size[0] / 2 - c[0] / pixel_mm
-    oy = size[1] / 2 + c[1] / pixel_mm
-    return {
-        "pixel_size_mm": pixel_mm,
-        "image_size_px": list(size),
-        "phantom_origin_px": [round(ox, 3), round(oy, 3)],
-        "rotation_deg": 0.0,
-        "pulse_rate_pps": pps,
-    }
 
 
 def straight() -> Spec:
@@ -318,93 +217,10 @@ def aorta_spec(src: Path) -> tuple[Spec, dict]:
     return spec, cl
 
 
-# --------------------------------------------------------------------------- writing
-
-
-def _toml_value(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return repr(round(float(v), 6))
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(v)
-
-
-def _table(name: str, d: dict[str, object]) -> str:
-    return f"[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in d.items()) + "\n"
-
-
-def write_world(spec: Spec, out: Path, meshes: dict[str, str]) -> None:
-    lines = [
-        "# Generated by worlds/generate.py: edit the generator, not this file.\n",
-        "schema = 1\n",
-        f"id = {_toml_value(spec.id)}\n",
-        f"title = {_toml_value(spec.title)}\n",
-        f"description = {_toml_value(spec.description)}\n",
-        'units = "mm"\n\n',
-        _table("meshes", meshes),
-        _table("robot", spec.robot),
-        _table("start", {"name": spec.start[0], "position_mm": list(spec.start[1])}),
-    ]
-    for name, pos in spec.goals:
-        lines.append(_table("[goals]", {"name": name, "position_mm": list(pos)}).replace("[[[goals]]]", "[[goals]]"))
-    for name, pos, dia in spec.fiducials:
-        lines.append(
-            _table("[fiducials]", {"name": name, "position_mm": list(pos), "diameter_mm": dia}).replace(
-                "[[[fiducials]]]", "[[fiducials]]"
-            )
-        )
-    lines.append(_table("imaging", spec.imaging))
-    lines.append(_table("magnet", MAGNET))
-    c = 0.5 * (np.asarray(spec.lumen.bounds[0]) + np.asarray(spec.lumen.bounds[1])) if spec.lumen is not None else None
-    lines.append(_table("arm", arm_for((round(float(c[0]), 3), round(float(c[1]), 3)))))
-    lines.append(_table("fluid", FLUID_WATER))
-    for k, v in spec.extra.items():
-        lines.append(_table(k, v))
-    for pc in spec.pieces:
-        lines.append(
-            _table(
-                "[truth.centerline]",
-                {
-                    "start_mm": [float(x) for x in pc.start],
-                    "end_mm": [float(x) for x in pc.end],
-                    "radius_start_mm": pc.r0,
-                    "radius_end_mm": pc.r1,
-                },
-            ).replace("[[[truth.centerline]]]", "[[truth.centerline]]")
-        )
-    (out / "world.toml").write_text("".join(lines).rstrip() + "\n", encoding="utf-8")
-
-
-def twin_block(lumen: trimesh.Trimesh, margin: float, fid: list) -> trimesh.Trimesh:
-    """Phantom block (outward) with the lumen as a cavity (inward-facing shell)."""
-    pts = np.vstack([lumen.bounds, np.array([f[1] for f in fid])])
-    lo = pts.min(0) - margin
-    hi = pts.max(0) + margin
-    lo[2], hi[2] = lumen.bounds[0][2] - margin, lumen.bounds[1][2] + margin
-    block = trimesh.creation.box(bounds=np.round(np.array([lo, hi]), 3))
-    cav = lumen.copy()
-    cav.invert()
-    return trimesh.util.concatenate([block, cav])
-
-
 def generate(out_root: Path, shared: Path | None = None) -> list[str]:
     made = []
     for spec in (straight(), branch(), maze()):
-        out = out_root / spec.id
-        out.mkdir(parents=True, exist_ok=True)
-        meshes = {"twin": "twin.obj"}
-        twin = twin_block(spec.lumen, spec.block_margin_mm, spec.fiducials)
-        (out / "twin.obj").write_text(twin.export(file_type="obj", include_normals=False), encoding="utf-8")
-        if spec.write_lumen:
-            spec.lumen.export(out / "lumen.stl")
-            meshes["lumen"] = "lumen.stl"
-        write_world(spec, out, meshes)
+        write_folder(spec, out_root / spec.id)
         made.append(spec.id)
     src = shared or (HERE.parent.parent / "shared" / "data" / "vmtk-aorta")
     if not src.is_dir():

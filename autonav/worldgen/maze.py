@@ -1,0 +1,290 @@
+"""Generated mazes with exact truth: perfect or braided, any size, square corridors on a grid.
+
+A maze is a spanning tree of a ``rows`` x ``cols`` grid of cells (recursive backtracker or
+Kruskal), optionally *braided*: a share of its dead ends gets one more opening, so corridors
+form loops. Every opening is a straight square corridor between two cell centres
+(``width_mm`` wide, ``height_mm`` high), so a dead end sticks out exactly one cell. START is
+the cell (0, 0), END the cell (rows - 1, cols - 1).
+
+The truth is exact, from the cell graph: the centerline (one straight piece per opening,
+radius = half the smaller corridor side), its topology (ends, junctions, independent loops),
+the shortest START -> END route and its length, the straight moves along it, the largest
+robot diameter that fits every corridor, and the lumen's volume. Deterministic from the seed
+(one NumPy generator), written as a world folder that ``autonav show`` opens.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from autonav.errors import SettingsError
+from autonav.world import World, load_world
+from autonav.worldgen.build import Piece, WorldSpec, box, imaging_for, union, write_folder
+
+ALGORITHMS = ("backtracker", "kruskal")
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class MazeParams:
+    """A maze family member (mm, twin frame; the maze lies in z = 0).
+
+    Attributes
+    ----------
+    rows, cols : int
+        Cells along y and x (>= 2 each).
+    algorithm : {"backtracker", "kruskal"}
+        How the spanning tree is drawn: long winding corridors, or many short branches.
+    braid : float
+        Share of dead ends (other than START and END) that get one more opening, in [0, 1].
+    cell_mm : float
+        Distance between neighbouring cell centres.
+    width_mm, height_mm : float
+        Corridor cross-section (square corridors when equal); width < cell_mm.
+    robot_diameter_mm : float
+        Diameter of the bead the world carries (must fit: < min(width, height)).
+    """
+
+    rows: int = 6
+    cols: int = 8
+    algorithm: str = "backtracker"
+    braid: float = 0.0
+    cell_mm: float = 12.0
+    width_mm: float = 7.0
+    height_mm: float = 7.0
+    robot_diameter_mm: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.rows, int) and isinstance(self.cols, int) and self.rows >= 2 and self.cols >= 2):
+            raise SettingsError(f"maze rows and cols must be integers >= 2, got {self.rows} x {self.cols}")
+        if self.rows * self.cols > 400:
+            raise SettingsError(f"maze of {self.rows} x {self.cols} cells is too large (at most 400 cells)")
+        if self.algorithm not in ALGORITHMS:
+            raise SettingsError(f"unknown maze algorithm {self.algorithm!r} ({', '.join(ALGORITHMS)})")
+        if not (0.0 <= self.braid <= 1.0):
+            raise SettingsError(f"braid must be in [0, 1], got {self.braid}")
+        for name in ("cell_mm", "width_mm", "height_mm", "robot_diameter_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise SettingsError(f"{name} must be a positive number of mm, got {v}")
+        if self.width_mm >= self.cell_mm:
+            raise SettingsError(
+                f"width_mm ({self.width_mm}) must be below cell_mm ({self.cell_mm}): walls between corridors"
+            )
+        if self.robot_diameter_mm >= min(self.width_mm, self.height_mm):
+            raise SettingsError(
+                f"robot_diameter_mm ({self.robot_diameter_mm}) must be below the corridor "
+                f"({min(self.width_mm, self.height_mm)} mm)"
+            )
+
+
+@dataclass(frozen=True)
+class MazeTruth:
+    """What is exactly true of a generated maze (mm).
+
+    Attributes
+    ----------
+    openings : list of ((r, c), (r, c))
+        The corridors between cells.
+    ends, junctions, loops : int
+        Cells with one opening, cells with three or more, and independent cycles (E - V + 1).
+    route_cells : list of (r, c)
+        The shortest START -> END path through the cells.
+    route_length_mm : float
+        Its length along the centerline.
+    route_moves : int
+        Straight moves along it (direction changes + 1).
+    max_robot_diameter_mm : float
+        The largest ball that passes every corridor and turn: the smaller corridor side.
+    volume_mm3 : float
+        The lumen's volume: cells' squares plus the corridors between them, times the height.
+    """
+
+    openings: list[tuple[Cell, Cell]]
+    ends: int
+    junctions: int
+    loops: int
+    route_cells: list[Cell]
+    route_length_mm: float
+    route_moves: int
+    max_robot_diameter_mm: float
+    volume_mm3: float
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["openings"] = [[list(a), list(b)] for a, b in self.openings]
+        d["route_cells"] = [list(c) for c in self.route_cells]
+        return d
+
+
+def _neighbours(cell: Cell, rows: int, cols: int) -> list[Cell]:
+    r, c = cell
+    out = [(r + dr, c + dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    return [(a, b) for a, b in out if 0 <= a < rows and 0 <= b < cols]
+
+
+def _spanning_tree(p: MazeParams, rng: np.random.Generator) -> nx.Graph:
+    g = nx.Graph()
+    cells = [(r, c) for r in range(p.rows) for c in range(p.cols)]
+    g.add_nodes_from(cells)
+    if p.algorithm == "backtracker":
+        start = cells[int(rng.integers(len(cells)))]
+        seen, stack = {start}, [start]
+        while stack:
+            cur = stack[-1]
+            free = [n for n in _neighbours(cur, p.rows, p.cols) if n not in seen]
+            if not free:
+                stack.pop()
+                continue
+            nxt = free[int(rng.integers(len(free)))]
+            g.add_edge(cur, nxt)
+            seen.add(nxt)
+            stack.append(nxt)
+    else:  # Kruskal: walls in random order, opened when they join two separate regions
+        walls = [(a, b) for a in cells for b in _neighbours(a, p.rows, p.cols) if a < b]
+        order = rng.permutation(len(walls))
+        parent = {c: c for c in cells}
+
+        def root(c: Cell) -> Cell:
+            while parent[c] != c:
+                parent[c] = parent[parent[c]]
+                c = parent[c]
+            return c
+
+        for i in order:
+            a, b = walls[int(i)]
+            ra, rb = root(a), root(b)
+            if ra != rb:
+                parent[ra] = rb
+                g.add_edge(a, b)
+    return g
+
+
+def _braid(g: nx.Graph, p: MazeParams, rng: np.random.Generator, keep: set[Cell]) -> None:
+    """Open one more wall at a share ``braid`` of the dead ends (not START or END), preferring another dead end."""
+    dead = sorted(c for c in g.nodes if g.degree(c) == 1 and c not in keep)
+    for c in [dead[int(i)] for i in rng.permutation(len(dead))]:
+        if g.degree(c) != 1 or rng.random() >= p.braid:
+            continue  # opened already by a neighbour's braiding, or not drawn
+        closed = [n for n in _neighbours(c, p.rows, p.cols) if not g.has_edge(c, n)]
+        if not closed:
+            continue
+        pref = [n for n in closed if g.degree(n) == 1] or closed
+        g.add_edge(c, pref[int(rng.integers(len(pref)))])
+
+
+def _moves(cells: list[Cell]) -> int:
+    dirs = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(cells[:-1], cells[1:], strict=True)]
+    return 1 + sum(1 for d0, d1 in zip(dirs[:-1], dirs[1:], strict=True) if d0 != d1) if dirs else 0
+
+
+@dataclass(frozen=True)
+class GeneratedMaze:
+    """A generated maze: its world (to write or load) and its exact truth."""
+
+    params: MazeParams
+    seed: int
+    spec: WorldSpec
+    truth: MazeTruth
+
+    @property
+    def id(self) -> str:
+        return self.spec.id
+
+    def write(self, folder: str | Path) -> Path:
+        """Write the world folder (``world.toml``, ``twin.obj``, ``lumen.stl``, ``truth.json``); returns world.toml."""
+        out = Path(folder)
+        toml = write_folder(self.spec, out, generator=f"autonav.worldgen.maze (seed {self.seed})")
+        truth = {"params": asdict(self.params), "seed": self.seed, **self.truth.to_json()}
+        (out / "truth.json").write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")
+        return toml
+
+    def world(self, folder: str | Path) -> World:
+        """Write the world folder and load it back, validated like any world."""
+        return load_world(self.write(folder))
+
+
+def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedMaze:
+    """A maze of the family ``params`` drawn with ``seed`` (same inputs: byte-identical files)."""
+    p = params or MazeParams()
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SettingsError(f"seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng([seed, 0x3A2E])
+    start, end = (0, 0), (p.rows - 1, p.cols - 1)
+    g = _spanning_tree(p, rng)
+    if p.braid > 0:
+        _braid(g, p, rng, {start, end})
+    openings = sorted(tuple(sorted(e)) for e in g.edges)  # type: ignore[misc]
+
+    def xyz(c: Cell) -> tuple[float, float, float]:
+        return (c[1] * p.cell_mm, c[0] * p.cell_mm, 0.0)
+
+    hw, hh = 0.5 * p.width_mm, 0.5 * p.height_mm
+    lumen = union([box(xyz(a), xyz(b), hw, hh) for a, b in openings])
+    route = nx.shortest_path(g, start, end)
+    r_in = 0.5 * min(p.width_mm, p.height_mm)
+    truth = MazeTruth(
+        openings=openings,  # type: ignore[arg-type]
+        ends=sum(1 for c in g.nodes if g.degree(c) == 1),
+        junctions=sum(1 for c in g.nodes if g.degree(c) >= 3),
+        loops=g.number_of_edges() - g.number_of_nodes() + nx.number_connected_components(g),
+        route_cells=route,
+        route_length_mm=(len(route) - 1) * p.cell_mm,
+        route_moves=_moves(route),
+        max_robot_diameter_mm=min(p.width_mm, p.height_mm),
+        volume_mm3=(g.number_of_nodes() * p.width_mm**2 + len(openings) * p.width_mm * (p.cell_mm - p.width_mm))
+        * p.height_mm,
+    )
+    kind = "braided" if p.braid > 0 else "perfect"
+    mid = f"maze-{p.algorithm}-{p.rows}x{p.cols}-b{int(round(100 * p.braid))}-s{seed}"
+    lo = (-p.cell_mm, -p.cell_mm, 0.0)
+    spec = WorldSpec(
+        id=mid,
+        title=f"Generated {kind} maze, {p.rows} x {p.cols} cells ({p.algorithm}, seed {seed})",
+        description=(
+            f"{p.cell_mm:g} mm cells, {p.width_mm:g} x {p.height_mm:g} mm corridors; "
+            f"shortest route {truth.route_length_mm:g} mm in {truth.route_moves} straight moves."
+        ),
+        robot={
+            "kind": "bead",
+            "diameter_mm": p.robot_diameter_mm,
+            "magnetic_moment_A_m2": 0.069,
+            "density_kg_m3": 7500.0,
+        },
+        start=("START", xyz(start)),
+        goals=[("END", xyz(end))],
+        fiducials=[
+            ("F1", lo, 3.0),
+            ("F2", (p.cols * p.cell_mm, -p.cell_mm, 0.0), 3.0),
+            ("F3", (-p.cell_mm, p.rows * p.cell_mm, 0.0), 3.0),
+        ],
+        imaging=imaging_for(
+            lumen.bounds, round(max(0.1, (p.cols + 1.5) * p.cell_mm / 600.0, (p.rows + 1.5) * p.cell_mm / 440.0), 4)
+        ),
+        pieces=[Piece(xyz(a), xyz(b), r_in, r_in) for a, b in openings],
+        lumen=lumen,
+        block_margin_mm=10.0,
+        write_lumen=True,
+        extra={
+            "maze": {
+                "rows": p.rows,
+                "cols": p.cols,
+                "algorithm": p.algorithm,
+                "braid": p.braid,
+                "grid_pitch_mm": p.cell_mm,
+                "solution_moves": truth.route_moves,
+                "route_length_mm": truth.route_length_mm,
+                "dead_ends": truth.ends,
+                "junctions": truth.junctions,
+                "loops": truth.loops,
+            }
+        },
+    )
+    return GeneratedMaze(p, seed, spec, truth)

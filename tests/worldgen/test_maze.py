@@ -1,0 +1,80 @@
+"""Generated mazes: deterministic, and their truth right against the mesh and the cell graph."""
+
+from __future__ import annotations
+
+import json
+
+import networkx as nx
+import pytest
+
+from autonav.errors import SettingsError
+from autonav.worldgen.maze import MazeParams, generate_maze
+
+FAMILIES = [
+    MazeParams(rows=4, cols=5),
+    MazeParams(rows=5, cols=4, algorithm="kruskal"),
+    MazeParams(rows=5, cols=5, braid=1.0),
+    MazeParams(
+        rows=3, cols=6, algorithm="kruskal", braid=0.5, cell_mm=10.0, width_mm=6.0, height_mm=4.0, robot_diameter_mm=3.0
+    ),
+]
+
+
+@pytest.mark.parametrize("params", FAMILIES)
+def test_the_mesh_is_closed_and_has_the_analytic_volume(params):
+    for seed in range(3):
+        m = generate_maze(params, seed)
+        lumen = m.spec.lumen
+        assert lumen.is_watertight and lumen.is_winding_consistent
+        assert lumen.volume == pytest.approx(m.truth.volume_mm3, rel=1e-9)
+        # Genus: a closed surface with g handles has Euler number 2 - 2 g; each loop is a handle.
+        assert lumen.euler_number == 2 - 2 * m.truth.loops
+
+
+@pytest.mark.parametrize("params", FAMILIES)
+def test_topology_and_route_follow_the_cell_graph(params):
+    for seed in range(3):
+        m = generate_maze(params, seed)
+        t = m.truth
+        g = nx.Graph(t.openings)
+        assert g.number_of_nodes() == params.rows * params.cols and nx.is_connected(g)
+        assert t.loops == g.number_of_edges() - g.number_of_nodes() + 1
+        if params.braid == 0:
+            assert t.loops == 0 and nx.is_tree(g)
+        assert t.ends == sum(1 for c in g if g.degree(c) == 1)
+        assert t.junctions == sum(1 for c in g if g.degree(c) >= 3)
+        assert len(t.route_cells) - 1 == nx.shortest_path_length(g, (0, 0), (params.rows - 1, params.cols - 1))
+        assert t.route_length_mm == pytest.approx((len(t.route_cells) - 1) * params.cell_mm)
+        assert t.max_robot_diameter_mm == min(params.width_mm, params.height_mm)
+        assert len(m.spec.pieces) == g.number_of_edges()
+
+
+def test_braiding_removes_dead_ends_and_makes_loops():
+    perfect = generate_maze(MazeParams(rows=6, cols=6), seed=4).truth
+    braided = generate_maze(MazeParams(rows=6, cols=6, braid=1.0), seed=4).truth
+    assert perfect.loops == 0 and braided.loops > 0
+    assert braided.ends <= 2  # only START and END may stay dead ends
+
+
+def test_same_seed_same_files_other_seed_other_maze(tmp_path):
+    p = MazeParams(rows=4, cols=4, braid=0.3)
+    a = generate_maze(p, 7).write(tmp_path / "a")
+    b = generate_maze(p, 7).write(tmp_path / "b")
+    for name in ("world.toml", "twin.obj", "lumen.stl", "truth.json"):
+        assert (a.parent / name).read_bytes() == (b.parent / name).read_bytes(), name
+    assert generate_maze(p, 8).truth.openings != generate_maze(p, 7).truth.openings
+    truth = json.loads((a.parent / "truth.json").read_text())
+    assert truth["seed"] == 7 and truth["params"]["braid"] == 0.3 and truth["loops"] == generate_maze(p, 7).truth.loops
+
+
+def test_bad_parameters_are_refused_by_name():
+    with pytest.raises(SettingsError, match="unknown maze algorithm 'prim'"):
+        MazeParams(algorithm="prim")
+    with pytest.raises(SettingsError, match="braid"):
+        MazeParams(braid=1.5)
+    with pytest.raises(SettingsError, match="width_mm"):
+        MazeParams(width_mm=12.0, cell_mm=12.0)
+    with pytest.raises(SettingsError, match="robot_diameter_mm"):
+        MazeParams(robot_diameter_mm=7.0)
+    with pytest.raises(SettingsError, match="seed"):
+        generate_maze(MazeParams(), seed=-1)
