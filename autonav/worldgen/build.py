@@ -19,7 +19,16 @@ import manifold3d as mf
 import numpy as np
 import trimesh
 
+from autonav.errors import SettingsError
+
 SEGMENTS = 64  # facets around a round channel: MIS radius = r cos(pi/64) = 0.9988 r
+
+
+def check_seed(seed: object) -> int:
+    """A generator's seed: a non-negative integer (named error otherwise)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SettingsError(f"seed must be a non-negative integer, got {seed!r}")
+    return seed
 
 
 @dataclass

@@ -26,7 +26,7 @@ import numpy as np
 
 from autonav.errors import SettingsError
 from autonav.world import World, load_world
-from autonav.worldgen.build import Piece, WorldSpec, box, imaging_for, union, write_folder
+from autonav.worldgen.build import Piece, WorldSpec, box, check_seed, imaging_for, union, write_folder
 
 ALGORITHMS = ("backtracker", "kruskal")
 Cell = tuple[int, int]
@@ -214,9 +214,7 @@ class GeneratedMaze:
 def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedMaze:
     """A maze of the family ``params`` drawn with ``seed`` (same inputs: byte-identical files)."""
     p = params or MazeParams()
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SettingsError(f"seed must be a non-negative integer, got {seed!r}")
-    rng = np.random.default_rng([seed, 0x3A2E])
+    rng = np.random.default_rng([check_seed(seed), 0x3A2E])
     start, end = (0, 0), (p.rows - 1, p.cols - 1)
     g = _spanning_tree(p, rng)
     if p.braid > 0:
