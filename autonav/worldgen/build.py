@@ -88,6 +88,14 @@ def box(a, b, half_width: float, half_height: float) -> mf.Manifold:
     return m.transform(np.column_stack([rot, c]))
 
 
+def shaft(a, b, half_width: float, half_height: float) -> mf.Manifold:
+    """Vertical square shaft between two cell centres a and b (same x, y), reaching half a corridor height past each."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    lo, hi = min(a[2], b[2]) - half_height, max(a[2], b[2]) + half_height
+    m = mf.Manifold.cube((2 * half_width, 2 * half_width, hi - lo), center=True)
+    return m.translate((float(a[0]), float(a[1]), 0.5 * (lo + hi)))
+
+
 def to_trimesh(m: mf.Manifold) -> trimesh.Trimesh:
     mesh = m.to_mesh64()
     v = np.asarray(mesh.vert_properties)[:, :3].astype(np.float64)

@@ -1,10 +1,11 @@
-"""Generated mazes with exact truth: perfect or braided, any size, square corridors on a grid.
+"""Generated mazes with exact truth: perfect or braided, flat or multi-level, square corridors on a grid.
 
-A maze is a spanning tree of a ``rows`` x ``cols`` grid of cells (recursive backtracker or
-Kruskal), optionally *braided*: a share of its dead ends gets one more opening, so corridors
-form loops. Every opening is a straight square corridor between two cell centres
-(``width_mm`` wide, ``height_mm`` high), so a dead end sticks out exactly one cell. START is
-the cell (0, 0), END the cell (rows - 1, cols - 1).
+A maze is a spanning tree of a ``levels`` x ``rows`` x ``cols`` grid of cells (recursive
+backtracker or Kruskal), optionally *braided*: a share of its dead ends gets one more
+opening, so corridors form loops. Every opening is a straight corridor between two cell
+centres: ``width_mm`` wide and ``height_mm`` high within a level, a vertical ``width_mm``
+square shaft between levels ``level_mm`` apart; so a dead end sticks out exactly one cell.
+Cells are (level, row, col); START is (0, 0, 0), END (levels - 1, rows - 1, cols - 1).
 
 The truth is exact, from the cell graph: the centerline (one straight piece per opening,
 radius = half the smaller corridor side), its topology (ends, junctions, independent loops),
@@ -26,10 +27,10 @@ import numpy as np
 
 from autonav.errors import SettingsError
 from autonav.world import World, load_world
-from autonav.worldgen.build import Piece, WorldSpec, box, check_seed, imaging_for, union, write_folder
+from autonav.worldgen.build import Piece, WorldSpec, box, check_seed, imaging_for, shaft, union, write_folder
 
 ALGORITHMS = ("backtracker", "kruskal")
-Cell = tuple[int, int]
+Cell = tuple[int, int, int]  # (level, row, col)
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,10 @@ class MazeParams:
     ----------
     rows, cols : int
         Cells along y and x (>= 2 each).
+    levels : int
+        Floors of cells (1-3) stacked along z, joined by shafts.
+    level_mm : float
+        Distance between floors (> height_mm).
     algorithm : {"backtracker", "kruskal"}
         How the spanning tree is drawn: long winding corridors, or many short branches.
     braid : float
@@ -54,6 +59,8 @@ class MazeParams:
 
     rows: int = 6
     cols: int = 8
+    levels: int = 1
+    level_mm: float = 12.0
     algorithm: str = "backtracker"
     braid: float = 0.0
     cell_mm: float = 12.0
@@ -64,19 +71,25 @@ class MazeParams:
     def __post_init__(self) -> None:
         if not (isinstance(self.rows, int) and isinstance(self.cols, int) and self.rows >= 2 and self.cols >= 2):
             raise SettingsError(f"maze rows and cols must be integers >= 2, got {self.rows} x {self.cols}")
-        if self.rows * self.cols > 400:
-            raise SettingsError(f"maze of {self.rows} x {self.cols} cells is too large (at most 400 cells)")
+        if not (isinstance(self.levels, int) and 1 <= self.levels <= 3):
+            raise SettingsError(f"levels must be an integer in [1, 3], got {self.levels!r}")
+        if self.levels * self.rows * self.cols > 400:
+            raise SettingsError(f"maze of {self.levels * self.rows * self.cols} cells is too large (at most 400 cells)")
         if self.algorithm not in ALGORITHMS:
             raise SettingsError(f"unknown maze algorithm {self.algorithm!r} ({', '.join(ALGORITHMS)})")
         if not (0.0 <= self.braid <= 1.0):
             raise SettingsError(f"braid must be in [0, 1], got {self.braid}")
-        for name in ("cell_mm", "width_mm", "height_mm", "robot_diameter_mm"):
+        for name in ("cell_mm", "level_mm", "width_mm", "height_mm", "robot_diameter_mm"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise SettingsError(f"{name} must be a positive number of mm, got {v}")
         if self.width_mm >= self.cell_mm:
             raise SettingsError(
                 f"width_mm ({self.width_mm}) must be below cell_mm ({self.cell_mm}): walls between corridors"
+            )
+        if self.levels > 1 and self.level_mm <= self.height_mm:
+            raise SettingsError(
+                f"level_mm ({self.level_mm}) must exceed height_mm ({self.height_mm}): floors between levels"
             )
         if self.robot_diameter_mm >= min(self.width_mm, self.height_mm):
             raise SettingsError(
@@ -91,11 +104,11 @@ class MazeTruth:
 
     Attributes
     ----------
-    openings : list of ((r, c), (r, c))
-        The corridors between cells.
+    openings : list of ((l, r, c), (l, r, c))
+        The corridors (and shafts) between cells.
     ends, junctions, loops : int
         Cells with one opening, cells with three or more, and independent cycles (E - V + 1).
-    route_cells : list of (r, c)
+    route_cells : list of (l, r, c)
         The shortest START -> END path through the cells.
     route_length_mm : float
         Its length along the centerline.
@@ -104,7 +117,8 @@ class MazeTruth:
     max_robot_diameter_mm : float
         The largest ball that passes every corridor and turn: the smaller corridor side.
     volume_mm3 : float
-        The lumen's volume: cells' squares plus the corridors between them, times the height.
+        The lumen's volume: the cells' boxes, the corridors between them and the shafts' parts
+        between floors.
     """
 
     openings: list[tuple[Cell, Cell]]
@@ -124,22 +138,22 @@ class MazeTruth:
         return d
 
 
-def _neighbours(cell: Cell, rows: int, cols: int) -> list[Cell]:
-    r, c = cell
-    out = [(r + dr, c + dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))]
-    return [(a, b) for a, b in out if 0 <= a < rows and 0 <= b < cols]
+def _neighbours(cell: Cell, p: MazeParams) -> list[Cell]:
+    lv, r, c = cell
+    out = [(lv + a, r + b, c + d) for a, b, d in ((0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0))]
+    return [x for x in out if 0 <= x[0] < p.levels and 0 <= x[1] < p.rows and 0 <= x[2] < p.cols]
 
 
 def _spanning_tree(p: MazeParams, rng: np.random.Generator) -> nx.Graph:
     g = nx.Graph()
-    cells = [(r, c) for r in range(p.rows) for c in range(p.cols)]
+    cells = [(lv, r, c) for lv in range(p.levels) for r in range(p.rows) for c in range(p.cols)]
     g.add_nodes_from(cells)
     if p.algorithm == "backtracker":
         start = cells[int(rng.integers(len(cells)))]
         seen, stack = {start}, [start]
         while stack:
             cur = stack[-1]
-            free = [n for n in _neighbours(cur, p.rows, p.cols) if n not in seen]
+            free = [n for n in _neighbours(cur, p) if n not in seen]
             if not free:
                 stack.pop()
                 continue
@@ -148,7 +162,7 @@ def _spanning_tree(p: MazeParams, rng: np.random.Generator) -> nx.Graph:
             seen.add(nxt)
             stack.append(nxt)
     else:  # Kruskal: walls in random order, opened when they join two separate regions
-        walls = [(a, b) for a in cells for b in _neighbours(a, p.rows, p.cols) if a < b]
+        walls = [(a, b) for a in cells for b in _neighbours(a, p) if a < b]
         order = rng.permutation(len(walls))
         parent = {c: c for c in cells}
 
@@ -173,7 +187,7 @@ def _braid(g: nx.Graph, p: MazeParams, rng: np.random.Generator, keep: set[Cell]
     for c in [dead[int(i)] for i in rng.permutation(len(dead))]:
         if g.degree(c) != 1 or rng.random() >= p.braid:
             continue  # opened already by a neighbour's braiding, or not drawn
-        closed = [n for n in _neighbours(c, p.rows, p.cols) if not g.has_edge(c, n)]
+        closed = [n for n in _neighbours(c, p) if not g.has_edge(c, n)]
         if not closed:
             continue
         pref = [n for n in closed if g.degree(n) == 1] or closed
@@ -181,7 +195,7 @@ def _braid(g: nx.Graph, p: MazeParams, rng: np.random.Generator, keep: set[Cell]
 
 
 def _moves(cells: list[Cell]) -> int:
-    dirs = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(cells[:-1], cells[1:], strict=True)]
+    dirs = [tuple(y - x for x, y in zip(a, b, strict=True)) for a, b in zip(cells[:-1], cells[1:], strict=True)]
     return 1 + sum(1 for d0, d1 in zip(dirs[:-1], dirs[1:], strict=True) if d0 != d1) if dirs else 0
 
 
@@ -215,17 +229,18 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
     """A maze of the family ``params`` drawn with ``seed`` (same inputs: byte-identical files)."""
     p = params or MazeParams()
     rng = np.random.default_rng([check_seed(seed), 0x3A2E])
-    start, end = (0, 0), (p.rows - 1, p.cols - 1)
+    start, end = (0, 0, 0), (p.levels - 1, p.rows - 1, p.cols - 1)
     g = _spanning_tree(p, rng)
     if p.braid > 0:
         _braid(g, p, rng, {start, end})
     openings = sorted(tuple(sorted(e)) for e in g.edges)  # type: ignore[misc]
 
     def xyz(c: Cell) -> tuple[float, float, float]:
-        return (c[1] * p.cell_mm, c[0] * p.cell_mm, 0.0)
+        return (c[2] * p.cell_mm, c[1] * p.cell_mm, c[0] * p.level_mm)
 
     hw, hh = 0.5 * p.width_mm, 0.5 * p.height_mm
-    lumen = union([box(xyz(a), xyz(b), hw, hh) for a, b in openings])
+    lumen = union([shaft(xyz(a), xyz(b), hw, hh) if a[0] != b[0] else box(xyz(a), xyz(b), hw, hh) for a, b in openings])
+    n_shafts = sum(1 for a, b in openings if a[0] != b[0])
     route = nx.shortest_path(g, start, end)
     r_in = 0.5 * min(p.width_mm, p.height_mm)
     truth = MazeTruth(
@@ -234,18 +249,24 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
         junctions=sum(1 for c in g.nodes if g.degree(c) >= 3),
         loops=g.number_of_edges() - g.number_of_nodes() + nx.number_connected_components(g),
         route_cells=route,
-        route_length_mm=(len(route) - 1) * p.cell_mm,
+        route_length_mm=sum(
+            p.level_mm if a[0] != b[0] else p.cell_mm for a, b in zip(route[:-1], route[1:], strict=True)
+        ),
         route_moves=_moves(route),
         max_robot_diameter_mm=min(p.width_mm, p.height_mm),
-        volume_mm3=(g.number_of_nodes() * p.width_mm**2 + len(openings) * p.width_mm * (p.cell_mm - p.width_mm))
-        * p.height_mm,
+        volume_mm3=(
+            g.number_of_nodes() * p.width_mm**2 * p.height_mm
+            + (len(openings) - n_shafts) * p.width_mm * (p.cell_mm - p.width_mm) * p.height_mm
+            + n_shafts * p.width_mm**2 * (p.level_mm - p.height_mm)
+        ),
     )
     kind = "braided" if p.braid > 0 else "perfect"
-    mid = f"maze-{p.algorithm}-{p.rows}x{p.cols}-b{int(round(100 * p.braid))}-s{seed}"
+    size = f"{p.rows}x{p.cols}" + (f"x{p.levels}" if p.levels > 1 else "")
+    mid = f"maze-{p.algorithm}-{size}-b{int(round(100 * p.braid))}-s{seed}"
     lo = (-p.cell_mm, -p.cell_mm, 0.0)
     spec = WorldSpec(
         id=mid,
-        title=f"Generated {kind} maze, {p.rows} x {p.cols} cells ({p.algorithm}, seed {seed})",
+        title=f"Generated {kind} maze, {p.rows} x {p.cols} cells x {p.levels} level(s) ({p.algorithm}, seed {seed})",
         description=(
             f"{p.cell_mm:g} mm cells, {p.width_mm:g} x {p.height_mm:g} mm corridors; "
             f"shortest route {truth.route_length_mm:g} mm in {truth.route_moves} straight moves."
@@ -274,6 +295,7 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
             "maze": {
                 "rows": p.rows,
                 "cols": p.cols,
+                "levels": p.levels,
                 "algorithm": p.algorithm,
                 "braid": p.braid,
                 "grid_pitch_mm": p.cell_mm,

@@ -17,6 +17,8 @@ FAMILIES = [
     MazeParams(
         rows=3, cols=6, algorithm="kruskal", braid=0.5, cell_mm=10.0, width_mm=6.0, height_mm=4.0, robot_diameter_mm=3.0
     ),
+    MazeParams(rows=3, cols=4, levels=2, level_mm=14.0),
+    MazeParams(rows=3, cols=3, levels=3, braid=0.5, algorithm="kruskal"),
 ]
 
 
@@ -37,14 +39,19 @@ def test_topology_and_route_follow_the_cell_graph(params):
         m = generate_maze(params, seed)
         t = m.truth
         g = nx.Graph(t.openings)
-        assert g.number_of_nodes() == params.rows * params.cols and nx.is_connected(g)
+        assert g.number_of_nodes() == params.levels * params.rows * params.cols and nx.is_connected(g)
         assert t.loops == g.number_of_edges() - g.number_of_nodes() + 1
         if params.braid == 0:
             assert t.loops == 0 and nx.is_tree(g)
         assert t.ends == sum(1 for c in g if g.degree(c) == 1)
         assert t.junctions == sum(1 for c in g if g.degree(c) >= 3)
-        assert len(t.route_cells) - 1 == nx.shortest_path_length(g, (0, 0), (params.rows - 1, params.cols - 1))
-        assert t.route_length_mm == pytest.approx((len(t.route_cells) - 1) * params.cell_mm)
+        end = (params.levels - 1, params.rows - 1, params.cols - 1)
+        assert len(t.route_cells) - 1 == nx.shortest_path_length(g, (0, 0, 0), end)
+        steps = list(zip(t.route_cells[:-1], t.route_cells[1:], strict=True))
+        shafts = sum(1 for a, b in steps if a[0] != b[0])
+        assert t.route_length_mm == pytest.approx((len(steps) - shafts) * params.cell_mm + shafts * params.level_mm)
+        if params.levels > 1:
+            assert any(a[0] != b[0] for a, b in t.openings)  # the levels are joined by shafts
         assert t.max_robot_diameter_mm == min(params.width_mm, params.height_mm)
         assert len(m.spec.pieces) == g.number_of_edges()
 
@@ -76,5 +83,9 @@ def test_bad_parameters_are_refused_by_name():
         MazeParams(width_mm=12.0, cell_mm=12.0)
     with pytest.raises(SettingsError, match="robot_diameter_mm"):
         MazeParams(robot_diameter_mm=7.0)
+    with pytest.raises(SettingsError, match="level_mm"):
+        MazeParams(levels=2, level_mm=7.0, height_mm=7.0)
+    with pytest.raises(SettingsError, match="levels"):
+        MazeParams(levels=4)
     with pytest.raises(SettingsError, match="seed"):
         generate_maze(MazeParams(), seed=-1)
