@@ -21,7 +21,6 @@ from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
 from autonav.perception.calibrate import Calibration, find_fiducials
 from autonav.perception.localize import Localizer, make_localizer
-from autonav.perception.track import ConstantDepth, DepthModel
 from autonav.sim.faults import FaultInjector
 from autonav.sim.simulator import SimSettings, SimState, Simulator
 from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
@@ -144,12 +143,8 @@ def build_episode(
         if off is not None:
             cal = _offset_calibration(cal, off)
         if loc is None:
-            depth: DepthModel
-            if spec.estimator.depth == "centerline":
-                depth = wa.depth
-            else:
-                lo, hi = w.lumen.mesh.bounds
-                depth = ConstantDepth(float(w.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
+            # "start": make_localizer's own prior, the start's depth (known to a sixth of the lumen's depth).
+            depth = wa.depth if spec.estimator.depth == "centerline" else None
             loc = make_localizer(w, cal, per.detector, depth=depth)
     supervisor = Supervisor(limits, SupervisorSettings(spec.safety.lost_timeout_s))
     nav = Navigator(
