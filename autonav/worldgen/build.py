@@ -14,12 +14,14 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import manifold3d as mf
 import numpy as np
 import trimesh
 
 from autonav.errors import SettingsError
+from autonav.world import World, load_world
 
 SEGMENTS = 64  # facets around a round channel: MIS radius = r cos(pi/64) = 0.9988 r
 
@@ -232,3 +234,36 @@ def write_folder(spec: WorldSpec, out: Path, generator: str = "worlds/generate.p
         meshes["lumen"] = "lumen.stl"
     write_world(spec, out, meshes, generator)
     return out / "world.toml"
+
+
+class GeneratedWorld:
+    """What every generator returns (a frozen dataclass with ``spec`` and ``seed``): a world to write or load.
+
+    Subclasses give the generator's label and the truth as JSON.
+    """
+
+    spec: WorldSpec
+    seed: int
+
+    @property
+    def id(self) -> str:
+        return self.spec.id
+
+    def label(self) -> str:
+        """Who made it, for the world file's header."""
+        raise NotImplementedError
+
+    def truth_json(self) -> dict[str, Any]:
+        """The exact truth, as written to ``truth.json``."""
+        raise NotImplementedError
+
+    def write(self, folder: str | Path) -> Path:
+        """Write the world folder (``world.toml``, ``twin.obj``, ``lumen.stl``, ``truth.json``); returns world.toml."""
+        out = Path(folder)
+        toml = write_folder(self.spec, out, generator=self.label())
+        (out / "truth.json").write_text(json.dumps(self.truth_json(), indent=1) + "\n", encoding="utf-8")
+        return toml
+
+    def world(self, folder: str | Path) -> World:
+        """Write the world folder and load it back, validated like any world."""
+        return load_world(self.write(folder))

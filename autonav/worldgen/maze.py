@@ -16,18 +16,24 @@ robot diameter that fits every corridor, and the lumen's volume. Deterministic f
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import networkx as nx
 import numpy as np
 
 from autonav.errors import SettingsError
-from autonav.world import World, load_world
-from autonav.worldgen.build import Piece, WorldSpec, box, check_seed, imaging_for, shaft, union, write_folder
+from autonav.worldgen.build import (
+    GeneratedWorld,
+    Piece,
+    WorldSpec,
+    box,
+    check_seed,
+    imaging_for,
+    shaft,
+    union,
+)
 
 ALGORITHMS = ("backtracker", "kruskal")
 Cell = tuple[int, int, int]  # (level, row, col)
@@ -200,7 +206,7 @@ def _moves(cells: list[Cell]) -> int:
 
 
 @dataclass(frozen=True)
-class GeneratedMaze:
+class GeneratedMaze(GeneratedWorld):
     """A generated maze: its world (to write or load) and its exact truth."""
 
     params: MazeParams
@@ -208,21 +214,11 @@ class GeneratedMaze:
     spec: WorldSpec
     truth: MazeTruth
 
-    @property
-    def id(self) -> str:
-        return self.spec.id
+    def label(self) -> str:
+        return f"autonav.worldgen.maze (seed {self.seed})"
 
-    def write(self, folder: str | Path) -> Path:
-        """Write the world folder (``world.toml``, ``twin.obj``, ``lumen.stl``, ``truth.json``); returns world.toml."""
-        out = Path(folder)
-        toml = write_folder(self.spec, out, generator=f"autonav.worldgen.maze (seed {self.seed})")
-        truth = {"params": asdict(self.params), "seed": self.seed, **self.truth.to_json()}
-        (out / "truth.json").write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")
-        return toml
-
-    def world(self, folder: str | Path) -> World:
-        """Write the world folder and load it back, validated like any world."""
-        return load_world(self.write(folder))
+    def truth_json(self) -> dict[str, Any]:
+        return {"params": asdict(self.params), "seed": self.seed, **self.truth.to_json()}
 
 
 def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedMaze:

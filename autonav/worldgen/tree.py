@@ -17,17 +17,24 @@ cos(pi / SEGMENTS) for the faceted mesh's inscribed circle. Deterministic from t
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from typing import Any
 
 import manifold3d as mf
 import numpy as np
 
 from autonav.errors import SettingsError
-from autonav.world import World, load_world
-from autonav.worldgen.build import SEGMENTS, Piece, WorldSpec, check_seed, cone, imaging_for, union, write_folder
+from autonav.worldgen.build import (
+    SEGMENTS,
+    GeneratedWorld,
+    Piece,
+    WorldSpec,
+    check_seed,
+    cone,
+    imaging_for,
+    union,
+)
 
 GOAL_INSET_MM = 4.0
 JUNCTIONS = ("sharp", "sphere")
@@ -142,7 +149,7 @@ class TreeTruth:
 
 
 @dataclass(frozen=True)
-class GeneratedTree:
+class GeneratedTree(GeneratedWorld):
     """A generated tree: its world (to write or load) and its exact truth."""
 
     family: str
@@ -151,21 +158,11 @@ class GeneratedTree:
     spec: WorldSpec
     truth: TreeTruth
 
-    @property
-    def id(self) -> str:
-        return self.spec.id
+    def label(self) -> str:
+        return f"autonav.worldgen.tree ({self.family}, seed {self.seed})"
 
-    def write(self, folder: str | Path) -> Path:
-        """Write the world folder (``world.toml``, ``twin.obj``, ``lumen.stl``, ``truth.json``); returns world.toml."""
-        out = Path(folder)
-        toml = write_folder(self.spec, out, generator=f"autonav.worldgen.tree ({self.family}, seed {self.seed})")
-        truth = {"family": self.family, "params": asdict(self.params), "seed": self.seed, **asdict(self.truth)}
-        (out / "truth.json").write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")
-        return toml
-
-    def world(self, folder: str | Path) -> World:
-        """Write the world folder and load it back, validated like any world."""
-        return load_world(self.write(folder))
+    def truth_json(self) -> dict[str, Any]:
+        return {"family": self.family, "params": asdict(self.params), "seed": self.seed, **asdict(self.truth)}
 
 
 @dataclass

@@ -15,17 +15,24 @@ the largest robot that passes (2 r_min cos(pi / SEGMENTS)).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
+from typing import Any
 
 import manifold3d as mf
 import numpy as np
 
 from autonav.errors import SettingsError
-from autonav.world import World, load_world
-from autonav.worldgen.build import SEGMENTS, Piece, WorldSpec, check_seed, cone, imaging_for, union, write_folder
+from autonav.worldgen.build import (
+    SEGMENTS,
+    GeneratedWorld,
+    Piece,
+    WorldSpec,
+    check_seed,
+    cone,
+    imaging_for,
+    union,
+)
 from autonav.worldgen.tree import GOAL_INSET_MM
 
 
@@ -95,7 +102,7 @@ class TubeTruth:
 
 
 @dataclass(frozen=True)
-class GeneratedTube:
+class GeneratedTube(GeneratedWorld):
     """A generated tube: its world (to write or load) and its exact truth."""
 
     params: TubeParams
@@ -103,21 +110,11 @@ class GeneratedTube:
     spec: WorldSpec
     truth: TubeTruth
 
-    @property
-    def id(self) -> str:
-        return self.spec.id
+    def label(self) -> str:
+        return f"autonav.worldgen.tube (seed {self.seed})"
 
-    def write(self, folder: str | Path) -> Path:
-        """Write the world folder (``world.toml``, ``twin.obj``, ``lumen.stl``, ``truth.json``); returns world.toml."""
-        out = Path(folder)
-        toml = write_folder(self.spec, out, generator=f"autonav.worldgen.tube (seed {self.seed})")
-        truth = {"params": asdict(self.params), "seed": self.seed, **asdict(self.truth)}
-        (out / "truth.json").write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")
-        return toml
-
-    def world(self, folder: str | Path) -> World:
-        """Write the world folder and load it back, validated like any world."""
-        return load_world(self.write(folder))
+    def truth_json(self) -> dict[str, Any]:
+        return {"params": asdict(self.params), "seed": self.seed, **asdict(self.truth)}
 
 
 def _curve(p: TubeParams, rng: np.random.Generator, scale: float, n: int) -> np.ndarray:
