@@ -236,6 +236,38 @@ def write_folder(spec: WorldSpec, out: Path, generator: str = "worlds/generate.p
     return out / "world.toml"
 
 
+def helix_robot(diameter_mm: float) -> dict[str, object]:
+    """The seed's soft helix (branch-v1: 1.5 mm), scaled to ``diameter_mm``: the ``[robot]`` table."""
+    d = float(diameter_mm)
+    return {
+        "kind": "helix",
+        "diameter_mm": d,
+        "length_mm": round(d * 10.0 / 3.0, 6),
+        "pitch_mm": d,
+        "magnetic_moment_A_m2": 0.0005,
+        "density_kg_m3": 3190.0,
+        "handedness": 1,
+        "mm_per_rev": round(0.47 * d / 1.5, 6),
+    }
+
+
+def corner_fiducials(bounds: np.ndarray, gap_mm: float = 6.0, diameter_mm: float = 2.0) -> list:
+    """Three fiducials in z = 0 outside the lumen's x-y box (corners lo-lo, hi-lo, lo-hi), ``gap_mm`` from it."""
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    corners = ((lo[0], lo[1]), (hi[0], lo[1]), (lo[0], hi[1]))
+    signs = ((-1, -1), (1, -1), (-1, 1))
+    return [
+        (f"F{i + 1}", (round(float(x + sx * gap_mm), 3), round(float(y + sy * gap_mm), 3), 0.0), diameter_mm)
+        for i, ((x, y), (sx, sy)) in enumerate(zip(corners, signs, strict=True))
+    ]
+
+
+def imaging_around(bounds: np.ndarray, margin_mm: float = 20.0) -> dict[str, object]:
+    """A 640 x 480 view centred on the lumen, its pixel size fitting the x-y extent plus ``margin_mm`` (>= 0.1 mm)."""
+    ext = np.asarray(bounds[1], float) - np.asarray(bounds[0], float)
+    return imaging_for(bounds, round(max(0.1, (ext[0] + margin_mm) / 600.0, (ext[1] + margin_mm) / 440.0), 4))
+
+
 class GeneratedWorld:
     """What every generator returns (a frozen dataclass with ``spec`` and ``seed``): a world to write or load.
 

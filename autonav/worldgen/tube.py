@@ -30,7 +30,9 @@ from autonav.worldgen.build import (
     WorldSpec,
     check_seed,
     cone,
-    imaging_for,
+    corner_fiducials,
+    helix_robot,
+    imaging_around,
     union,
 )
 from autonav.worldgen.tree import GOAL_INSET_MM
@@ -186,8 +188,6 @@ def generate_tube(params: TubeParams | None = None, seed: int = 0) -> GeneratedT
         max_robot_diameter_mm=round(2 * r_min * math.cos(math.pi / SEGMENTS), 6),
         min_bend_radius_mm=round(bend, 6),
     )
-    lo, hi = lumen.bounds
-    ext = hi - lo
     kind = "3-D" if p.three_d else "flat"
     spec = WorldSpec(
         id=f"tube-b{p.bends}-t{p.tortuosity:g}-{'3d' if p.three_d else 'flat'}-st{p.stenosis:g}-an{p.aneurysm:g}-s{seed}",
@@ -196,24 +196,11 @@ def generate_tube(params: TubeParams | None = None, seed: int = 0) -> GeneratedT
             f"radius {p.radius_mm:g} mm (stenosis {p.stenosis:g}, aneurysm {p.aneurysm:g}); "
             f"route {truth.route_length_mm:.1f} mm; narrowest radius {truth.min_radius_mm:.2f} mm."
         ),
-        robot={
-            "kind": "helix",
-            "diameter_mm": p.robot_diameter_mm,
-            "length_mm": round(p.robot_diameter_mm * 10.0 / 3.0, 6),
-            "pitch_mm": p.robot_diameter_mm,
-            "magnetic_moment_A_m2": 0.0005,
-            "density_kg_m3": 3190.0,
-            "handedness": 1,
-            "mm_per_rev": round(0.47 * p.robot_diameter_mm / 1.5, 6),
-        },
+        robot=helix_robot(p.robot_diameter_mm),
         start=("START", tuple(float(x) for x in np.round(ends[0], 6))),  # type: ignore[arg-type]
         goals=[("END", tuple(float(x) for x in np.round(ends[1], 6)))],  # type: ignore[list-item]
-        fiducials=[
-            ("F1", (round(float(lo[0]) - 6.0, 3), round(float(lo[1]) - 6.0, 3), 0.0), 2.0),
-            ("F2", (round(float(hi[0]) + 6.0, 3), round(float(lo[1]) - 6.0, 3), 0.0), 2.0),
-            ("F3", (round(float(lo[0]) - 6.0, 3), round(float(hi[1]) + 6.0, 3), 0.0), 2.0),
-        ],
-        imaging=imaging_for(lumen.bounds, round(max(0.1, (ext[0] + 20) / 600.0, (ext[1] + 20) / 440.0), 4)),
+        fiducials=corner_fiducials(lumen.bounds),
+        imaging=imaging_around(lumen.bounds),
         pieces=[
             Piece(tuple(pts[i]), tuple(pts[i + 1]), float(radius[i]), float(radius[i + 1]))  # type: ignore[arg-type]
             for i in range(n - 1)
