@@ -23,6 +23,7 @@ import trimesh
 from autonav.errors import SettingsError
 from autonav.world import World, load_world
 
+MAGNET = {"moment_A_m2": 113.0, "diameter_mm": 50.0, "length_mm": 50.0, "max_frequency_hz": 100.0}
 SEGMENTS = 64  # facets around a round channel: MIS radius = r cos(pi/64) = 0.9988 r
 
 
@@ -56,6 +57,7 @@ class WorldSpec:
     block_margin_mm: float = 10.0
     extra: dict[str, dict[str, object]] = field(default_factory=dict)
     write_lumen: bool = True
+    magnet: dict[str, float] = field(default_factory=lambda: dict(MAGNET))
 
 
 def _frame(direction: np.ndarray) -> np.ndarray:
@@ -112,7 +114,6 @@ def union(parts: list[mf.Manifold]) -> trimesh.Trimesh:
 
 # --------------------------------------------------------------------------- worlds
 
-MAGNET = {"moment_A_m2": 113.0, "diameter_mm": 50.0, "length_mm": 50.0, "max_frequency_hz": 100.0}
 FLUID_WATER = {"viscosity_Pa_s": 1.0e-3, "density_kg_m3": 1000.0}
 
 
@@ -186,7 +187,7 @@ def write_world(spec: WorldSpec, out: Path, meshes: dict[str, str], generator: s
             )
         )
     lines.append(_table("imaging", spec.imaging))
-    lines.append(_table("magnet", MAGNET))
+    lines.append(_table("magnet", spec.magnet))
     if spec.lumen is None:
         raise ValueError(f"world {spec.id}: no lumen mesh to place the arm by")
     c = 0.5 * (np.asarray(spec.lumen.bounds[0]) + np.asarray(spec.lumen.bounds[1]))

@@ -1,10 +1,11 @@
 """Generated mazes with exact truth: perfect or braided, flat or multi-level, square corridors on a grid.
 
 A maze is a spanning tree of a ``levels`` x ``rows`` x ``cols`` grid of cells (recursive
-backtracker or Kruskal), optionally *braided*: a share of its dead ends gets one more
+backtracker, Prim, Kruskal or Wilson), optionally *braided*: a share of its dead ends gets one more
 opening, so corridors form loops. Every opening is a straight corridor between two cell
 centres: ``width_mm`` wide and ``height_mm`` high within a level, a vertical ``width_mm``
-square shaft between levels ``level_mm`` apart; so a dead end sticks out exactly one cell.
+square shaft between levels ``level_mm`` apart (or round corridors and shafts, with a sphere
+at every cell); so a dead end sticks out exactly one cell.
 Cells are (level, row, col); START is (0, 0, 0), END (levels - 1, rows - 1, cols - 1).
 
 The truth is exact, from the cell graph: the centerline (one straight piece per opening,
@@ -20,22 +21,26 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import manifold3d as mf
 import networkx as nx
 import numpy as np
 
 from autonav.errors import SettingsError
 from autonav.worldgen.build import (
+    SEGMENTS,
     GeneratedWorld,
     Piece,
     WorldSpec,
     box,
     check_seed,
+    cone,
     imaging_for,
     shaft,
     union,
 )
 
-ALGORITHMS = ("backtracker", "kruskal")
+ALGORITHMS = ("backtracker", "prim", "kruskal", "wilson")
+SHAPES = ("box", "round")
 Cell = tuple[int, int, int]  # (level, row, col)
 
 
@@ -51,14 +56,18 @@ class MazeParams:
         Floors of cells (1-3) stacked along z, joined by shafts.
     level_mm : float
         Distance between floors (> height_mm).
-    algorithm : {"backtracker", "kruskal"}
-        How the spanning tree is drawn: long winding corridors, or many short branches.
+    algorithm : {"backtracker", "prim", "kruskal", "wilson"}
+        How the spanning tree is drawn: long winding corridors (backtracker), many short
+        branches (Prim, Kruskal), or uniformly among all spanning trees (Wilson's loop-erased walks).
     braid : float
         Share of dead ends (other than START and END) that get one more opening, in [0, 1].
     cell_mm : float
         Distance between neighbouring cell centres.
     width_mm, height_mm : float
         Corridor cross-section (square corridors when equal); width < cell_mm.
+    shape : {"box", "round"}
+        Rectangular corridors, or round ones (cylinders of diameter ``width_mm`` joined by spheres
+        at the cells; ``height_mm`` must equal ``width_mm``).
     robot_diameter_mm : float
         Diameter of the bead the world carries (must fit: < min(width, height)).
     """
@@ -73,6 +82,7 @@ class MazeParams:
     width_mm: float = 7.0
     height_mm: float = 7.0
     robot_diameter_mm: float = 5.0
+    shape: str = "box"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rows, int) and isinstance(self.cols, int) and self.rows >= 2 and self.cols >= 2):
@@ -83,6 +93,10 @@ class MazeParams:
             raise SettingsError(f"maze of {self.levels * self.rows * self.cols} cells is too large (at most 400 cells)")
         if self.algorithm not in ALGORITHMS:
             raise SettingsError(f"unknown maze algorithm {self.algorithm!r} ({', '.join(ALGORITHMS)})")
+        if self.shape not in SHAPES:
+            raise SettingsError(f"unknown corridor shape {self.shape!r} ({', '.join(SHAPES)})")
+        if self.shape == "round" and self.height_mm != self.width_mm:
+            raise SettingsError(f"round corridors: height_mm ({self.height_mm}) must equal width_mm ({self.width_mm})")
         if not (0.0 <= self.braid <= 1.0):
             raise SettingsError(f"braid must be in [0, 1], got {self.braid}")
         for name in ("cell_mm", "level_mm", "width_mm", "height_mm", "robot_diameter_mm"):
@@ -122,9 +136,9 @@ class MazeTruth:
         Straight moves along it (direction changes + 1).
     max_robot_diameter_mm : float
         The largest ball that passes every corridor and turn: the smaller corridor side.
-    volume_mm3 : float
+    volume_mm3 : float or None
         The lumen's volume: the cells' boxes, the corridors between them and the shafts' parts
-        between floors.
+        between floors (None for round corridors, whose union has no closed form).
     """
 
     openings: list[tuple[Cell, Cell]]
@@ -135,7 +149,7 @@ class MazeTruth:
     route_length_mm: float
     route_moves: int
     max_robot_diameter_mm: float
-    volume_mm3: float
+    volume_mm3: float | None
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -167,6 +181,34 @@ def _spanning_tree(p: MazeParams, rng: np.random.Generator) -> nx.Graph:
             g.add_edge(cur, nxt)
             seen.add(nxt)
             stack.append(nxt)
+    elif p.algorithm == "prim":  # grow one region, opening a random wall on its border each time
+        start = cells[int(rng.integers(len(cells)))]
+        seen = {start}
+        border = [(start, n) for n in _neighbours(start, p)]
+        while border:
+            a, b = border.pop(int(rng.integers(len(border))))
+            if b in seen:
+                continue
+            g.add_edge(a, b)
+            seen.add(b)
+            border.extend((b, n) for n in _neighbours(b, p) if n not in seen)
+    elif p.algorithm == "wilson":  # loop-erased random walks into the tree: uniform spanning trees
+        order = [cells[int(i)] for i in rng.permutation(len(cells))]
+        in_tree = {order[0]}
+        for cell in order[1:]:
+            if cell in in_tree:
+                continue
+            nxt: dict[Cell, Cell] = {}
+            cur = cell
+            while cur not in in_tree:  # the last exit from each cell erases the loops
+                nb = _neighbours(cur, p)
+                nxt[cur] = nb[int(rng.integers(len(nb)))]
+                cur = nxt[cur]
+            cur = cell
+            while cur not in in_tree:
+                g.add_edge(cur, nxt[cur])
+                in_tree.add(cur)
+                cur = nxt[cur]
     else:  # Kruskal: walls in random order, opened when they join two separate regions
         walls = [(a, b) for a in cells for b in _neighbours(a, p) if a < b]
         order = rng.permutation(len(walls))
@@ -235,10 +277,19 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
         return (c[2] * p.cell_mm, c[1] * p.cell_mm, c[0] * p.level_mm)
 
     hw, hh = 0.5 * p.width_mm, 0.5 * p.height_mm
-    lumen = union([shaft(xyz(a), xyz(b), hw, hh) if a[0] != b[0] else box(xyz(a), xyz(b), hw, hh) for a, b in openings])
+    if p.shape == "round":  # cylinders between cell centres, a sphere at every cell (the turns)
+        lumen = union(
+            [cone(xyz(a), xyz(b), hw, hw) for a, b in openings]
+            + [mf.Manifold.sphere(hw, SEGMENTS).translate(xyz(c)) for c in g.nodes]
+        )
+        r_in = hw * math.cos(math.pi / SEGMENTS)  # the polygonal section's inscribed radius
+    else:
+        lumen = union(
+            [shaft(xyz(a), xyz(b), hw, hh) if a[0] != b[0] else box(xyz(a), xyz(b), hw, hh) for a, b in openings]
+        )
+        r_in = 0.5 * min(p.width_mm, p.height_mm)
     n_shafts = sum(1 for a, b in openings if a[0] != b[0])
     route = nx.shortest_path(g, start, end)
-    r_in = 0.5 * min(p.width_mm, p.height_mm)
     truth = MazeTruth(
         openings=openings,  # type: ignore[arg-type]
         ends=sum(1 for c in g.nodes if g.degree(c) == 1),
@@ -249,8 +300,10 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
             p.level_mm if a[0] != b[0] else p.cell_mm for a, b in zip(route[:-1], route[1:], strict=True)
         ),
         route_moves=_moves(route),
-        max_robot_diameter_mm=min(p.width_mm, p.height_mm),
-        volume_mm3=(
+        max_robot_diameter_mm=round(2 * r_in, 6),
+        volume_mm3=None
+        if p.shape == "round"
+        else (
             g.number_of_nodes() * p.width_mm**2 * p.height_mm
             + (len(openings) - n_shafts) * p.width_mm * (p.cell_mm - p.width_mm) * p.height_mm
             + n_shafts * p.width_mm**2 * (p.level_mm - p.height_mm)
@@ -258,7 +311,7 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
     )
     kind = "braided" if p.braid > 0 else "perfect"
     size = f"{p.rows}x{p.cols}" + (f"x{p.levels}" if p.levels > 1 else "")
-    mid = f"maze-{p.algorithm}-{size}-b{int(round(100 * p.braid))}-s{seed}"
+    mid = f"maze-{p.algorithm}-{size}-b{int(round(100 * p.braid))}{'-round' if p.shape == 'round' else ''}-s{seed}"
     lo = (-p.cell_mm, -p.cell_mm, 0.0)
     spec = WorldSpec(
         id=mid,
@@ -293,6 +346,7 @@ def generate_maze(params: MazeParams | None = None, seed: int = 0) -> GeneratedM
                 "cols": p.cols,
                 "levels": p.levels,
                 "algorithm": p.algorithm,
+                "shape": p.shape,
                 "braid": p.braid,
                 "grid_pitch_mm": p.cell_mm,
                 "solution_moves": truth.route_moves,

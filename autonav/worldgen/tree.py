@@ -39,7 +39,7 @@ from autonav.worldgen.build import (
 )
 
 GOAL_INSET_MM = 4.0
-JUNCTIONS = ("sharp", "sphere")
+JUNCTIONS = ("sharp", "sphere", "fillet")
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -63,7 +63,10 @@ class ConesParams:
     cone_length_mm : float
     tip_diameters_mm : tuple of float or None
         One per cone (>= 0.5 mm, at most the trunk's); drawn in [0.5, trunk] when None.
-    junction : {"sharp", "sphere"}
+    junction : {"sharp", "sphere", "fillet"}
+        The plain union, a sphere of the trunk's radius at the junction, or a fillet: the convex
+        hull of the trunk's and the cones' first trunk radius past the junction, which fills the
+        crotches between them.
     robot_diameter_mm : float
         Diameter of the helix the world carries.
     """
@@ -247,6 +250,16 @@ def generate_cones(params: ConesParams | None = None, seed: int = 0) -> Generate
         )
         branches.append(_Branch(j, e, R, 0.5 * tip, 0))
         parts.append(cone(j, e, R, 0.5 * tip))
+    if p.junction == "fillet":
+        # Short stubs around the junction (a trunk radius along each branch, at that point's
+        # radius); their hull only adds lumen between the branches, so the truth is unchanged.
+        u = [(b.end - b.start) / np.linalg.norm(b.end - b.start) for b in branches]
+        stubs = [cone(j - R * u[0], j, R, R)]
+        for b, d in zip(branches[1:], u[1:], strict=True):
+            reach = min(R, 0.5 * float(np.linalg.norm(b.end - b.start)))
+            r_at = b.r0 + (b.r1 - b.r0) * reach / float(np.linalg.norm(b.end - b.start))
+            stubs.append(cone(j, j + reach * d, R, r_at))
+        parts.append(mf.Manifold.batch_hull(stubs))
     wid = f"cones-{p.n_cones}-f{p.fan_deg:g}-{p.junction}-s{seed}"
     spec, truth = _world(
         "cones", wid, f"Trunk and {p.n_cones} cones ({p.junction} junction)", branches, p.robot_diameter_mm, parts, seed

@@ -19,7 +19,11 @@ FAMILIES = [
     ),
     MazeParams(rows=3, cols=4, levels=2, level_mm=14.0),
     MazeParams(rows=3, cols=3, levels=3, braid=0.5, algorithm="kruskal"),
+    MazeParams(rows=4, cols=6, algorithm="prim", braid=0.3),
+    MazeParams(rows=5, cols=5, algorithm="wilson"),
+    MazeParams(rows=3, cols=4, levels=2, algorithm="wilson", level_mm=14.0),
 ]
+ROUND = [MazeParams(rows=4, cols=5, shape="round"), MazeParams(rows=3, cols=3, levels=2, braid=1.0, shape="round")]
 
 
 @pytest.mark.parametrize("params", FAMILIES)
@@ -29,11 +33,28 @@ def test_the_mesh_is_closed_and_has_the_analytic_volume(params):
         lumen = m.spec.lumen
         assert lumen.is_watertight and lumen.is_winding_consistent
         assert lumen.volume == pytest.approx(m.truth.volume_mm3, rel=1e-9)
+        assert m.spec.pieces[0].r0 == 0.5 * min(params.width_mm, params.height_mm)
         # Genus: a closed surface with g handles has Euler number 2 - 2 g; each loop is a handle.
         assert lumen.euler_number == 2 - 2 * m.truth.loops
 
 
-@pytest.mark.parametrize("params", FAMILIES)
+@pytest.mark.parametrize("params", ROUND)
+def test_round_corridors_are_closed_with_the_genus_of_their_loops(params):
+    import math
+
+    m = generate_maze(params, 1)
+    lumen, t = m.spec.lumen, m.truth
+    assert lumen.is_watertight and lumen.is_winding_consistent and lumen.euler_number == 2 - 2 * t.loops
+    r = 0.5 * params.width_mm
+    assert t.volume_mm3 is None and t.max_robot_diameter_mm == pytest.approx(2 * r * math.cos(math.pi / 64))
+    # Between the inscribed polygonal tube and the round one: the corridors' union minus overlaps.
+    n_open, n_cells = len(t.openings), params.levels * params.rows * params.cols
+    upper = n_open * math.pi * r**2 * params.cell_mm + n_cells * 4 / 3 * math.pi * r**3
+    lower = n_open * math.pi * (r * math.cos(math.pi / 64)) ** 2 * (params.cell_mm - 2 * r)
+    assert lower < lumen.volume < upper
+
+
+@pytest.mark.parametrize("params", FAMILIES + ROUND)
 def test_topology_and_route_follow_the_cell_graph(params):
     for seed in range(3):
         m = generate_maze(params, seed)
@@ -52,7 +73,8 @@ def test_topology_and_route_follow_the_cell_graph(params):
         assert t.route_length_mm == pytest.approx((len(steps) - shafts) * params.cell_mm + shafts * params.level_mm)
         if params.levels > 1:
             assert any(a[0] != b[0] for a, b in t.openings)  # the levels are joined by shafts
-        assert t.max_robot_diameter_mm == min(params.width_mm, params.height_mm)
+        if params.shape == "box":
+            assert t.max_robot_diameter_mm == min(params.width_mm, params.height_mm)
         assert len(m.spec.pieces) == g.number_of_edges()
 
 
@@ -75,8 +97,10 @@ def test_same_seed_same_files_other_seed_other_maze(tmp_path):
 
 
 def test_bad_parameters_are_refused_by_name():
-    with pytest.raises(SettingsError, match="unknown maze algorithm 'prim'"):
-        MazeParams(algorithm="prim")
+    with pytest.raises(SettingsError, match="unknown maze algorithm 'eller'"):
+        MazeParams(algorithm="eller")
+    with pytest.raises(SettingsError, match="round corridors"):
+        MazeParams(shape="round", width_mm=7.0, height_mm=5.0)
     with pytest.raises(SettingsError, match="braid"):
         MazeParams(braid=1.5)
     with pytest.raises(SettingsError, match="width_mm"):
