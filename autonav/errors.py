@@ -126,3 +126,11 @@ class TrackingError(AutonavError, ValueError):
 
 class FrameError(AutonavError, ValueError):
     """A frame or image source is unusable (empty, wrong type, NaN, truncated, corrupt)."""
+
+
+class RunTimeout(BaseException):  # noqa: N818 (like KeyboardInterrupt: not an error of the input)
+    """A benchmark run passed its wall-clock limit (raised asynchronously in the running thread).
+
+    A ``BaseException``, like ``KeyboardInterrupt``, so no ``except Exception`` on the way swallows
+    it; the loop's ``finally`` blocks still stop the magnet and close the sinks.
+    """

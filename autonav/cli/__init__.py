@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from autonav.cli import perception, planning, run, sim, worlds
+from autonav.cli import bench, perception, planning, run, sim, worlds
 from autonav.cli.common import EXIT_BAD_INPUT, EXIT_GOAL_NOT_REACHED, EXIT_INFEASIBLE, EXIT_OK
 from autonav.errors import AutonavError
 
@@ -34,6 +34,7 @@ COMMAND_GROUPS: tuple[tuple[str, Callable[[Any], None]], ...] = (
     ("sim", sim.register),  # sim
     ("run", run.register),  # run
     ("perception", perception.register),  # detect, track
+    ("bench", bench.register),  # bench list | generate | run | report | compare
 )
 
 
