@@ -120,8 +120,17 @@ class ResultStore:
             self.db = sqlite3.connect(self.out / "results.sqlite", timeout=30.0)
         except (OSError, sqlite3.Error) as exc:
             raise SettingsError(f"cannot open results in {self.out}: {exc}") from None
-        self.db.executescript(_SCHEMA)
-        self.db.commit()
+        try:
+            self.db.executescript(_SCHEMA)
+            self.db.commit()
+            cols = [r[1] for r in self.db.execute("PRAGMA table_info(runs)")]
+        except sqlite3.DatabaseError as exc:
+            raise SettingsError(f"{self.out / 'results.sqlite'}: not a results database ({exc})") from None
+        want = ["problem_id", "experiment_id", *RECORD_KEYS[1:], *(f"m_{k}" for k in METRIC_KEYS), "metrics",
+                "finished_at"]
+        if cols != want:
+            raise SettingsError(f"{self.out / 'results.sqlite'} was written by another version of autonav bench "
+                                "(its runs table has other columns): use a new output folder")
         self._rewrite_csv()
 
     # ------------------------------------------------------------------ experiments

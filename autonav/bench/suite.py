@@ -59,7 +59,7 @@ from autonav.sim.faults import FaultSettings
 
 TASKS = ("centerline", "plan", "loop")
 PERCEPTIONS = ("truth", "xray")
-GENERATOR_VERSION = 1  # bump when a generator's output changes for the same params and seed
+GENERATOR_VERSION = 2  # bump when a generator's output changes for the same params and seed
 
 _SUITE_KEYS = {"name", "tier", "description", "timeout_s", "retries", "worlds", "tasks", "schema"}
 _WORLD_KEYS = {"name", "family", "count", "seed", "grid", "ranges", "params", "setup"}

@@ -82,6 +82,7 @@ METRICS = {
         "true_length_mm",
         "length_ratio",
         "min_clearance_mm",
+        "min_wall_clearance_mm",
         "moves",
         "true_moves",
         "robot_diameter_mm",
@@ -274,11 +275,18 @@ def _plan(world: World, truth: Mapping[str, Any], goal: str, margin: float) -> t
         length_ratio=round(length / m["true_length_mm"], 5) if m["true_length_mm"] else None,
         min_clearance_mm=round(float(np.min(route.radius_mm)) - route.robot_radius_mm, 4),
         moves=len(route.moves_mm) - 1,
+        # Checked against the mesh, not the centerline: the robot's clearance from the wall along the route.
+        min_wall_clearance_mm=round(float(np.min(assets.geometry.signed_distance(route.points_mm)))
+                                    - route.robot_radius_mm, 4),
     )
     if exp == "borderline":
         return None, "found (borderline robot size)", m
     if exp == "infeasible":
         return False, "found a route the robot does not fit", m
+    # Right: no longer than 1.1 x the true shortest route, and the robot clear of the wall to
+    # within a voxel (the mesh-sampled distance's accuracy).
+    if m["min_wall_clearance_mm"] < -assets.geometry.pitch_mm:
+        return False, "route leaves the lumen", m
     ok = m["length_ratio"] is None or m["length_ratio"] <= 1.1
     return ok, "found" if ok else f"found, {m['length_ratio']:.2f} x the shortest", m
 

@@ -206,6 +206,7 @@ def _world(
             length += float(np.linalg.norm(branches[k].end - branches[k].start))
             r_min = min(r_min, branches[k].r0, branches[k].r1)
             k = branches[k].parent
+        length -= GOAL_INSET_MM  # from START, which lies GOAL_INSET_MM inside the root's open end
         truth_goals[name] = {
             "route_length_mm": round(length, 6),
             "min_radius_mm": round(r_min, 6),

@@ -49,7 +49,10 @@ def test_topology_routes_and_largest_robot_follow_the_pieces(gen, params):
         # The goal lies GOAL_INSET_MM inside a tip: the path to the tip, less the inset.
         tip = min((n for n in g if g.degree(n) == 1 and n != root), key=lambda n: np.linalg.norm(np.subtract(n, pos)))
         path = nx.shortest_path(g, root, tip)
-        length = sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True)) - GOAL_INSET_MM
+        # ... and from START, which lies on the root's axis GOAL_INSET_MM inside its open end.
+        start = np.asarray(t.spec.start[1])
+        assert np.linalg.norm(start - np.asarray(root)) == pytest.approx(GOAL_INSET_MM, abs=1e-5)
+        length = sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True)) - 2 * GOAL_INSET_MM
         last = g[path[-2]][path[-1]]["piece"]
         frac = 1.0 - GOAL_INSET_MM / g[path[-2]][path[-1]]["length"]
         r_goal = last.r0 + frac * (last.r1 - last.r0)
