@@ -120,8 +120,17 @@ def _process(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es:
                 f.cancel()
 
 
+def local_cluster(workers: int) -> Any:
+    """A Dask ``LocalCluster`` on loopback only, without a dashboard: processes (the solvers hold the
+    GIL), one thread each."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                        dashboard_address=None, silence_logs=40)
+
+
 def _dask(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es: ExecSettings) -> Iterator[list]:
-    from distributed import Client, LocalCluster
+    from distributed import Client
     from distributed import as_completed as dask_completed
 
     cluster = None
@@ -131,9 +140,7 @@ def _dask(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es: Ex
         except OSError as exc:
             raise SettingsError(f"cannot reach the Dask scheduler at {es.scheduler}: {exc}") from None
     else:
-        # Loopback only, no dashboard; processes (the solvers hold the GIL), one thread each.
-        cluster = LocalCluster(n_workers=es.workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None, silence_logs=40)
+        cluster = local_cluster(es.workers)
         client = Client(cluster)
     try:
         retries = es.retries if es.retries is not None else 1

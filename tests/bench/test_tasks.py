@@ -1,0 +1,132 @@
+"""One problem run: scored against the generated truth; refusals are results, errors are recorded."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from autonav.bench.execute import units
+from autonav.bench.families import ensure_world, generate, normalized_truth
+from autonav.bench.suite import parse_suite
+from autonav.bench.tasks import deadline, run_unit
+from autonav.errors import RunTimeout, SettingsError
+
+
+@pytest.fixture(scope="module")
+def tiny_records(tmp_path_factory):
+    from tests.bench.conftest import TINY
+
+    s = parse_suite(TINY)
+    out = tmp_path_factory.mktemp("tiny")
+    recs = [r for u in units(s.problems) for r in run_unit(u, str(out / "worlds"), 120)]
+    return s, out, recs
+
+
+def test_centerline_and_plan_are_right_on_small_worlds(tiny_records):
+    _, _, recs = tiny_records
+    cl = [r for r in recs if r["task"] == "centerline"]
+    assert len(cl) == 3 and all(r["status"] == "done" for r in cl)
+    for r in cl:
+        m = r["metrics"]
+        assert (m["ends_found"], m["junctions_found"], m["loops_found"]) == (m["ends_true"], m["junctions_true"], 0)
+        assert r["ok"] and m["mean_dev_rel"] < 0.2 and m["coverage"] > 0.95
+    plans = [r for r in recs if r["task"] == "plan"]
+    assert len(plans) == 4 and all(r["ok"] for r in plans)
+    for r in plans:
+        m = r["metrics"]
+        assert m["expected"] == "feasible" and m["found"]
+        assert 0.95 < m["length_ratio"] < 1.05  # against the exact shortest route from START
+        assert m["min_wall_clearance_mm"] > 0
+
+
+def test_loop_runs_reach_the_goal_and_score(tiny_records):
+    _, _, recs = tiny_records
+    loops = [r for r in recs if r["task"] == "loop"]
+    assert {r["controller"] for r in loops} == {"mpc", "pursuit"}
+    for r in loops:
+        m = r["metrics"]
+        assert r["ok"] and m["success"] and m["reason"] == "goal reached"
+        assert 0 < m["barn_score"] <= 0.5  # success x t_opt / clip(t, 2 t_opt, 8 t_opt)
+        assert 0 < m["spl"] <= 1.0 and m["wall_penetrations"] == 0
+        assert m["time_to_goal_s"] >= m["t_opt_s"]
+        ts = [row[0] for row in r["progress"]]  # the time series, from the first frame, every 0.5 s
+        assert ts[0] < 0.2 and all(0.49 < b - a < 0.6 for a, b in zip(ts[:-1], ts[1:], strict=False))
+
+
+def test_world_truth_files_are_written_once(tmp_path):
+    params = {"rows": 2, "cols": 2}
+    folder = tmp_path / "w"
+    barrier = threading.Barrier(3)
+
+    def make():
+        barrier.wait()
+        ensure_world(folder, "maze", params, 1, {})
+
+    ts = [threading.Thread(target=make) for _ in range(3)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert sorted(p.name for p in folder.iterdir()) == ["lumen.stl", "truth.json", "twin.obj", "world.toml"]
+    assert [p.name for p in tmp_path.iterdir()] == ["w"]  # no temporary folders left behind
+    mtime = (folder / "world.toml").stat().st_mtime_ns
+    ensure_world(folder, "maze", params, 1, {})
+    assert (folder / "world.toml").stat().st_mtime_ns == mtime
+
+
+def test_normalized_truth_of_every_family():
+    m = normalized_truth(generate("maze", {"rows": 2, "cols": 3}, 0, {}))
+    assert m["ends"] + m["junctions"] >= 2 and m["loops"] == 0 and set(m["goals"]) == {"END"}
+    t = normalized_truth(generate("murray", {"depth": 2}, 0, {}))
+    assert (t["ends"], t["junctions"], len(t["goals"])) == (5, 3, 4)
+    u = normalized_truth(generate("tube", {"length_mm": 40.0, "bends": 1}, 0, {"pulse_rate_pps": 10.0}))
+    assert (u["ends"], u["junctions"]) == (2, 0) and u["goals"]["END"]["route_length_mm"] > 30.0
+    with pytest.raises(SettingsError, match="unknown generator"):
+        generate("spiral", {}, 0, {})
+
+
+def test_an_infeasible_goal_refused_is_right(tmp_path):
+    # Cones whose tips (0.5 mm) are narrower than the 1.5 mm helix: the planner must refuse.
+    s = parse_suite("""
+name = "narrow"
+[[worlds]]
+family = "cones"
+params = { n_cones = 1, tip_diameters_mm = [0.5], trunk_length_mm = 30.0, cone_length_mm = 30.0 }
+[[tasks]]
+kind = "plan"
+""")
+    (rec,) = run_unit([p.to_json() for p in s.problems], str(tmp_path), 120)
+    assert rec["metrics"]["expected"] == "infeasible" and rec["metrics"]["found"] is False
+    assert rec["ok"] is True and rec["outcome"].startswith("refused")
+
+
+def test_a_broken_problem_is_recorded_not_raised(tmp_path):
+    s = parse_suite('name = "x"\n[[worlds]]\nfamily = "maze"\nparams = { rows = 2, cols = 2 }\n'
+                    '[[tasks]]\nkind = "plan"\n')
+    p = s.problems[0].to_json()
+    p["task"]["goal"] = "NOWHERE"  # a goal the world does not have
+    (rec,) = run_unit([p], str(tmp_path), 60)
+    assert rec["status"] in ("done", "error") and rec["ok"] in (False, None) and rec["error"]
+
+
+def test_deadline_interrupts_python_code_in_any_thread():
+    out = {}
+
+    def work():
+        t0 = time.perf_counter()
+        try:
+            with deadline(0.2):
+                while time.perf_counter() - t0 < 5:
+                    pass
+        except RunTimeout:
+            out["after_s"] = time.perf_counter() - t0
+
+    t = threading.Thread(target=work)
+    t.start()
+    t.join(10)
+    assert 0.15 < out["after_s"] < 2.0
+    with deadline(5.0):  # a block that ends in time is untouched, and nothing fires later
+        pass
+    time.sleep(0.05)
