@@ -100,8 +100,8 @@ def normalized_truth(gen: GeneratedWorld) -> dict[str, Any]:
     if isinstance(gen, GeneratedTree):
         return {"ends": gen.truth.ends, "junctions": gen.truth.junctions, "loops": 0, "goals": dict(gen.truth.goals)}
     if isinstance(gen, GeneratedTube):
-        t = gen.truth
-        goals = {"END": {"route_length_mm": t.route_length_mm, "max_robot_diameter_mm": t.max_robot_diameter_mm}}
+        tt = gen.truth
+        goals = {"END": {"route_length_mm": tt.route_length_mm, "max_robot_diameter_mm": tt.max_robot_diameter_mm}}
         return {"ends": 2, "junctions": 0, "loops": 0, "goals": goals}
     raise TypeError(f"no truth for {type(gen).__name__}")
 

@@ -82,7 +82,7 @@ def git_commit() -> str:
 
 def provenance() -> dict[str, Any]:
     """Who ran it where: commit, package versions, host, CPU count, Python."""
-    versions = {}
+    versions: dict[str, str | None] = {}
     for p in PACKAGES:
         try:
             versions[p] = metadata.version(p)

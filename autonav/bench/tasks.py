@@ -310,8 +310,8 @@ def _loop(world: World, truth: Mapping[str, Any], task: Mapping[str, Any]) -> tu
     try:
         s, log = run_episode(world, rs, assets=assets)
     except InfeasibleRouteError as exc:
-        m = {"success": False, "reason": f"refused: {exc}".splitlines()[0]}
-        return exp == "infeasible", m["reason"], m, []
+        why = f"refused: {exc}".splitlines()[0]
+        return exp == "infeasible", why, {"success": False, "reason": why}, []
     l_opt = float(gt.get("route_length_mm") or s["route_length_mm"] or 0.0)
     t_opt = l_opt / ControlSettings().speed_mm_s
     t = s["time_to_goal_s"]

@@ -13,7 +13,7 @@ from autonav.bench.execute import EXECUTORS, ExecSettings, run_suite
 from autonav.bench.families import ensure_world
 from autonav.bench.report import compare, summarize, write_report
 from autonav.bench.suite import builtin_suites, load_suite, parse_suite
-from autonav.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, emit
+from autonav.cli.common import EXIT_INTERRUPTED, EXIT_OK, emit
 from autonav.errors import AutonavError
 
 EXIT_RUNS_FAILED = 1  # some runs errored or timed out (unsuccessful navigation is a result, not this)

@@ -193,22 +193,22 @@ def _spanning_tree(p: MazeParams, rng: np.random.Generator) -> nx.Graph:
             seen.add(b)
             border.extend((b, n) for n in _neighbours(b, p) if n not in seen)
     elif p.algorithm == "wilson":  # loop-erased random walks into the tree: uniform spanning trees
-        order = [cells[int(i)] for i in rng.permutation(len(cells))]
-        in_tree = {order[0]}
-        for cell in order[1:]:
+        visit = [cells[int(k)] for k in rng.permutation(len(cells))]
+        in_tree = {visit[0]}
+        for cell in visit[1:]:
             if cell in in_tree:
                 continue
-            nxt: dict[Cell, Cell] = {}
+            exit_to: dict[Cell, Cell] = {}
             cur = cell
             while cur not in in_tree:  # the last exit from each cell erases the loops
                 nb = _neighbours(cur, p)
-                nxt[cur] = nb[int(rng.integers(len(nb)))]
-                cur = nxt[cur]
+                exit_to[cur] = nb[int(rng.integers(len(nb)))]
+                cur = exit_to[cur]
             cur = cell
             while cur not in in_tree:
-                g.add_edge(cur, nxt[cur])
+                g.add_edge(cur, exit_to[cur])
                 in_tree.add(cur)
-                cur = nxt[cur]
+                cur = exit_to[cur]
     else:  # Kruskal: walls in random order, opened when they join two separate regions
         walls = [(a, b) for a in cells for b in _neighbours(a, p) if a < b]
         order = rng.permutation(len(walls))

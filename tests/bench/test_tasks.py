@@ -5,13 +5,17 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from autonav.bench.execute import units
 from autonav.bench.families import ensure_world, generate, normalized_truth
 from autonav.bench.suite import parse_suite
 from autonav.bench.tasks import deadline, run_unit
-from autonav.errors import RunTimeout, SettingsError
+from autonav.episode.assets import WorldAssets
+from autonav.errors import InfeasibleRouteError, RunTimeout, SettingsError
+from autonav.planning.route import RouteSettings, plan_route
+from autonav.world import load_world
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +134,25 @@ def test_deadline_interrupts_python_code_in_any_thread():
     with deadline(5.0):  # a block that ends in time is untouched, and nothing fires later
         pass
     time.sleep(0.05)
+
+
+@pytest.mark.parametrize("delta_mm", [-0.4, 0.4])
+def test_feasibility_flips_at_the_narrowest_place(tmp_path, delta_mm):
+    """A stenosed tube: a robot 0.4 mm under the truth's largest diameter passes, 0.4 mm over is refused there."""
+    base = {"length_mm": 60.0, "bends": 1, "radius_mm": 2.5, "stenosis": 0.5, "three_d": False}
+    d_max = normalized_truth(generate("tube", base, 3, {}))["goals"]["END"]["max_robot_diameter_mm"]
+    robot_d = round(d_max + delta_mm, 3)
+    w = load_world(ensure_world(tmp_path / "w", "tube", {**base, "robot_diameter_mm": robot_d}, 3, {}))
+    a = WorldAssets.of(w)
+
+    def plan():
+        return plan_route(a.centerline, np.asarray(w.start.position_mm), np.asarray(w.goal("END").position_mm),
+                          w.robot, RouteSettings(margin_mm=0.0), index=a.route_index)
+
+    if delta_mm < 0:
+        assert plan().robot_radius_mm == pytest.approx(0.5 * robot_d)
+    else:
+        with pytest.raises(InfeasibleRouteError) as e:
+            plan()
+        # Refused at the stenosis: the narrowest radius named is the truth's, to within a quarter mm.
+        assert abs(e.value.radius_mm - 0.5 * d_max) < 0.25
