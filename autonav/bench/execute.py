@@ -19,7 +19,7 @@ from typing import Any
 
 from autonav.bench.store import ResultStore
 from autonav.bench.suite import Problem, Suite
-from autonav.bench.tasks import run_unit
+from autonav.bench.tasks import run_unit, worker_failed
 from autonav.errors import SettingsError
 
 EXECUTORS = ("serial", "process", "dask")
@@ -103,18 +103,25 @@ def units(problems: Sequence[Problem]) -> list[Unit]:
     return [*by_world.values(), *loops]
 
 
-def _serial(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], _: ExecSettings) -> Iterator[list]:
+# Each executor yields (unit, its records) as units complete, or (unit, the exception) when the
+# unit's worker itself failed (a crashed process, a lost Dask worker after its retries).
+Outcome = tuple[Unit, "list[dict[str, Any]] | BaseException"]
+Call = Callable[[Unit], list[dict[str, Any]]]
+
+
+def _serial(todo: list[Unit], call: Call, _: ExecSettings) -> Iterator[Outcome]:
     for u in todo:
-        yield call(u)
+        yield u, call(u)
 
 
-def _process(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es: ExecSettings) -> Iterator[list]:
+def _process(todo: list[Unit], call: Call, es: ExecSettings) -> Iterator[Outcome]:
     # "spawn": a clean interpreter per worker (no inherited threads or onnxruntime state).
     with ProcessPoolExecutor(max_workers=es.workers, mp_context=get_context("spawn")) as pool:
-        futs = [pool.submit(call, u) for u in todo]
+        futs = {pool.submit(call, u): u for u in todo}
         try:
             for f in as_completed(futs):
-                yield f.result()
+                exc = f.exception()
+                yield futs[f], exc if exc is not None else f.result()
         finally:
             for f in futs:
                 f.cancel()
@@ -129,7 +136,7 @@ def local_cluster(workers: int) -> Any:
                         dashboard_address=None, silence_logs=40)
 
 
-def _dask(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es: ExecSettings) -> Iterator[list]:
+def _dask(todo: list[Unit], call: Call, es: ExecSettings) -> Iterator[Outcome]:
     from distributed import Client
     from distributed import as_completed as dask_completed
 
@@ -144,12 +151,13 @@ def _dask(todo: list[Unit], call: Callable[[Unit], list[dict[str, Any]]], es: Ex
         client = Client(cluster)
     try:
         retries = es.retries if es.retries is not None else 1
-        futs = [client.submit(call, u, pure=False, retries=retries) for u in todo]
+        futs = {client.submit(call, u, pure=False, retries=retries): i for i, u in enumerate(todo)}
         try:
-            for f in dask_completed(futs):
-                yield f.result()
+            for f in dask_completed(list(futs)):
+                err = f.exception()
+                yield todo[futs[f]], err if err is not None else f.result()
         finally:
-            client.cancel(futs)
+            client.cancel(list(futs))
     finally:
         client.close()
         if cluster is not None:
@@ -198,7 +206,9 @@ def run_suite(
         done_before = len(suite.problems) - len(todo_problems)
         new = failed = 0
         try:
-            for recs in _RUNNERS[es.executor](todo, call, es):
+            for unit, recs in _RUNNERS[es.executor](todo, call, es):
+                if isinstance(recs, BaseException):
+                    recs = worker_failed(unit, recs)
                 for r in recs:
                     store.record(r, exp)
                     new += 1

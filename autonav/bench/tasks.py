@@ -125,15 +125,31 @@ _CACHE_SIZE = 4  # worlds kept per worker (their assets: centerline, SDF)
 # ----------------------------------------------------------------------------- limits and memory
 
 
-@contextmanager
-def deadline(seconds: float | None) -> Iterator[None]:
-    """Raise :class:`~autonav.errors.RunTimeout` in this thread once ``seconds`` of wall time pass.
+class Deadline:
+    """A wall-clock limit that code can check at safe points (``check()`` raises once it has passed)."""
 
-    Works in any thread (executors run problems in worker threads, where signals cannot reach):
-    the exception is set asynchronously and raised at the next Python bytecode.
+    def __init__(self, seconds: float | None) -> None:
+        self.seconds = seconds
+        self.at = time.monotonic() + seconds if seconds else math.inf
+
+    def check(self, *_: object) -> None:
+        if time.monotonic() > self.at:
+            raise RunTimeout(f"past the {self.seconds:g} s limit")
+
+
+@contextmanager
+def deadline(seconds: float | None, grace_s: float = 0.0) -> Iterator[Deadline]:
+    """A :class:`Deadline` for the block; and a backstop that raises :class:`~autonav.errors.RunTimeout`
+    in this thread ``grace_s`` after it, for code that never checks.
+
+    The backstop works in any thread (executors run problems in worker threads, where signals
+    cannot reach): the exception is set asynchronously and raised at the next Python bytecode.
+    Code with a natural safe point (the closed loop's frames) checks the deadline there and is
+    given a grace, so the asynchronous exception is the exception, not the rule.
     """
+    dl = Deadline(seconds)
     if not seconds or not math.isfinite(seconds):
-        yield
+        yield dl
         return
     tid = threading.get_ident()
     lock = threading.Lock()
@@ -145,11 +161,11 @@ def deadline(seconds: float | None) -> Iterator[None]:
                 state["fired"] = True
                 ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(tid), ctypes.py_object(RunTimeout))
 
-    timer = threading.Timer(seconds, fire)
+    timer = threading.Timer(seconds + grace_s, fire)
     timer.daemon = True
     timer.start()
     try:
-        yield
+        yield dl
     finally:
         with lock:
             state["done"] = True
@@ -291,7 +307,9 @@ def _plan(world: World, truth: Mapping[str, Any], goal: str, margin: float) -> t
     return ok, "found" if ok else f"found, {m['length_ratio']:.2f} x the shortest", m
 
 
-def _loop(world: World, truth: Mapping[str, Any], task: Mapping[str, Any]) -> tuple[bool, str, dict[str, Any], list]:
+def _loop(
+    world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
+) -> tuple[bool, str, dict[str, Any], list]:
     goal = task["goal"]
     gt = _goal_truth(truth, goal)
     assets = WorldAssets.of(world)
@@ -308,7 +326,7 @@ def _loop(world: World, truth: Mapping[str, Any], task: Mapping[str, Any]) -> tu
     exp = _expected(world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]),
                     assets.geometry.pitch_mm)
     try:
-        s, log = run_episode(world, rs, assets=assets)
+        s, log = run_episode(world, rs, assets=assets, on_frame=dl.check if dl is not None else None)
     except InfeasibleRouteError as exc:
         why = f"refused: {exc}".splitlines()[0]
         return exp == "infeasible", why, {"success": False, "reason": why}, []
@@ -418,7 +436,8 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
         t0 = time.perf_counter()
         mem0 = _reset_peak()
         try:
-            with deadline(timeout_s):
+            # Loops check the limit every frame; the asynchronous backstop waits 30 s more for them.
+            with deadline(timeout_s, grace_s=30.0 if kind == "loop" else 0.0) as dl:
                 if world is None and load_error is None:
                     w = p["world"]
                     try:
@@ -428,6 +447,7 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                         load_error = ("invalid-world", str(exc))
                         continue
                     truth = read_truth(folder)
+                    dl.check()
                     try:
                         tl = time.perf_counter()
                         world = _load(folder, fresh=kind == "centerline")
@@ -444,6 +464,7 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                 if world is None:  # unreachable (set above unless load_error); narrows the type
                     raise RuntimeError("world not loaded")
                 rec["world_id"] = world.id
+                dl.check()
                 if kind == "centerline":
                     ok, why, m = _centerline(world, truth, load_s)
                     out.append(_finish(rec, "done", ok, why, m, t0, mem0))
@@ -451,7 +472,7 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                     ok2, why, m = _plan(world, truth, p["task"]["goal"], float(p["task"].get("margin_mm", 0.1)))
                     out.append(_finish(rec, "done", ok2, why, m, t0, mem0))
                 else:
-                    ok, why, m, prog = _loop(world, truth, p["task"])
+                    ok, why, m, prog = _loop(world, truth, p["task"], dl)
                     out.append(_finish(rec, "done", ok, why, m, t0, mem0, progress=prog))
         except RunTimeout:
             out.append(_finish(rec, "timeout", None, f"timed out after {timeout_s:g} s", {}, t0, mem0,
@@ -463,4 +484,16 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
             tb = traceback.extract_tb(exc.__traceback__)[-1]
             msg = f"{type(exc).__name__}: {exc} ({Path(tb.filename).name}:{tb.lineno})".splitlines()[0]
             out.append(_finish(rec, "error", None, "error", {}, t0, mem0, msg))
+    return out
+
+
+def worker_failed(problems: Sequence[Mapping[str, Any]], exc: BaseException) -> list[dict[str, Any]]:
+    """Error records for a unit whose worker failed before it could report (a crash, a lost worker)."""
+    msg = f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0]
+    out = []
+    for p in problems:
+        rec = _base(p)
+        rec.update(status="error", ok=None, outcome="error", seconds=None, peak_mem_mb=None, error=msg, metrics={},
+                   progress=[])
+        out.append(rec)
     return out

@@ -156,3 +156,25 @@ def test_feasibility_flips_at_the_narrowest_place(tmp_path, delta_mm):
             plan()
         # Refused at the stenosis: the narrowest radius named is the truth's, to within a quarter mm.
         assert abs(e.value.radius_mm - 0.5 * d_max) < 0.25
+
+
+def test_a_run_past_its_time_limit_is_recorded_as_timeout(tmp_path):
+    from tests.bench.conftest import TINY
+
+    # With X-ray perception the loop runs at about real time: 30 simulated seconds take far more than 1 s.
+    s = parse_suite(TINY.replace('perception = "truth"', 'perception = "xray"'))
+    loop = next(p for p in s.problems if p.task.kind == "loop")
+    (rec,) = run_unit([loop.to_json()], str(tmp_path), 1.0)
+    assert rec["status"] == "timeout" and rec["ok"] is None and "1 s" in rec["error"]
+    assert rec["seconds"] < 5.0  # stopped at the next frame, not at the 30 s backstop
+
+
+def test_a_crashed_worker_becomes_error_records():
+    from autonav.bench.tasks import worker_failed
+    from tests.bench.conftest import TINY
+
+    s = parse_suite(TINY)
+    unit = [p.to_json() for p in s.problems[:2]]
+    recs = worker_failed(unit, RuntimeError("process died"))
+    assert [r["problem_id"] for r in recs] == [p.id for p in s.problems[:2]]
+    assert all(r["status"] == "error" and "process died" in r["error"] for r in recs)
