@@ -25,8 +25,8 @@ from autonav.bench.store import ResultStore, read_rows
 Row = Mapping[str, Any]
 
 
-def _group(r: Row) -> tuple[str, str, str]:
-    return (str(r["family"]), str(r["task"]), str(r.get("controller") or "-"))
+def _group(r: Row, by: str = "family") -> tuple[str, str, str]:
+    return (str(r[by]), str(r["task"]), str(r.get("controller") or "-"))
 
 
 def counted(rows: Sequence[Row]) -> list[Row]:
@@ -34,11 +34,14 @@ def counted(rows: Sequence[Row]) -> list[Row]:
     return [r for r in rows if r["status"] == "done" and r.get("ok") is not None]
 
 
-def rates(rows: Sequence[Row]) -> list[dict[str, Any]]:
-    """Per (family, task, controller): runs, counted, rate right (or success) with its 95 % interval."""
+def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
+    """Per (family or stratum, task, controller): runs, counted, rate right (or success) with its 95 % interval.
+
+    The ``family`` key of each entry holds the stratum's name when ``by="stratum"``.
+    """
     groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
     for r in rows:
-        groups[_group(r)].append(r)
+        groups[_group(r, by)].append(r)
     out = []
     for (fam, task, ctrl), rs in sorted(groups.items()):
         c = counted(rs)
@@ -205,7 +208,8 @@ def failure_classes(rows: Sequence[Row]) -> list[dict[str, Any]]:
 def summarize(out: str | Path) -> dict[str, Any]:
     """The report's figures as data (``bench report --json``)."""
     rows = read_rows(out)
-    return {"out": str(out), "runs": len(rows), "rates": rates(rows), "controllers": controller_pairs(rows),
+    return {"out": str(out), "runs": len(rows), "rates": rates(rows), "rates_by_stratum": rates(rows, "stratum"),
+            "controllers": controller_pairs(rows),
             "failure_classes": failure_classes(rows)}
 
 
@@ -240,6 +244,12 @@ def write_report(out: str | Path) -> Path:
                  f"[{d['ci95'][0]}, {d['ci95'][1]}]", d.get("spl_mean", ""), d.get("barn_score_iqm", ""),
                  d["errors"], d["invalid_worlds"], d["borderline"]] for d in table]),
     ]
+    parts.append("<h2>Rates per stratum (the suite's world entries)</h2>")
+    parts.append(_table(["stratum", "task", "controller", "runs", "counted", "rate", "95 % CI", "errors",
+                         "invalid worlds", "borderline"],
+                        [[d["family"], d["task"], d["controller"], d["runs"], d["counted"], d["rate"],
+                          f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["errors"], d["invalid_worlds"], d["borderline"]]
+                         for d in rates(rows, "stratum")]))
     pairs = controller_pairs(rows)
     if pairs:
         parts.append("<h2>Controllers on the same loop problems (paired)</h2>")

@@ -59,7 +59,9 @@ from autonav.sim.faults import FaultSettings
 
 TASKS = ("centerline", "plan", "loop")
 PERCEPTIONS = ("truth", "xray")
-GENERATOR_VERSION = 2  # bump when a generator's output changes for the same params and seed
+# Bump a family's version when its generator's output (files or truth) changes for the same params
+# and seed: its worlds get new keys, so stored results of the old worlds are never mixed in.
+GENERATOR_VERSIONS = {"maze": 2, "cones": 2, "murray": 3, "tube": 2}
 
 _SUITE_KEYS = {"name", "tier", "description", "timeout_s", "retries", "worlds", "tasks", "schema"}
 _WORLD_KEYS = {"name", "family", "count", "seed", "grid", "ranges", "params", "setup"}
@@ -104,7 +106,7 @@ class WorldDraw:
             "params": dict(self.params),
             "seed": self.seed,
             "setup": dict(self.setup),
-            "generator_version": GENERATOR_VERSION,
+            "generator_version": GENERATOR_VERSIONS[self.family],
         }
 
     @property

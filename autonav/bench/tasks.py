@@ -309,7 +309,7 @@ def _plan(world: World, truth: Mapping[str, Any], goal: str, margin: float) -> t
 
 def _loop(
     world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
-) -> tuple[bool, str, dict[str, Any], list]:
+) -> tuple[bool | None, str, dict[str, Any], list]:
     goal = task["goal"]
     gt = _goal_truth(truth, goal)
     assets = WorldAssets.of(world)
@@ -325,11 +325,14 @@ def _loop(
     )
     exp = _expected(world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]),
                     assets.geometry.pitch_mm)
+    refused_ok = None if exp == "borderline" else exp == "infeasible"  # a refusal is right when it cannot fit
     try:
         s, log = run_episode(world, rs, assets=assets, on_frame=dl.check if dl is not None else None)
     except InfeasibleRouteError as exc:
         why = f"refused: {exc}".splitlines()[0]
-        return exp == "infeasible", why, {"success": False, "reason": why}, []
+        return refused_ok, why, {"success": False, "reason": why}, []
+    if str(s["reason"]).startswith("no feasible route"):  # the episode refused before moving the magnet
+        return refused_ok, f"refused: {s['reason']}", {"success": False, "reason": s["reason"]}, []
     l_opt = float(gt.get("route_length_mm") or s["route_length_mm"] or 0.0)
     t_opt = l_opt / ControlSettings().speed_mm_s
     t = s["time_to_goal_s"]
@@ -372,6 +375,8 @@ def _loop(
             next_t = ts + PROGRESS_PERIOD_S
     if exp == "infeasible":
         return False, "reached a goal the robot does not fit" if ok else s["reason"], m, progress
+    if exp == "borderline":
+        return None, s["reason"], m, progress
     return ok, s["reason"], m, progress
 
 
@@ -472,8 +477,8 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                     ok2, why, m = _plan(world, truth, p["task"]["goal"], float(p["task"].get("margin_mm", 0.1)))
                     out.append(_finish(rec, "done", ok2, why, m, t0, mem0))
                 else:
-                    ok, why, m, prog = _loop(world, truth, p["task"], dl)
-                    out.append(_finish(rec, "done", ok, why, m, t0, mem0, progress=prog))
+                    ok2, why, m, prog = _loop(world, truth, p["task"], dl)
+                    out.append(_finish(rec, "done", ok2, why, m, t0, mem0, progress=prog))
         except RunTimeout:
             out.append(_finish(rec, "timeout", None, f"timed out after {timeout_s:g} s", {}, t0, mem0,
                                f"wall-clock limit {timeout_s:g} s"))

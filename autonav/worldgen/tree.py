@@ -38,7 +38,12 @@ from autonav.worldgen.build import (
     union,
 )
 
-GOAL_INSET_MM = 4.0
+GOAL_INSET_MM = 4.0  # START and the goals lie this far inside the open ends (at most half the branch)
+
+
+def inset_mm(branch_length_mm: float) -> float:
+    """How far inside an open end START or a goal lies: GOAL_INSET_MM, or half a shorter branch."""
+    return min(GOAL_INSET_MM, 0.5 * branch_length_mm)
 JUNCTIONS = ("sharp", "sphere", "fillet")
 
 
@@ -191,10 +196,11 @@ def _world(
     tips = [i for i, c in children.items() if not c]
     goals, truth_goals = [], {}
     inscribed = math.cos(math.pi / SEGMENTS)
+    start_inset = inset_mm(float(np.linalg.norm(branches[0].end - branches[0].start)))
     for n, i in enumerate(tips):
         b = branches[i]
         axis = (b.end - b.start) / np.linalg.norm(b.end - b.start)
-        g = b.end - GOAL_INSET_MM * axis
+        g = b.end - inset_mm(float(np.linalg.norm(b.end - b.start))) * axis
         name = f"END_{n + 1}"
         goals.append((name, _r(g)))
         # The way there: the tip branch up to the goal, then its ancestors.
@@ -206,7 +212,7 @@ def _world(
             length += float(np.linalg.norm(branches[k].end - branches[k].start))
             r_min = min(r_min, branches[k].r0, branches[k].r1)
             k = branches[k].parent
-        length -= GOAL_INSET_MM  # from START, which lies GOAL_INSET_MM inside the root's open end
+        length -= start_inset  # from START, inside the root's open end
         truth_goals[name] = {
             "route_length_mm": round(length, 6),
             "min_radius_mm": round(r_min, 6),
@@ -214,7 +220,7 @@ def _world(
         }
     root = branches[0]
     u0 = (root.end - root.start) / np.linalg.norm(root.end - root.start)
-    start = root.start + GOAL_INSET_MM * u0
+    start = root.start + start_inset * u0
     spec = WorldSpec(
         id=wid,
         title=title,

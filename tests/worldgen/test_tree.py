@@ -25,6 +25,8 @@ TREES = [
     (generate_cones, ConesParams(n_cones=3, fan_deg=40.0, junction="fillet", tip_diameters_mm=(0.5, 2.0, 4.0))),
     (generate_murray, MurrayParams(depth=2)),
     (generate_murray, MurrayParams(depth=3, asymmetry=0.5, three_d=True)),
+    # Depth 4 with short segments: the thinnest tips are shorter than twice the inset.
+    (generate_murray, MurrayParams(depth=4, asymmetry=0.5, length_per_radius=8.0, three_d=True)),
 ]
 
 
@@ -49,12 +51,18 @@ def test_topology_routes_and_largest_robot_follow_the_pieces(gen, params):
         # The goal lies GOAL_INSET_MM inside a tip: the path to the tip, less the inset.
         tip = min((n for n in g if g.degree(n) == 1 and n != root), key=lambda n: np.linalg.norm(np.subtract(n, pos)))
         path = nx.shortest_path(g, root, tip)
-        # ... and from START, which lies on the root's axis GOAL_INSET_MM inside its open end.
+        # ... and from START, which lies on the root's axis GOAL_INSET_MM inside its open end
+        # (half the branch when that is shorter: the goal must stay inside its own branch).
         start = np.asarray(t.spec.start[1])
-        assert np.linalg.norm(start - np.asarray(root)) == pytest.approx(GOAL_INSET_MM, abs=1e-5)
-        length = sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True)) - 2 * GOAL_INSET_MM
+        root_len = g[path[0]][path[1]]["length"]
+        tip_len = g[path[-2]][path[-1]]["length"]
+        assert np.linalg.norm(start - np.asarray(root)) == pytest.approx(min(GOAL_INSET_MM, root_len / 2), abs=1e-4)
+        assert np.linalg.norm(np.asarray(pos) - np.asarray(tip)) == pytest.approx(min(GOAL_INSET_MM, tip_len / 2),
+                                                                                    abs=1e-4)
+        length = (sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True))
+                  - min(GOAL_INSET_MM, root_len / 2) - min(GOAL_INSET_MM, tip_len / 2))
         last = g[path[-2]][path[-1]]["piece"]
-        frac = 1.0 - GOAL_INSET_MM / g[path[-2]][path[-1]]["length"]
+        frac = 1.0 - min(GOAL_INSET_MM, tip_len / 2) / tip_len
         r_goal = last.r0 + frac * (last.r1 - last.r0)
         r_min = min([g[a][b]["r"] for a, b in zip(path[:-2], path[1:-1], strict=True)] + [last.r0, r_goal])
         truth = t.truth.goals[name]
