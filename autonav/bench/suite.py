@@ -61,7 +61,7 @@ TASKS = ("centerline", "plan", "loop")
 PERCEPTIONS = ("truth", "xray")
 # Bump a family's version when its generator's output (files or truth) changes for the same params
 # and seed: its worlds get new keys, so stored results of the old worlds are never mixed in.
-GENERATOR_VERSIONS = {"maze": 2, "cones": 2, "murray": 3, "tube": 2}
+GENERATOR_VERSIONS = {"maze": 2, "cones": 3, "murray": 3, "tube": 2}
 
 _SUITE_KEYS = {"name", "tier", "description", "timeout_s", "retries", "worlds", "tasks", "schema"}
 _WORLD_KEYS = {"name", "family", "count", "seed", "grid", "ranges", "params", "setup"}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import sys
@@ -73,7 +74,7 @@ def cmd_run(a: Any) -> int:
         unknown = ids - {p.id for p in suite.problems}
         if unknown:
             raise AutonavError(f"--only: no problem {', '.join(sorted(unknown))} in suite {suite.name}")
-        suite = type(suite)(**{**suite.__dict__, "problems": tuple(p for p in suite.problems if p.id in ids)})
+        suite = dataclasses.replace(suite, problems=tuple(p for p in suite.problems if p.id in ids))
     es = ExecSettings(executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout,
                       retry_failed=a.retry_failed)
 

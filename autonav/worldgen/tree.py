@@ -235,7 +235,7 @@ def _world(
         block_margin_mm=10.0,
         write_lumen=True,
     )
-    junctions = sum(1 for i, c in children.items() if c)
+    junctions = sum(1 for c in children.values() if len(c) >= 2)  # one child continues a branch: no junction
     return spec, TreeTruth(ends=len(tips) + 1, junctions=junctions, goals=truth_goals)
 
 

@@ -21,6 +21,7 @@ from autonav.worldgen.tree import (
 
 TREES = [
     (generate_cones, ConesParams()),
+    (generate_cones, ConesParams(n_cones=1, junction="sharp")),  # a trunk that narrows: no junction
     (generate_cones, ConesParams(n_cones=4, fan_deg=90.0, junction="sharp", trunk_length_mm=30.0, cone_length_mm=70.0)),
     (generate_cones, ConesParams(n_cones=3, fan_deg=40.0, junction="fillet", tip_diameters_mm=(0.5, 2.0, 4.0))),
     (generate_murray, MurrayParams(depth=2)),
