@@ -9,6 +9,7 @@ suite loses only the runs in flight, and running it again skips what is stored.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -133,7 +134,7 @@ def local_cluster(workers: int) -> Any:
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address=None, silence_logs=40)
+                        dashboard_address=None, silence_logs=logging.CRITICAL)
 
 
 def _dask(todo: list[Unit], call: Call, es: ExecSettings) -> Iterator[Outcome]:
