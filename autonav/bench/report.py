@@ -128,11 +128,12 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         ds = [d for d in table if d["task"] == task and d["counted"]]
-        labels = [d["family"] + ("" if d["controller"] == "-" else f"\n{d['controller']}") for d in ds]
+        labels = [d["family"] + ("" if d["controller"] == "-" else f" {d['controller']}") for d in ds]
         y = np.array([d["rate"] for d in ds])
         err = np.array([[d["rate"] - d["ci95"][0], d["ci95"][1] - d["rate"]] for d in ds]).T if ds else None
         ax.bar(range(len(ds)), y, yerr=err, capsize=4, color="#4c72b0")
-        ax.set_xticks(range(len(ds)), labels, fontsize=8)
+        ax.set_xticks(range(len(ds)), labels, fontsize=8, rotation=45 if task == "loop" else 0, ha="right"
+                      if task == "loop" else "center")
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("right / success rate (share of runs)")
         ax.set_title(task)
@@ -149,24 +150,30 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
     ]
     boxes = [b for b in boxes if any(r["task"] == b[0] and r.get(b[1]) is not None for r in rows)]
     if boxes:
-        fig, axes = plt.subplots(1, len(boxes), figsize=(3.6 * len(boxes), 3.4), squeeze=False)
-        for ax, (task, key, label) in zip(axes[0], boxes, strict=True):
+        ncol = min(3, len(boxes))
+        nrow = -(-len(boxes) // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 3.8 * nrow), squeeze=False)
+        for ax in axes.flat[len(boxes) :]:
+            ax.set_visible(False)
+        for ax, (task, key, label) in zip(axes.flat, boxes, strict=False):
             groups: dict[str, list[float]] = defaultdict(list)
             for r in rows:
                 if r["task"] == task and r.get(key) is not None and r["status"] == "done":
-                    name = r["family"] + ("" if task != "loop" else f"\n{r['controller']}")
+                    name = r["family"] + ("" if task != "loop" else f" {r['controller']}")
                     groups[name].append(float(r[key]))
             names = sorted(groups)
             ax.boxplot([groups[n] for n in names], tick_labels=names)
-            ax.tick_params(axis="x", labelsize=8)
+            ax.tick_params(axis="x", labelsize=8, labelrotation=45 if task == "loop" else 0)
             ax.set_ylabel(label)
+            ax.set_title(task, fontsize=10)
             ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
         figs.append(("Distributions per family (box: quartiles, whiskers: 1.5 IQR)", _png(fig)))
 
     loops = [r for r in rows if r["task"] == "loop" and r["status"] == "done"]
     if loops:
         fig, ax = plt.subplots(figsize=(5, 3.4))
-        taus = np.linspace(0, 0.5, 101)
+        taus = np.linspace(0, 0.5, 201)
         for ctrl in sorted({str(r["controller"]) for r in loops}):
             s = [float(r.get("barn_score") or 0.0) for r in loops if r["controller"] == ctrl]
             ax.plot(taus, performance_profile(s, taus), label=f"{ctrl} (n={len(s)})")

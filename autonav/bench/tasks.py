@@ -27,6 +27,9 @@ import networkx as nx
 import numpy as np
 
 from autonav.bench.families import ensure_world, read_truth
+from autonav.control.actuation import ActuationMap
+from autonav.control.arm import ArmLimits
+from autonav.control.robots import params_from_spec
 from autonav.control.settings import ControlSettings
 from autonav.episode.assets import WorldAssets
 from autonav.errors import AutonavError, InfeasibleRouteError, RunTimeout
@@ -307,6 +310,18 @@ def _plan(world: World, truth: Mapping[str, Any], goal: str, margin: float) -> t
     return ok, "found" if ok else f"found, {m['length_ratio']:.2f} x the shortest", m
 
 
+def max_speed_mm_s(world: World) -> float:
+    """The robot's top speed, mm/s: the motor limit and step-out at the magnet's nominal distance, and
+    the arm's speed (the magnet has to keep up with the robot).
+
+    BARN's t_opt is the true shortest route at this speed: no controller can beat it there.
+    """
+    limits = ArmLimits.from_world(world)
+    act = ActuationMap(params_from_spec(world.robot, world.fluid.viscosity_Pa_s), limits, ControlSettings(),
+                       world.magnet.moment_A_m2)
+    return float(min(act.max_speed_mm_s(), limits.max_speed_mm_s))
+
+
 def _loop(
     world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
 ) -> tuple[bool | None, str, dict[str, Any], list]:
@@ -334,7 +349,7 @@ def _loop(
     if str(s["reason"]).startswith("no feasible route"):  # the episode refused before moving the magnet
         return refused_ok, f"refused: {s['reason']}", {"success": False, "reason": s["reason"]}, []
     l_opt = float(gt.get("route_length_mm") or s["route_length_mm"] or 0.0)
-    t_opt = l_opt / ControlSettings().speed_mm_s
+    t_opt = l_opt / max_speed_mm_s(world)
     t = s["time_to_goal_s"]
     ok = bool(s["success"])
     barn = (t_opt / min(max(t, 2 * t_opt), 8 * t_opt)) if ok and t and t_opt > 0 else 0.0
