@@ -129,12 +129,15 @@ def _process(todo: list[Unit], call: Call, es: ExecSettings) -> Iterator[Outcome
 
 
 def local_cluster(workers: int) -> Any:
-    """A Dask ``LocalCluster`` on loopback only, without a dashboard: processes (the solvers hold the
-    GIL), one thread each."""
+    """A Dask ``LocalCluster`` on loopback only: processes (the solvers hold the GIL), one thread each.
+
+    The scheduler's HTTP status server takes a free loopback port (not 8787 on every interface, and
+    no clash when two suites run at once).
+    """
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address=None, silence_logs=logging.CRITICAL)
+                        dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
 
 
 def _dask(todo: list[Unit], call: Call, es: ExecSettings) -> Iterator[Outcome]:

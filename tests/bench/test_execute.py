@@ -46,4 +46,6 @@ def test_the_local_cluster_listens_on_loopback_only():
 
     with local_cluster(1) as cluster:
         addrs = [cluster.scheduler_address, *(w.worker_address for w in cluster.workers.values())]
+        status = cluster.dashboard_link
     assert addrs and all(a.startswith("tcp://127.0.0.1:") for a in addrs)
+    assert status.startswith("http://127.0.0.1:") and ":8787/" not in status
