@@ -89,19 +89,21 @@ class SuiteRun:
 def units(problems: Sequence[Problem]) -> list[Unit]:
     """Group problems into units: one per world for centerline + plan (sharing its centerline), one per loop run.
 
-    The world units come first (cheap and many), then the loops, each in the suite's order.
+    The world units come first (cheap and many), then the loops in rounds of seeds: every world,
+    controller and fault set with the first seed, then with the next, so that a suite stopped
+    early has sampled every stratum and fault alike.
     """
     by_world: dict[str, Unit] = {}
-    loops: list[Unit] = []
-    for p in problems:
+    loops: list[tuple[int, int, Unit]] = []
+    for i, p in enumerate(problems):
         d = p.to_json()
         if p.task.kind == "loop":
-            loops.append([d])
+            loops.append((p.task.seed, i, [d]))
         else:
             by_world.setdefault(p.world.key, []).append(d)
     for u in by_world.values():  # the centerline first: it times the extraction the plans reuse
         u.sort(key=lambda d: d["task"]["kind"] != "centerline")
-    return [*by_world.values(), *loops]
+    return [*by_world.values(), *(u for _, _, u in sorted(loops, key=lambda t: (t[0], t[1])))]
 
 
 # Each executor yields (unit, its records) as units complete, or (unit, the exception) when the
