@@ -421,7 +421,7 @@ def parse_suite(text: str, path: str | None = None) -> Suite:
 
 def builtin_suites() -> dict[str, str]:
     """Name -> file text of the suites that ship with the package (``autonav/bench/suites``)."""
-    root = resources.files("autonav.bench") / "suites"
+    root = resources.files("autonav.bench.suites")
     return {p.name[:-5]: p.read_text(encoding="utf-8") for p in sorted(root.iterdir(), key=lambda p: p.name)
             if p.name.endswith(".toml")}
 

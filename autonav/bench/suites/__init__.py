@@ -1,0 +1,1 @@
+"""The built-in benchmark suites (TOML files, package data): smoke, standard, faults."""
