@@ -223,7 +223,7 @@ def summarize(out: str | Path) -> dict[str, Any]:
 def write_report(out: str | Path) -> Path:
     """Write ``OUT/report.html`` and return its path."""
     rows = read_rows(out)
-    st = ResultStore(out)
+    st = ResultStore(out, writer=False)
     try:
         exps = st.experiments()
     finally:

@@ -111,9 +111,12 @@ class ResultStore:
     ----------
     out : path
         The output folder (created). ``results.sqlite`` and ``runs.csv`` live there.
+    writer : bool
+        Whether this store writes runs (it then rebuilds ``runs.csv`` from the database first); a
+        reader (reports, comparisons) leaves both files as they are, even while a suite runs.
     """
 
-    def __init__(self, out: str | Path) -> None:
+    def __init__(self, out: str | Path, writer: bool = True) -> None:
         self.out = Path(out)
         try:
             self.out.mkdir(parents=True, exist_ok=True)
@@ -131,7 +134,9 @@ class ResultStore:
         if cols != want:
             raise SettingsError(f"{self.out / 'results.sqlite'} was written by another version of autonav bench "
                                 "(its runs table has other columns): use a new output folder")
-        self._rewrite_csv()
+        self._csv_ids: set[str] = set()
+        if writer:
+            self._rewrite_csv()
 
     # ------------------------------------------------------------------ experiments
 
@@ -239,7 +244,7 @@ def read_rows(out: str | Path) -> list[dict[str, Any]]:
     p = Path(out) / "results.sqlite"
     if not p.is_file():
         raise SettingsError(f"{out}: no results.sqlite (run `autonav bench run SUITE --out {out}` first)")
-    st = ResultStore(out)
+    st = ResultStore(out, writer=False)
     try:
         return st.rows()
     finally:

@@ -38,7 +38,9 @@ def test_report_and_compare_on_a_run_suite(tiny_text, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     run_suite(s, a)
     run_suite(s, b)
+    csv_before = (a / "runs.csv").stat().st_mtime_ns
     path = write_report(a)
+    assert (a / "runs.csv").stat().st_mtime_ns == csv_before  # a reader leaves the runner's files alone
     text = path.read_text()
     assert text.count("data:image/png;base64,") >= 3 and "Rates per family" in text and "provenance" in text
     summ = summarize(a)
