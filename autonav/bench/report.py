@@ -26,7 +26,8 @@ Row = Mapping[str, Any]
 
 
 def _group(r: Row, by: str = "family") -> tuple[str, str, str]:
-    return (str(r[by]), str(r["task"]), str(r.get("controller") or "-"))
+    key = r[by] if by != "faults" else (r.get("faults") or "none")
+    return (str(key), str(r["task"]), str(r.get("controller") or "-"))
 
 
 def counted(rows: Sequence[Row]) -> list[Row]:
@@ -35,12 +36,16 @@ def counted(rows: Sequence[Row]) -> list[Row]:
 
 
 def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
-    """Per (family or stratum, task, controller): runs, counted, rate right (or success) with its 95 % interval.
+    """Per (family, stratum or fault set, task, controller): runs, counted, rate right (or success) with its
+    95 % interval, and for loops the simulated seconds run.
 
-    The ``family`` key of each entry holds the stratum's name when ``by="stratum"``.
+    The ``family`` key of each entry holds the stratum's name (``by="stratum"``) or the fault set
+    (``by="faults"``, loop runs only).
     """
     groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
     for r in rows:
+        if by == "faults" and r["task"] != "loop":
+            continue
         groups[_group(r, by)].append(r)
     out = []
     for (fam, task, ctrl), rs in sorted(groups.items()):
@@ -55,6 +60,7 @@ def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
             "borderline": sum(1 for r in rs if r["status"] == "done" and r.get("ok") is None),
         }
         if task == "loop":
+            d["simulated_s"] = round(sum(float(r.get("sim_time_s") or 0.0) for r in rs), 1)
             for k in ("spl", "barn_score"):
                 v = [float(r[k]) for r in c if r.get(k) is not None]
                 d[f"{k}_mean"] = round(float(np.mean(v)), 4) if v else None
@@ -216,6 +222,7 @@ def summarize(out: str | Path) -> dict[str, Any]:
     """The report's figures as data (``bench report --json``)."""
     rows = read_rows(out)
     return {"out": str(out), "runs": len(rows), "rates": rates(rows), "rates_by_stratum": rates(rows, "stratum"),
+            "rates_by_faults": rates(rows, "faults"),
             "controllers": controller_pairs(rows),
             "failure_classes": failure_classes(rows)}
 
@@ -257,6 +264,14 @@ def write_report(out: str | Path) -> Path:
                         [[d["family"], d["task"], d["controller"], d["runs"], d["counted"], d["rate"],
                           f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["errors"], d["invalid_worlds"], d["borderline"]]
                          for d in rates(rows, "stratum")]))
+    by_faults = rates(rows, "faults")
+    if any(d["family"] != "none" for d in by_faults):
+        parts.append("<h2>Closed loop per fault set</h2>")
+        parts.append(_table(["faults", "controller", "runs", "counted", "success", "95 % CI", "simulated s",
+                             "SPL mean", "errors"],
+                            [[d["family"], d["controller"], d["runs"], d["counted"], d["rate"],
+                              f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["simulated_s"], d.get("spl_mean", ""),
+                              d["errors"]] for d in by_faults]))
     pairs = controller_pairs(rows)
     if pairs:
         parts.append("<h2>Controllers on the same loop problems (paired)</h2>")

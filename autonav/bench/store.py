@@ -67,6 +67,10 @@ CREATE INDEX IF NOT EXISTS progress_run ON progress (problem_id);
 """
 
 
+_RUN_COLUMNS = ("problem_id", "experiment_id", *RECORD_KEYS[1:], *(f"m_{k}" for k in METRIC_KEYS), "metrics",
+                "finished_at")
+
+
 def git_commit() -> str:
     """The commit of the autonav source tree (with ``+dirty`` when it has changes), or "unknown"."""
     here = Path(__file__).resolve().parent
@@ -129,11 +133,13 @@ class ResultStore:
             cols = [r[1] for r in self.db.execute("PRAGMA table_info(runs)")]
         except sqlite3.DatabaseError as exc:
             raise SettingsError(f"{self.out / 'results.sqlite'}: not a results database ({exc})") from None
-        want = ["problem_id", "experiment_id", *RECORD_KEYS[1:], *(f"m_{k}" for k in METRIC_KEYS), "metrics",
-                "finished_at"]
-        if cols != want:
-            raise SettingsError(f"{self.out / 'results.sqlite'} was written by another version of autonav bench "
-                                "(its runs table has other columns): use a new output folder")
+        missing = [c for c in _RUN_COLUMNS if c not in cols]
+        if {"problem_id", "metrics"} - set(cols):
+            raise SettingsError(f"{self.out / 'results.sqlite'}: its runs table is not autonav bench's")
+        if missing and writer:  # written by an older version: metrics are only ever added, so add their columns
+            for c in missing:
+                self.db.execute(f"ALTER TABLE runs ADD COLUMN {c}")
+            self.db.commit()
         self._csv_ids: set[str] = set()
         if writer:
             self._rewrite_csv()
@@ -184,7 +190,9 @@ class ResultStore:
         vals = [rec["problem_id"], experiment_id, *(_cell(rec.get(k)) for k in RECORD_KEYS[1:]),
                 *(_cell(m.get(k)) for k in METRIC_KEYS), json.dumps(m), now]
         with self.db:  # one transaction: the run and its progress rows, or nothing
-            self.db.execute(f"INSERT OR REPLACE INTO runs VALUES ({','.join('?' * len(vals))})", vals)
+            self.db.execute(
+                f"INSERT OR REPLACE INTO runs ({','.join(_RUN_COLUMNS)}) VALUES ({','.join('?' * len(vals))})", vals
+            )
             self.db.execute("DELETE FROM progress WHERE problem_id=?", (rec["problem_id"],))
             self.db.executemany(
                 f"INSERT INTO progress VALUES (?{',?' * len(PROGRESS_KEYS)})",
@@ -204,8 +212,8 @@ class ResultStore:
         for r in cur.fetchall():
             d = dict(zip(names, r, strict=True))
             m = json.loads(d.pop("metrics") or "{}")
-            for k in METRIC_KEYS:
-                d.pop(f"m_{k}", None)
+            for k in [k for k in d if k.startswith("m_")]:
+                d.pop(k)
             d["ok"] = {"True": True, "False": False, "1": True, "0": False}.get(str(d["ok"]), None)
             out.append({**d, **m})
         return out

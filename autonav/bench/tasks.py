@@ -114,6 +114,7 @@ METRICS = {
         "step_p50_ms",
         "step_p99_ms",
         "frames",
+        "sim_time_s",
         "final_distance_mm",
     ),
 }
@@ -378,6 +379,7 @@ def _loop(
         "step_p50_ms": lat.get("total", {}).get("p50"),
         "step_p99_ms": lat.get("total", {}).get("p99"),
         "frames": s["frames"],
+        "sim_time_s": round(float(log.t_s[-1]), 4) if log.t_s else 0.0,
         "final_distance_mm": s["final_distance_to_goal_mm"],
     }
     progress = []

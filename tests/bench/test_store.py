@@ -88,3 +88,16 @@ def test_executor_settings_are_validated():
         ExecSettings(workers=0)
     with pytest.raises(SettingsError, match="needs --executor dask"):
         ExecSettings(scheduler="tcp://127.0.0.1:8786")
+
+
+def test_a_database_from_before_a_metric_was_added_gains_its_column(tiny_text, tmp_path):
+    s = parse_suite(tiny_text)
+    run_suite(s, tmp_path, limit=1)
+    with sqlite3.connect(tmp_path / "results.sqlite") as c:
+        c.execute("ALTER TABLE runs DROP COLUMN m_sim_time_s")  # as an older version wrote it
+    n = len(_db_ids(tmp_path))
+    ResultStore(tmp_path, writer=False).close()  # a reader reads it as it is
+    res = run_suite(s, tmp_path, limit=1)  # a writer adds the column and goes on
+    with sqlite3.connect(tmp_path / "results.sqlite") as c:
+        cols = [r[1] for r in c.execute("PRAGMA table_info(runs)")]
+    assert "m_sim_time_s" in cols and res.new >= 1 and len(_db_ids(tmp_path)) == n + res.new
