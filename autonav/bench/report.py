@@ -60,7 +60,9 @@ def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
             "borderline": sum(1 for r in rs if r["status"] == "done" and r.get("ok") is None),
         }
         if task == "loop":
-            d["simulated_s"] = round(sum(float(r.get("sim_time_s") or 0.0) for r in rs), 1)
+            sims = [r.get("sim_time_s") for r in rs if r["status"] == "done" and "success" in r]
+            # Rows from before the metric existed have none: then the sum is unknown, not zero.
+            d["simulated_s"] = round(sum(float(x) for x in sims), 1) if None not in sims else None
             for k in ("spl", "barn_score"):
                 v = [float(r[k]) for r in c if r.get(k) is not None]
                 d[f"{k}_mean"] = round(float(np.mean(v)), 4) if v else None
