@@ -61,8 +61,9 @@ def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
         }
         if task == "loop":
             sims = [r.get("sim_time_s") for r in rs if r["status"] == "done" and "success" in r]
+            known = [float(x) for x in sims if x is not None]
             # Rows from before the metric existed have none: then the sum is unknown, not zero.
-            d["simulated_s"] = round(sum(float(x) for x in sims), 1) if None not in sims else None
+            d["simulated_s"] = round(float(np.sum(known)), 1) if len(known) == len(sims) else None
             for k in ("spl", "barn_score"):
                 v = [float(r[k]) for r in c if r.get(k) is not None]
                 d[f"{k}_mean"] = round(float(np.mean(v)), 4) if v else None
