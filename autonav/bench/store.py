@@ -20,7 +20,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -257,9 +257,3 @@ def read_rows(out: str | Path) -> list[dict[str, Any]]:
         return st.rows()
     finally:
         st.close()
-
-
-def rows_of(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Records (as :func:`~autonav.bench.tasks.run_unit` returns them) flattened like :meth:`ResultStore.rows`."""
-    return [{**{k: v for k, v in r.items() if k not in ("metrics", "progress")}, **(r.get("metrics") or {})}
-            for r in records]

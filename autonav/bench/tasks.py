@@ -231,8 +231,9 @@ def _expected(robot_d: float, margin: float, d_max: float, pitch: float) -> str:
 
 def _centerline(world: World, truth: Mapping[str, Any], load_s: float) -> tuple[bool, str, dict[str, Any]]:
     t0 = time.perf_counter()
-    assets = WorldAssets.build(world)  # the geometry (voxels, SDF) and the centerline, from the mesh
-    world.__dict__["_assets"] = assets  # the plan problems that follow reuse them
+    # The world was loaded afresh for this problem, so this builds the geometry (voxels, SDF) and the
+    # centerline from the mesh, and keeps them on the world for the plan problems that follow.
+    assets = WorldAssets.of(world)
     cl_s = time.perf_counter() - t0
     cl = assets.centerline
     sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
