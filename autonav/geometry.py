@@ -82,10 +82,13 @@ def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     m.merge_vertices(digits_vertex=_MERGE_DIGITS)
     if len(m.vertices) < n0:
         repairs.append(f"merged duplicated vertices ({n0} -> {len(m.vertices)})")
-    deg = m.nondegenerate_faces()
-    if not deg.all():
-        m.update_faces(deg)
-        repairs.append(f"removed {int((~deg).sum())} degenerate faces")
+    # Only faces that repeat a vertex are dropped: a zero-area sliver with three distinct vertices
+    # is part of a closed surface (boolean engines emit them), and dropping it opens a hole.
+    f = np.asarray(m.faces)
+    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if collapsed.any():
+        m.update_faces(~collapsed)
+        repairs.append(f"removed {int(collapsed.sum())} faces that repeat a vertex")
     return m, repairs
 
 
@@ -121,6 +124,26 @@ def _cap_holes(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, FloatArray]:
         n += 1
     capped = trimesh.Trimesh(np.vstack(verts), np.vstack(faces), process=False)
     return capped, np.array(centers)
+
+
+def _describe_holes(mesh: trimesh.Trimesh) -> str:
+    """Open edges of a surface in words: how many, and where the largest hole is (mm)."""
+    groups = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    edges = mesh.edges_sorted[groups]
+    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    over = np.flatnonzero(counts > 2)
+    text = f"{len(edges)} open boundary edges"
+    if len(edges):
+        import networkx as nx
+
+        g = nx.Graph()
+        g.add_edges_from(edges.tolist())
+        comps = sorted(nx.connected_components(g), key=len, reverse=True)
+        c = mesh.vertices[list(comps[0])].mean(axis=0)
+        text += f" in {len(comps)} hole(s), the largest around ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) mm"
+    if len(over):
+        text += f"; {len(over)} edges shared by more than two faces"
+    return text
 
 
 def _inner_shells(shells: list[trimesh.Trimesh]) -> list[int]:
@@ -174,6 +197,20 @@ def prepare_lumen(
     m, repairs = _merge(mesh)
     m.remove_unreferenced_vertices()
     shells = m.split(only_watertight=False, repair=False)
+
+    # Shells that enclose nothing (stray slivers, two faces back to back, left by an exporter).
+    def _empty(s: trimesh.Trimesh) -> bool:
+        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a 0 volume
+            vol = abs(float(s.volume))
+        return bool(vol <= 1e-9 * max(float(s.area), 1e-300) * float(np.linalg.norm(s.extents)))
+
+    if len(shells) > 1:
+        empty = [s for s in shells if _empty(s)]
+        if empty and len(empty) < len(shells):
+            shells = [s for s in shells if not _empty(s)]
+            repairs.append(
+                f"dropped {len(empty)} shell(s) that enclose no volume ({sum(len(s.faces) for s in empty)} faces)"
+            )
     open_ends = np.zeros((0, 3))
     if cavity is None:
         inner = _inner_shells(shells) if len(shells) > 1 else []
@@ -188,15 +225,19 @@ def prepare_lumen(
     fixed = []
     for s in shells:
         if not s.is_watertight and not cap_open_ends:
-            n_open = len(trimesh.grouping.group_rows(s.edges_sorted, require_count=1))
-            raise NonWatertightMeshError(f"{source}: lumen is not watertight ({n_open} open boundary edges)")
+            raise NonWatertightMeshError(f"{source}: lumen is not watertight ({_describe_holes(s)})")
         if not s.is_watertight:
-            s, caps = _cap_holes(s)
+            try:
+                s, caps = _cap_holes(s)
+            except NonWatertightMeshError as exc:
+                raise NonWatertightMeshError(f"{source}: {exc} ({_describe_holes(s)})") from None
             if len(caps):
                 open_ends = np.vstack([open_ends, caps])
                 repairs.append(f"capped {len(caps)} open end(s)")
             if not s.is_watertight:
-                raise NonWatertightMeshError(f"{source}: lumen is not closed and cannot be capped")
+                raise NonWatertightMeshError(
+                    f"{source}: lumen is not closed and cannot be capped ({_describe_holes(s)})"
+                )
         if not s.is_winding_consistent:
             trimesh.repair.fix_winding(s)
             repairs.append("made face winding consistent")
@@ -204,28 +245,90 @@ def prepare_lumen(
             s.invert()
             repairs.append("flipped inward-wound faces")
         fixed.append(s)
+    for k, s in enumerate(fixed):
+        _check_self_intersection(s, f"{source}" if len(fixed) == 1 else f"{source} (shell {k + 1} of {len(fixed)})")
+    if len(fixed) > 1:
+        fixed, joined = _union_crossing_shells(fixed, source)
+        if joined:
+            repairs.append(f"joined {joined} overlapping shells into one surface (boolean union)")
     out: trimesh.Trimesh = trimesh.util.concatenate(fixed) if len(fixed) > 1 else fixed[0]  # type: ignore[assignment]
     if out.volume <= 0:
         raise MeshError(f"{source}: lumen has no positive volume")
-    _check_self_intersection(out, source)
     return LumenMesh(out, tuple(repairs), open_ends, source)
 
 
 def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> None:
-    """Compare the divergence-theorem volume with a coarse voxel fill.
+    """Refuse a closed shell only when two of its faces certainly cross (``autonav.meshcheck``).
 
-    A self-intersecting surface makes the two disagree, because parity filling
-    and signed volume count the overlap differently.
+    An exact triangle-triangle test, not a volume comparison: a coarse voxel fill disagrees
+    with the signed volume on valid meshes, and agrees with it on some folded ones.
     """
-    pitch = (mesh.volume / 20000.0) ** (1 / 3)
-    mask, origin = voxelize(mesh, pitch)
-    voxel_volume = mask.sum() * pitch**3
-    # Parity sampling errs by well under 0.1 x pitch x area on valid meshes (measured 0.01-0.045).
-    if abs(voxel_volume - mesh.volume) > 0.02 * mesh.volume + 0.15 * pitch * mesh.area:
+    from autonav.meshcheck import self_intersections
+
+    hits = self_intersections(mesh.vertices, mesh.faces, limit=200)
+    if len(hits):
+        p = ", ".join(f"{v:.2f}" for v in hits.points_mm[0])
         raise SelfIntersectingMeshError(
-            f"{source}: surface intersects itself (enclosed volume {voxel_volume:.1f} mm^3 "
-            f"vs signed volume {mesh.volume:.1f} mm^3)"
+            f"{source}: surface intersects itself: faces {hits.pairs[0, 0]} and {hits.pairs[0, 1]} cross "
+            f"near ({p}) mm ({len(hits)}{'+' if len(hits) >= 200 else ''} crossing face pairs in all); "
+            "its inside is not defined. Rebuild it as a boolean union (e.g. manifold3d) or remesh it"
         )
+
+
+def _union_crossing_shells(shells: list[trimesh.Trimesh], source: str) -> tuple[list[trimesh.Trimesh], int]:
+    """Join closed shells that cross each other by a boolean union; return the shells and how many joined.
+
+    Two vessels exported as separate overlapping tubes are one lumen; ray parity would count
+    their overlap as outside. Shells that only touch or lie apart are left as they are.
+    """
+    from autonav.meshcheck import self_intersections
+
+    n = len(shells)
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            a, b = shells[i], shells[j]
+            if np.any(a.bounds[0] > b.bounds[1]) or np.any(b.bounds[0] > a.bounds[1]):
+                continue
+            both = trimesh.util.concatenate([a, b])
+            hits = self_intersections(both.vertices, both.faces, limit=1)
+            if len(hits):
+                parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    if all(len(g) == 1 for g in groups.values()):
+        return shells, 0
+    import manifold3d as mf
+
+    out: list[trimesh.Trimesh] = []
+    joined = 0
+    for members in groups.values():
+        if len(members) == 1:
+            out.append(shells[members[0]])
+            continue
+        parts = []
+        for i in members:
+            s = shells[i]
+            mm = mf.Manifold(
+                mf.Mesh(vert_properties=np.asarray(s.vertices, np.float32), tri_verts=np.asarray(s.faces, np.uint32))
+            )
+            if mm.status() != mf.Error.NoError:
+                raise MeshError(f"{source}: shells cross each other and one is not a clean manifold ({mm.status()})")
+            parts.append(mm)
+        u = mf.Manifold.batch_boolean(parts, mf.OpType.Add).to_mesh()
+        out.append(
+            trimesh.Trimesh(np.asarray(u.vert_properties)[:, :3].astype(float), np.asarray(u.tri_verts), process=False)
+        )
+        joined += len(members)
+    return out, joined
 
 
 def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDArray[np.bool_], FloatArray]:
@@ -256,8 +359,7 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     span = np.ptp(tri[:, :, :2], axis=1).prod(axis=1) / pitch_mm**2
     big = span > 256
     if big.any():
-        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces[big], max_edge=12 * pitch_mm, max_iter=10)
-        tri = np.vstack([tri[~big], np.asarray(v)[np.asarray(f)]])
+        tri = np.vstack([tri[~big], _split_triangles(tri[big], 12 * pitch_mm)])
     xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
     z = (tri[:, :, 2] - origin[2]) / pitch_mm
     i0 = np.ceil(xy[:, :, 0].min(1)).astype(int)
@@ -283,10 +385,11 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     with np.errstate(divide="ignore", invalid="ignore"):
         l1 = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
         l2 = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
-    l3 = 1 - l1 - l2
-    inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
-    zt = z[t_idx]
-    zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
+        l3 = 1 - l1 - l2
+        # Faces seen edge-on from z (det = 0) give NaN here and are excluded by ``ok``.
+        inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
+        zt = z[t_idx]
+        zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
     gi, gj, zh = gi[inside], gj[inside], zh[inside]
     k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
     nz = shape[2] + 1
@@ -294,6 +397,23 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     toggles = np.bincount(lin, minlength=shape[0] * shape[1] * nz).astype(np.uint8).reshape(shape[0], shape[1], nz)
     mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
+
+
+def _split_triangles(tri: FloatArray, max_edge_mm: float) -> FloatArray:
+    """Split triangles (k, 3, 3) at their edge midpoints until no edge exceeds ``max_edge_mm``.
+
+    Each pass halves the edges, so this ends after log2(longest / max_edge) passes at any scale.
+    """
+    done: list[FloatArray] = []
+    while len(tri):
+        e = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
+        small = e <= max_edge_mm
+        done.append(tri[small])
+        t = tri[~small]
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+        tri = np.concatenate([np.stack(q, axis=1) for q in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return np.vstack(done) if done else np.zeros((0, 3, 3))
 
 
 @dataclass(frozen=True)

@@ -174,7 +174,9 @@ def test_non_watertight_lumen(world_copy):
     torn = trimesh.Trimesh(m.vertices, m.faces[5:], process=False)  # drop a few faces: a hole
     torn.export(p.parent / "lumen.stl")
     with pytest.raises(
-        WorldError, match=r"\[meshes.lumen\] lumen.stl: lumen is not watertight \(\d+ open boundary edges\)"
+        WorldError,
+        match=r"\[meshes.lumen\] lumen.stl: lumen is not watertight \(\d+ open boundary edges in 1 hole\(s\), "
+        r"the largest around \(84\.\d+, -4\.\d+, 4\.\d+\) mm\)",
     ):
         load_world(p)
 

@@ -106,7 +106,9 @@ def normalized_truth(gen: GeneratedWorld) -> dict[str, Any]:
     raise TypeError(f"no truth for {type(gen).__name__}")
 
 
-def ensure_world(folder: Path, family_name: str, params: Mapping[str, Any], seed: int, setup: Mapping[str, float]) -> Path:
+def ensure_world(
+    folder: Path, family_name: str, params: Mapping[str, Any], seed: int, setup: Mapping[str, float]
+) -> Path:
     """The world folder, generated once: written to a temporary folder and renamed into place.
 
     Several workers may ask for the same world at once; the first rename wins and the others

@@ -53,8 +53,13 @@ def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
         x = np.array([1.0 if r["ok"] else 0.0 for r in c])
         rate, lo, hi = bootstrap_ci(x) if len(x) else (float("nan"),) * 3
         d: dict[str, Any] = {
-            "family": fam, "task": task, "controller": ctrl, "runs": len(rs), "counted": len(c),
-            "rate": round(rate, 4), "ci95": [round(lo, 4), round(hi, 4)],
+            "family": fam,
+            "task": task,
+            "controller": ctrl,
+            "runs": len(rs),
+            "counted": len(c),
+            "rate": round(rate, 4),
+            "ci95": [round(lo, 4), round(hi, 4)],
             "errors": sum(1 for r in rs if r["status"] in ("error", "timeout")),
             "invalid_worlds": sum(1 for r in rs if r["status"] == "invalid-world"),
             "borderline": sum(1 for r in rs if r["status"] == "done" and r.get("ok") is None),
@@ -107,8 +112,10 @@ def reproduce(r: Row, out: str | Path) -> str:
         return f"autonav centerline {w}"
     if r["task"] == "plan":
         return f"autonav plan {w} --start START --goal {r['goal']}"
-    cmd = (f"autonav run {w} --goal {r['goal']} --controller {r['controller']} --perception {r['perception']}"
-           f" --seed {r['seed']}")
+    cmd = (
+        f"autonav run {w} --goal {r['goal']} --controller {r['controller']} --perception {r['perception']}"
+        f" --seed {r['seed']}"
+    )
     if r.get("faults"):
         cmd += f" --faults {r['faults']}"
     return cmd
@@ -141,8 +148,13 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
         y = np.array([d["rate"] for d in ds])
         err = np.array([[d["rate"] - d["ci95"][0], d["ci95"][1] - d["rate"]] for d in ds]).T if ds else None
         ax.bar(range(len(ds)), y, yerr=err, capsize=4, color="#4c72b0")
-        ax.set_xticks(range(len(ds)), labels, fontsize=8, rotation=45 if task == "loop" else 0, ha="right"
-                      if task == "loop" else "center")
+        ax.set_xticks(
+            range(len(ds)),
+            labels,
+            fontsize=8,
+            rotation=45 if task == "loop" else 0,
+            ha="right" if task == "loop" else "center",
+        )
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("right / success rate (share of runs)")
         ax.set_title(task)
@@ -216,18 +228,26 @@ def _table(head: Sequence[str], body: Sequence[Sequence[Any]]) -> str:
 
 
 def failure_classes(rows: Sequence[Row]) -> list[dict[str, Any]]:
-    c = Counter((r["task"], r["family"], failure_class(r)) for r in rows
-                if r["status"] in ("error", "timeout") or (r["status"] == "done" and r.get("ok") is False))
+    c = Counter(
+        (r["task"], r["family"], failure_class(r))
+        for r in rows
+        if r["status"] in ("error", "timeout") or (r["status"] == "done" and r.get("ok") is False)
+    )
     return [{"task": t, "family": f, "class": k, "count": n} for (t, f, k), n in c.most_common()]
 
 
 def summarize(out: str | Path) -> dict[str, Any]:
     """The report's figures as data (``bench report --json``)."""
     rows = read_rows(out)
-    return {"out": str(out), "runs": len(rows), "rates": rates(rows), "rates_by_stratum": rates(rows, "stratum"),
-            "rates_by_faults": rates(rows, "faults"),
-            "controllers": controller_pairs(rows),
-            "failure_classes": failure_classes(rows)}
+    return {
+        "out": str(out),
+        "runs": len(rows),
+        "rates": rates(rows),
+        "rates_by_stratum": rates(rows, "stratum"),
+        "rates_by_faults": rates(rows, "faults"),
+        "controllers": controller_pairs(rows),
+        "failure_classes": failure_classes(rows),
+    }
 
 
 def write_report(out: str | Path) -> Path:
@@ -248,50 +268,183 @@ def write_report(out: str | Path) -> Path:
         f"<p>{len(rows)} runs. Rates count finished runs on valid worlds; runs on the borderline of the truth "
         "(robot size within one voxel of the largest that fits) are left out and counted apart.</p>",
         "<h2>Experiments (provenance)</h2>",
-        _table(["id", "suite", "started", "seconds", "executor", "workers", "commit", "host", "cpus", "python",
-                "new", "failed"],
-               [[e["id"], e["name"], e["started"], e["seconds"], e["executor"], e["workers"], e["git_commit"],
-                 e["host"], e["cpu_count"], e["python"], e["new"], e["failed"]] for e in exps]),
+        _table(
+            [
+                "id",
+                "suite",
+                "started",
+                "seconds",
+                "executor",
+                "workers",
+                "commit",
+                "host",
+                "cpus",
+                "python",
+                "new",
+                "failed",
+            ],
+            [
+                [
+                    e["id"],
+                    e["name"],
+                    e["started"],
+                    e["seconds"],
+                    e["executor"],
+                    e["workers"],
+                    e["git_commit"],
+                    e["host"],
+                    e["cpu_count"],
+                    e["python"],
+                    e["new"],
+                    e["failed"],
+                ]
+                for e in exps
+            ],
+        ),
         "<details><summary>package versions</summary><pre>"
-        + html.escape(json.dumps(json.loads(exps[-1]["versions"]) if exps else {}, indent=1)) + "</pre></details>",
+        + html.escape(json.dumps(json.loads(exps[-1]["versions"]) if exps else {}, indent=1))
+        + "</pre></details>",
         "<h2>Rates per family, task and controller</h2>",
-        _table(["family", "task", "controller", "runs", "counted", "rate", "95 % CI", "SPL mean", "BARN IQM",
-                "errors", "invalid worlds", "borderline"],
-               [[d["family"], d["task"], d["controller"], d["runs"], d["counted"], d["rate"],
-                 f"[{d['ci95'][0]}, {d['ci95'][1]}]", d.get("spl_mean", ""), d.get("barn_score_iqm", ""),
-                 d["errors"], d["invalid_worlds"], d["borderline"]] for d in table]),
+        _table(
+            [
+                "family",
+                "task",
+                "controller",
+                "runs",
+                "counted",
+                "rate",
+                "95 % CI",
+                "SPL mean",
+                "BARN IQM",
+                "errors",
+                "invalid worlds",
+                "borderline",
+            ],
+            [
+                [
+                    d["family"],
+                    d["task"],
+                    d["controller"],
+                    d["runs"],
+                    d["counted"],
+                    d["rate"],
+                    f"[{d['ci95'][0]}, {d['ci95'][1]}]",
+                    d.get("spl_mean", ""),
+                    d.get("barn_score_iqm", ""),
+                    d["errors"],
+                    d["invalid_worlds"],
+                    d["borderline"],
+                ]
+                for d in table
+            ],
+        ),
     ]
     parts.append("<h2>Rates per stratum (the suite's world entries)</h2>")
-    parts.append(_table(["stratum", "task", "controller", "runs", "counted", "rate", "95 % CI", "errors",
-                         "invalid worlds", "borderline"],
-                        [[d["family"], d["task"], d["controller"], d["runs"], d["counted"], d["rate"],
-                          f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["errors"], d["invalid_worlds"], d["borderline"]]
-                         for d in rates(rows, "stratum")]))
+    parts.append(
+        _table(
+            [
+                "stratum",
+                "task",
+                "controller",
+                "runs",
+                "counted",
+                "rate",
+                "95 % CI",
+                "errors",
+                "invalid worlds",
+                "borderline",
+            ],
+            [
+                [
+                    d["family"],
+                    d["task"],
+                    d["controller"],
+                    d["runs"],
+                    d["counted"],
+                    d["rate"],
+                    f"[{d['ci95'][0]}, {d['ci95'][1]}]",
+                    d["errors"],
+                    d["invalid_worlds"],
+                    d["borderline"],
+                ]
+                for d in rates(rows, "stratum")
+            ],
+        )
+    )
     by_faults = rates(rows, "faults")
     if any(d["family"] != "none" for d in by_faults):
         parts.append("<h2>Closed loop per fault set</h2>")
-        parts.append(_table(["faults", "controller", "runs", "counted", "success", "95 % CI", "simulated s",
-                             "SPL mean", "errors"],
-                            [[d["family"], d["controller"], d["runs"], d["counted"], d["rate"],
-                              f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["simulated_s"], d.get("spl_mean", ""),
-                              d["errors"]] for d in by_faults]))
+        parts.append(
+            _table(
+                ["faults", "controller", "runs", "counted", "success", "95 % CI", "simulated s", "SPL mean", "errors"],
+                [
+                    [
+                        d["family"],
+                        d["controller"],
+                        d["runs"],
+                        d["counted"],
+                        d["rate"],
+                        f"[{d['ci95'][0]}, {d['ci95'][1]}]",
+                        d["simulated_s"],
+                        d.get("spl_mean", ""),
+                        d["errors"],
+                    ]
+                    for d in by_faults
+                ],
+            )
+        )
     pairs = controller_pairs(rows)
     if pairs:
         parts.append("<h2>Controllers on the same loop problems (paired)</h2>")
-        parts.append(_table(["family", "A", "B", "problems", "success A", "success B", "B - A", "95 % CI",
-                             "P(B's BARN score > A's)"],
-                            [[d["family"], d["a"], d["b"], d["problems"], d["success_a"], d["success_b"],
-                              d["difference"], f"[{d['ci95'][0]}, {d['ci95'][1]}]", d["p_b_better"]] for d in pairs]))
+        parts.append(
+            _table(
+                [
+                    "family",
+                    "A",
+                    "B",
+                    "problems",
+                    "success A",
+                    "success B",
+                    "B - A",
+                    "95 % CI",
+                    "P(B's BARN score > A's)",
+                ],
+                [
+                    [
+                        d["family"],
+                        d["a"],
+                        d["b"],
+                        d["problems"],
+                        d["success_a"],
+                        d["success_b"],
+                        d["difference"],
+                        f"[{d['ci95'][0]}, {d['ci95'][1]}]",
+                        d["p_b_better"],
+                    ]
+                    for d in pairs
+                ],
+            )
+        )
     for title, png in _figures(rows, table):
         parts.append(f"<h2>{html.escape(title)}</h2><img src='data:image/png;base64,{png}'>")
     parts.append("<h2>Failure classes</h2>")
-    parts.append(_table(["task", "family", "class", "count"],
-                        [[d["task"], d["family"], d["class"], d["count"]] for d in failure_classes(rows)]))
+    parts.append(
+        _table(
+            ["task", "family", "class", "count"],
+            [[d["task"], d["family"], d["class"], d["count"]] for d in failure_classes(rows)],
+        )
+    )
     bad = [r for r in rows if r["status"] in ("error", "timeout") or (r["status"] == "done" and r.get("ok") is False)]
     parts.append(f"<h2>Failed runs ({len(bad)})</h2>")
-    parts.append(_table(["problem", "task", "family", "stratum", "outcome", "reproduce"],
-                        [[r["problem_id"], r["task"], r["family"], r["stratum"], str(r.get("outcome"))[:160],
-                          reproduce(r, out)] for r in bad]))
+    parts.append(
+        _table(
+            ["problem", "task", "family", "stratum", "outcome", "reproduce"],
+            [
+                [r["problem_id"], r["task"], r["family"], r["stratum"], str(r.get("outcome"))[:160], reproduce(r, out)]
+                for r in bad
+            ],
+        )
+    )
     parts.append("</body></html>")
     path = Path(out) / "report.html"
     path.write_text("\n".join(parts), encoding="utf-8")
@@ -328,13 +481,28 @@ def compare(out_a: str | Path, out_b: str | Path) -> dict[str, Any]:
         sa, sb = np.array([score(a[i]) for i in ids]), np.array([score(b[i]) for i in ids])
         # Paired: the share of problems where B scores higher (ties a half).
         p_imp = float(np.mean((sb > sa) + 0.5 * (sb == sa)))
-        out.append({"family": fam, "task": task, "controller": ctrl, "problems": len(ids),
-                    "rate_a": round(float(xa.mean()), 4), "rate_b": round(float(xb.mean()), 4),
-                    "difference": round(d, 4), "ci95": [round(lo, 4), round(hi, 4)],
-                    "p_improvement": round(p_imp, 4),
-                    "p_improvement_unpaired": round(probability_of_improvement(sb, sa), 4)})
-    return {"a": str(out_a), "b": str(out_b), "shared_problems": len(shared),
-            "only_a": len(set(a) - set(b)), "only_b": len(set(b) - set(a)), "groups": out}
+        out.append(
+            {
+                "family": fam,
+                "task": task,
+                "controller": ctrl,
+                "problems": len(ids),
+                "rate_a": round(float(xa.mean()), 4),
+                "rate_b": round(float(xb.mean()), 4),
+                "difference": round(d, 4),
+                "ci95": [round(lo, 4), round(hi, 4)],
+                "p_improvement": round(p_imp, 4),
+                "p_improvement_unpaired": round(probability_of_improvement(sb, sa), 4),
+            }
+        )
+    return {
+        "a": str(out_a),
+        "b": str(out_b),
+        "shared_problems": len(shared),
+        "only_a": len(set(a) - set(b)),
+        "only_b": len(set(b) - set(a)),
+        "groups": out,
+    }
 
 
 def controller_pairs(rows: Sequence[Row]) -> list[dict[str, Any]]:
@@ -361,8 +529,17 @@ def controller_pairs(rows: Sequence[Row]) -> list[dict[str, Any]]:
                 d, lo, hi = paired_difference_ci(xa, xb)
                 sa = np.array([float(p[0].get("barn_score") or 0) for p in pairs])
                 sb = np.array([float(p[1].get("barn_score") or 0) for p in pairs])
-                out.append({"family": fam, "a": ca, "b": cb, "problems": len(pairs),
-                            "success_a": round(float(xa.mean()), 4), "success_b": round(float(xb.mean()), 4),
-                            "difference": round(d, 4), "ci95": [round(lo, 4), round(hi, 4)],
-                            "p_b_better": round(float(np.mean((sb > sa) + 0.5 * (sb == sa))), 4)})
+                out.append(
+                    {
+                        "family": fam,
+                        "a": ca,
+                        "b": cb,
+                        "problems": len(pairs),
+                        "success_a": round(float(xa.mean()), 4),
+                        "success_b": round(float(xb.mean()), 4),
+                        "difference": round(d, 4),
+                        "ci95": [round(lo, 4), round(hi, 4)],
+                        "p_b_better": round(float(np.mean((sb > sa) + 0.5 * (sb == sa))), 4),
+                    }
+                )
     return out

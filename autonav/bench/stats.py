@@ -24,8 +24,12 @@ def iqm(x: ArrayLike) -> float:
 
 
 def bootstrap_ci(
-    x: ArrayLike, stat: Stat = np.mean, strata: Sequence[str] | None = None, n_boot: int = 2000,
-    level: float = 0.95, seed: int = 0,
+    x: ArrayLike,
+    stat: Stat = np.mean,
+    strata: Sequence[str] | None = None,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
 ) -> tuple[float, float, float]:
     """The statistic and its percentile bootstrap interval.
 

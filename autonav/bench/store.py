@@ -67,18 +67,30 @@ CREATE INDEX IF NOT EXISTS progress_run ON progress (problem_id);
 """
 
 
-_RUN_COLUMNS = ("problem_id", "experiment_id", *RECORD_KEYS[1:], *(f"m_{k}" for k in METRIC_KEYS), "metrics",
-                "finished_at")
+_RUN_COLUMNS = (
+    "problem_id",
+    "experiment_id",
+    *RECORD_KEYS[1:],
+    *(f"m_{k}" for k in METRIC_KEYS),
+    "metrics",
+    "finished_at",
+)
 
 
 def git_commit() -> str:
     """The commit of the autonav source tree (with ``+dirty`` when it has changes), or "unknown"."""
     here = Path(__file__).resolve().parent
     try:
-        head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -152,25 +164,51 @@ class ResultStore:
         cur = self.db.execute(
             "INSERT INTO experiments (name, suite_file, suite_hash, started, executor, workers, git_commit, versions,"
             " host, cpu_count, python, platform, runs) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            (suite.name, suite.path, suite.text_hash, time.strftime("%Y-%m-%dT%H:%M:%S%z"), executor, workers,
-             pv["git_commit"], json.dumps(pv["versions"]), pv["host"], pv["cpu_count"], pv["python"],
-             pv["platform"], len(suite.problems)),
+            (
+                suite.name,
+                suite.path,
+                suite.text_hash,
+                time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                executor,
+                workers,
+                pv["git_commit"],
+                json.dumps(pv["versions"]),
+                pv["host"],
+                pv["cpu_count"],
+                pv["python"],
+                pv["platform"],
+                len(suite.problems),
+            ),
         )
         self.db.commit()
         return int(cur.lastrowid or 0)
 
     def end(self, experiment_id: int, seconds: float, new: int, failed: int) -> None:
-        self.db.execute("UPDATE experiments SET finished=?, seconds=?, new=?, failed=? WHERE id=?",
-                        (time.strftime("%Y-%m-%dT%H:%M:%S%z"), round(seconds, 3), new, failed, experiment_id))
+        self.db.execute(
+            "UPDATE experiments SET finished=?, seconds=?, new=?, failed=? WHERE id=?",
+            (time.strftime("%Y-%m-%dT%H:%M:%S%z"), round(seconds, 3), new, failed, experiment_id),
+        )
         self.db.commit()
 
     def add_configs(self, problems: Iterable[Problem]) -> None:
         rows = []
         for p in problems:
             t = p.task
-            rows.append((p.id, p.world.key, p.world.family, p.world.stratum, t.kind, t.goal, t.controller,
-                         t.perception, t.faults if t.kind == "loop" else None, t.seed if t.kind == "loop" else None,
-                         json.dumps(p.to_json(), sort_keys=True)))
+            rows.append(
+                (
+                    p.id,
+                    p.world.key,
+                    p.world.family,
+                    p.world.stratum,
+                    t.kind,
+                    t.goal,
+                    t.controller,
+                    t.perception,
+                    t.faults if t.kind == "loop" else None,
+                    t.seed if t.kind == "loop" else None,
+                    json.dumps(p.to_json(), sort_keys=True),
+                )
+            )
         self.db.executemany("INSERT OR IGNORE INTO configs VALUES (?,?,?,?,?,?,?,?,?,?,?)", rows)
         self.db.commit()
 
@@ -187,8 +225,14 @@ class ResultStore:
         """Commit one finished run (and its time series), then append it to ``runs.csv``."""
         m = rec.get("metrics") or {}
         now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        vals = [rec["problem_id"], experiment_id, *(_cell(rec.get(k)) for k in RECORD_KEYS[1:]),
-                *(_cell(m.get(k)) for k in METRIC_KEYS), json.dumps(m), now]
+        vals = [
+            rec["problem_id"],
+            experiment_id,
+            *(_cell(rec.get(k)) for k in RECORD_KEYS[1:]),
+            *(_cell(m.get(k)) for k in METRIC_KEYS),
+            json.dumps(m),
+            now,
+        ]
         with self.db:  # one transaction: the run and its progress rows, or nothing
             self.db.execute(
                 f"INSERT OR REPLACE INTO runs ({','.join(_RUN_COLUMNS)}) VALUES ({','.join('?' * len(vals))})", vals
@@ -201,8 +245,9 @@ class ResultStore:
         if rec["problem_id"] in self._csv_ids:  # a retried run replaces its row
             self._rewrite_csv()
             return
-        self._append_csv({"experiment_id": experiment_id, **{k: rec.get(k) for k in RECORD_KEYS}, **m,
-                          "finished_at": now})
+        self._append_csv(
+            {"experiment_id": experiment_id, **{k: rec.get(k) for k in RECORD_KEYS}, **m, "finished_at": now}
+        )
 
     def rows(self) -> list[dict[str, Any]]:
         """Every run, as dicts with the metrics merged in (``metrics`` parsed)."""
@@ -242,7 +287,9 @@ class ResultStore:
 
     def _append_csv(self, row: Mapping[str, Any]) -> None:
         with open(self.out / "runs.csv", "a", newline="", encoding="utf-8") as f:
-            csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore").writerow({k: _cell(row.get(k)) for k in CSV_KEYS})
+            csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore").writerow(
+                {k: _cell(row.get(k)) for k in CSV_KEYS}
+            )
             f.flush()
         self._csv_ids.add(str(row["problem_id"]))
 

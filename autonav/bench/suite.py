@@ -158,8 +158,13 @@ class Problem:
         return _digest({"world": self.world.spec, "task": self.task.to_json()})
 
     def to_json(self) -> dict[str, Any]:
-        return {"id": self.id, "world_key": self.world.key, "world": self.world.spec, "task": self.task.to_json(),
-                "stratum": self.world.stratum}
+        return {
+            "id": self.id,
+            "world_key": self.world.key,
+            "world": self.world.spec,
+            "task": self.task.to_json(),
+            "stratum": self.world.stratum,
+        }
 
 
 @dataclass(frozen=True)
@@ -351,8 +356,16 @@ def expand(worlds: list[WorldDraw], tasks: list[dict[str, Any]]) -> list[Problem
         for w in chosen:
             for goal in _goal_names(w, t["goals"]):
                 if t["kind"] != "loop":
-                    out.append(Problem(w, TaskSpec(t["kind"], goal=goal if t["kind"] == "plan" else None,
-                                                   margin_mm=float(t.get("margin_mm", 0.1)))))
+                    out.append(
+                        Problem(
+                            w,
+                            TaskSpec(
+                                t["kind"],
+                                goal=goal if t["kind"] == "plan" else None,
+                                margin_mm=float(t.get("margin_mm", 0.1)),
+                            ),
+                        )
+                    )
                     if t["kind"] == "centerline":
                         break
                     continue
@@ -422,8 +435,11 @@ def parse_suite(text: str, path: str | None = None) -> Suite:
 def builtin_suites() -> dict[str, str]:
     """Name -> file text of the suites that ship with the package (``autonav/bench/suites``)."""
     root = resources.files("autonav.bench.suites")
-    return {p.name[:-5]: p.read_text(encoding="utf-8") for p in sorted(root.iterdir(), key=lambda p: p.name)
-            if p.name.endswith(".toml")}
+    return {
+        p.name[:-5]: p.read_text(encoding="utf-8")
+        for p in sorted(root.iterdir(), key=lambda p: p.name)
+        if p.name.endswith(".toml")
+    }
 
 
 def load_suite(name_or_file: str | Path) -> Suite:

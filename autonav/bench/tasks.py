@@ -255,7 +255,11 @@ def _centerline(world: World, truth: Mapping[str, Any], load_s: float) -> tuple[
         "load_s": round(load_s, 4),
         "centerline_s": round(cl_s, 4),
     }
-    topo = (m["ends_found"], m["junctions_found"], m["loops_found"]) == (truth["ends"], truth["junctions"], truth["loops"])
+    topo = (m["ends_found"], m["junctions_found"], m["loops_found"]) == (
+        truth["ends"],
+        truth["junctions"],
+        truth["loops"],
+    )
     m["topology_right"] = topo
     # Right: the topology, within one local radius everywhere outside the junctions' overlap zones,
     # and (almost) all of the true centerline covered.
@@ -297,8 +301,9 @@ def _plan(world: World, truth: Mapping[str, Any], goal: str, margin: float) -> t
         min_clearance_mm=round(float(np.min(route.radius_mm)) - route.robot_radius_mm, 4),
         moves=len(route.moves_mm) - 1,
         # Checked against the mesh, not the centerline: the robot's clearance from the wall along the route.
-        min_wall_clearance_mm=round(float(np.min(assets.geometry.signed_distance(route.points_mm)))
-                                    - route.robot_radius_mm, 4),
+        min_wall_clearance_mm=round(
+            float(np.min(assets.geometry.signed_distance(route.points_mm))) - route.robot_radius_mm, 4
+        ),
     )
     if exp == "borderline":
         return None, "found (borderline robot size)", m
@@ -319,8 +324,9 @@ def max_speed_mm_s(world: World) -> float:
     BARN's t_opt is the true shortest route at this speed: no controller can beat it there.
     """
     limits = ArmLimits.from_world(world)
-    act = ActuationMap(params_from_spec(world.robot, world.fluid.viscosity_Pa_s), limits, ControlSettings(),
-                       world.magnet.moment_A_m2)
+    act = ActuationMap(
+        params_from_spec(world.robot, world.fluid.viscosity_Pa_s), limits, ControlSettings(), world.magnet.moment_A_m2
+    )
     return float(min(act.max_speed_mm_s(), limits.max_speed_mm_s))
 
 
@@ -340,8 +346,9 @@ def _loop(
         dose_photons_per_px=float(task.get("dose_photons_per_px", 2000.0)),
         faults=FaultSettings.parse(task.get("faults") or None),
     )
-    exp = _expected(world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]),
-                    assets.geometry.pitch_mm)
+    exp = _expected(
+        world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]), assets.geometry.pitch_mm
+    )
     refused_ok = None if exp == "borderline" else exp == "infeasible"  # a refusal is right when it cannot fit
     try:
         s, log = run_episode(world, rs, assets=assets, on_frame=dl.check if dl is not None else None)
@@ -419,8 +426,17 @@ def _base(p: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
-def _finish(rec: dict[str, Any], status: str, ok: bool | None, outcome: str, metrics: dict[str, Any],
-            t0: float, mem0: float, error: str | None = None, progress: Sequence[tuple] = ()) -> dict[str, Any]:
+def _finish(
+    rec: dict[str, Any],
+    status: str,
+    ok: bool | None,
+    outcome: str,
+    metrics: dict[str, Any],
+    t0: float,
+    mem0: float,
+    error: str | None = None,
+    progress: Sequence[tuple] = (),
+) -> dict[str, Any]:
     rec.update(
         status=status,
         ok=ok,
@@ -498,8 +514,18 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                     ok2, why, m, prog = _loop(world, truth, p["task"], dl)
                     out.append(_finish(rec, "done", ok2, why, m, t0, mem0, progress=prog))
         except RunTimeout:
-            out.append(_finish(rec, "timeout", None, f"timed out after {timeout_s:g} s", {}, t0, mem0,
-                               f"wall-clock limit {timeout_s:g} s"))
+            out.append(
+                _finish(
+                    rec,
+                    "timeout",
+                    None,
+                    f"timed out after {timeout_s:g} s",
+                    {},
+                    t0,
+                    mem0,
+                    f"wall-clock limit {timeout_s:g} s",
+                )
+            )
         except AutonavError as exc:
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
             out.append(_finish(rec, "done", False, f"refused: {msg}", {}, t0, mem0, msg))
@@ -516,7 +542,8 @@ def worker_failed(problems: Sequence[Mapping[str, Any]], exc: BaseException) -> 
     out = []
     for p in problems:
         rec = _base(p)
-        rec.update(status="error", ok=None, outcome="error", seconds=None, peak_mem_mb=None, error=msg, metrics={},
-                   progress=[])
+        rec.update(
+            status="error", ok=None, outcome="error", seconds=None, peak_mem_mb=None, error=msg, metrics={}, progress=[]
+        )
         out.append(rec)
     return out

@@ -26,8 +26,10 @@ def cmd_list(a: Any) -> int:
         emit(suites)
     else:
         for s in suites:
-            sys.stdout.write(f"{s['name']:10s} {s['runs']:5d} runs  {s['worlds']:4d} worlds  "
-                             f"tasks: {', '.join(s['tasks'])}\n           {s['description']}\n")
+            sys.stdout.write(
+                f"{s['name']:10s} {s['runs']:5d} runs  {s['worlds']:4d} worlds  "
+                f"tasks: {', '.join(s['tasks'])}\n           {s['description']}\n"
+            )
     return EXIT_OK
 
 
@@ -43,8 +45,9 @@ def cmd_generate(a: Any) -> int:
             refused.append({"key": w.key, "stratum": w.stratum, "reason": str(exc)})
             sys.stderr.write(f"autonav bench generate: {w.stratum} seed {w.seed}: generator refused: {exc}\n")
     root.mkdir(parents=True, exist_ok=True)
-    (root / "index.json").write_text(json.dumps({"suite": suite.name, "worlds": index, "refused": refused}, indent=1)
-                                     + "\n", encoding="utf-8")
+    (root / "index.json").write_text(
+        json.dumps({"suite": suite.name, "worlds": index, "refused": refused}, indent=1) + "\n", encoding="utf-8"
+    )
     result = {"suite": suite.name, "out": str(a.out), "worlds": len(index), "refused": len(refused)}
     if a.json:
         emit(result)
@@ -75,8 +78,9 @@ def cmd_run(a: Any) -> int:
         if unknown:
             raise AutonavError(f"--only: no problem {', '.join(sorted(unknown))} in suite {suite.name}")
         suite = dataclasses.replace(suite, problems=tuple(p for p in suite.problems if p.id in ids))
-    es = ExecSettings(executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout,
-                      retry_failed=a.retry_failed)
+    es = ExecSettings(
+        executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout, retry_failed=a.retry_failed
+    )
 
     def term(_sig: int, _frame: Any) -> None:  # SIGTERM: stop like Ctrl-C (stored runs are kept)
         raise KeyboardInterrupt
@@ -93,8 +97,10 @@ def cmd_run(a: Any) -> int:
     if a.json:
         emit(res.to_json())
     else:
-        sys.stdout.write(f"{res.suite}: {res.done}/{res.runs} runs stored in {res.out} ({res.new} new, {res.failed} "
-                         f"errored or timed out, {res.skipped} on worlds the generator refused) in {res.seconds:.1f} s\n")
+        sys.stdout.write(
+            f"{res.suite}: {res.done}/{res.runs} runs stored in {res.out} ({res.new} new, {res.failed} "
+            f"errored or timed out, {res.skipped} on worlds the generator refused) in {res.seconds:.1f} s\n"
+        )
     complete = res.done == res.runs if a.limit is None else True
     return EXIT_OK if complete and res.failed == 0 else EXIT_RUNS_FAILED
 
@@ -114,12 +120,16 @@ def cmd_compare(a: Any) -> int:
         emit(res)
         return EXIT_OK
     sys.stdout.write(f"{res['shared_problems']} shared problems (only A: {res['only_a']}, only B: {res['only_b']})\n")
-    sys.stdout.write(f"{'family':10s} {'task':10s} {'ctrl':8s} {'n':>5s} {'A':>7s} {'B':>7s} {'B-A':>7s} "
-                     f"{'95% CI':>17s} {'P(B>A)':>7s}\n")
+    sys.stdout.write(
+        f"{'family':10s} {'task':10s} {'ctrl':8s} {'n':>5s} {'A':>7s} {'B':>7s} {'B-A':>7s} "
+        f"{'95% CI':>17s} {'P(B>A)':>7s}\n"
+    )
     for g in res["groups"]:
-        sys.stdout.write(f"{g['family']:10s} {g['task']:10s} {g['controller']:8s} {g['problems']:5d} "
-                         f"{g['rate_a']:7.3f} {g['rate_b']:7.3f} {g['difference']:+7.3f} "
-                         f"[{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}] {g['p_improvement']:7.3f}\n")
+        sys.stdout.write(
+            f"{g['family']:10s} {g['task']:10s} {g['controller']:8s} {g['problems']:5d} "
+            f"{g['rate_a']:7.3f} {g['rate_b']:7.3f} {g['difference']:+7.3f} "
+            f"[{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}] {g['p_improvement']:7.3f}\n"
+        )
     return EXIT_OK
 
 

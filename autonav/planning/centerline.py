@@ -18,6 +18,7 @@ All positions are mm in the twin frame (the mesh's own frame).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -43,10 +44,13 @@ class CenterlineSettings:
         Voxel edge, mm. None picks about a quarter of the thinnest channel diameter.
     max_voxels : float
         Cap on the voxel count when the pitch is picked automatically.
-    spur_factor : float
-        Terminal branches shorter than ``spur_factor`` x the junction radius are pruned.
+    significance : float
+        A terminal branch is kept when it reaches at least this many of its own radii beyond
+        its junction's inscribed sphere (:func:`branch_significance`); medial-axis hairs into
+        corners score about 1.4, real dead ends 3 and more.
     junction_merge_factor : float
-        Junction-to-junction branches shorter than this x the larger radius are contracted.
+        Junction-to-junction branches shorter than this x the larger junction radius (the two
+        inscribed spheres overlap) are contracted into one junction.
     spacing_mm : float or None
         Point spacing of the output polylines, mm (default: the pitch, at most 0.5 mm).
     refine_iterations : int
@@ -55,7 +59,7 @@ class CenterlineSettings:
 
     pitch_mm: float | None = None
     max_voxels: float = 1.5e6
-    spur_factor: float = 1.5
+    significance: float = 2.0
     junction_merge_factor: float = 1.2
     spacing_mm: float | None = None
     refine_iterations: int = 40
@@ -65,8 +69,8 @@ class CenterlineSettings:
             raise SettingsError(f"pitch_mm must be in (0, 50) mm, got {self.pitch_mm}")
         if self.max_voxels < 1e4:
             raise SettingsError(f"max_voxels must be >= 1e4, got {self.max_voxels}")
-        if self.spur_factor < 0 or self.junction_merge_factor < 0:
-            raise SettingsError("spur_factor and junction_merge_factor must be non-negative")
+        if self.significance < 0 or self.junction_merge_factor < 0:
+            raise SettingsError("significance and junction_merge_factor must be non-negative")
         if self.spacing_mm is not None and self.spacing_mm <= 0:
             raise SettingsError(f"spacing_mm must be positive, got {self.spacing_mm}")
         if self.refine_iterations < 0:
@@ -539,27 +543,45 @@ def _merge_degree2(g: nx.MultiGraph) -> None:
             break
 
 
-def _ray_to_wall(geo: LumenGeometry, p: FloatArray, d: FloatArray, max_mm: float) -> float:
-    """Distance from p along unit d to the wall (SDF sign change), capped at max_mm."""
-    step = 0.5 * geo.pitch_mm
-    t = np.arange(step, max_mm + step, step)
-    inside = geo.sdf(p[None] + t[:, None] * d[None]) > 0
-    return float(t[int(np.argmin(inside))]) if not inside.all() else float(max_mm)
+RadiusFn = Callable[[FloatArray], FloatArray]
 
 
-def _prune_spurs(g: nx.MultiGraph, factor: float, geo: LumenGeometry | None = None) -> int:
-    """Remove terminal branches that are no real ends.
+def branch_significance(
+    points_mm: FloatArray, junction_mm: FloatArray, junction_radius_mm: float, radius: RadiusFn
+) -> float:
+    """How far a terminal branch reaches beyond its junction's inscribed sphere, in its own radii.
 
-    A spur goes when it is shorter than ``factor`` x the junction radius, or, in a flat
-    channel (whose medial surface thins into hairs across its width), when it is no longer
-    than the channel is wide behind it: the wall opposite the spur is within 6 junction
-    radii (voxel radii, which underestimate a thin channel's) and the spur reaches at most
-    1.2 x that far.
+    The reach is how far the branch's inscribed balls extend past the junction's ball,
+    ``max(|p - J| + r(p)) - R_J``; the branch's own radius is ``r`` where its axis leaves the
+    junction's ball. A real dead end (even a short one in a thin channel) reaches several of its
+    radii; a hair of the medial axis into a corner or an end wall's edge reaches about
+    0.4 R_J with a radius of about 0.3 R_J there (ratio about 1.4), whatever the scale.
+
+    Parameters
+    ----------
+    points_mm : (n, 3) float, mm, from the junction to the end
+    junction_mm : (3,) float, mm
+    junction_radius_mm : float, mm
+    radius : callable, (n, 3) mm -> (n,) mm; the lumen radius (wall distance) at points
+    """
+    if len(points_mm) < 2 or junction_radius_mm <= 0:
+        return float("inf")
+    r = np.maximum(radius(points_mm), 0.0)
+    dist = np.linalg.norm(points_mm - junction_mm, axis=1)
+    reach = float(np.max(dist + r)) - junction_radius_mm
+    outside = dist >= junction_radius_mm
+    r_exit = float(r[int(np.argmax(outside))]) if outside.any() else float(r[-1])
+    return reach / max(r_exit, 0.05 * junction_radius_mm)
+
+
+def _prune_spurs(g: nx.MultiGraph, significance: float, radius: RadiusFn) -> int:
+    """Remove terminal branches that do not reach ``significance`` own radii beyond their junction.
+
+    The least significant spur goes first and the graph is re-merged after each removal, so
+    where a hair and a real end share a junction the hair goes and the end grows by the merge.
     """
     removed = 0
     while True:
-        # Remove the shortest qualifying spur first, so where a hair and a real end share a
-        # junction the hair goes and the end grows by the merge that follows.
         best: tuple[float, int, int, int, int] | None = None
         for u, v, k, d in g.edges(keys=True, data=True):
             if u == v:
@@ -570,20 +592,10 @@ def _prune_spurs(g: nx.MultiGraph, factor: float, geo: LumenGeometry | None = No
             end, junc = (u, v) if du == 1 else (v, u)
             if g.degree(junc) < 3:
                 continue
-            length = _polyline_length(d["points_mm"])
-            if best is not None and length >= best[0]:
-                continue
-            rj = g.nodes[junc]["radius_mm"]
-            prune = length < factor * rj
-            if not prune and geo is not None and length < 8 * rj:
-                q = g.nodes[junc]["position_mm"]
-                dirv = g.nodes[end]["position_mm"] - q
-                nrm = float(np.linalg.norm(dirv))
-                if nrm > 0:
-                    back = _ray_to_wall(geo, q, -dirv / nrm, 6 * rj + geo.pitch_mm)
-                    prune = back <= 6 * rj and length <= 1.2 * back
-            if prune:
-                best = (length, u, v, k, end)
+            pts = _oriented(d, junc, junc)
+            sig = branch_significance(pts, g.nodes[junc]["position_mm"], g.nodes[junc]["radius_mm"], radius)
+            if sig < significance and (best is None or sig < best[0]):
+                best = (sig, u, v, k, end)
         if best is None:
             return removed
         _, u, v, k, end = best
@@ -654,6 +666,24 @@ def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> 
         for node, q in ((first, d["points_mm"][0]), (last, d["points_mm"][-1])):
             if g.degree(node) == 1:
                 g.nodes[node]["position_mm"] = q
+
+
+def _radius_fn(geo: LumenGeometry, flat: bool) -> RadiusFn:
+    """Lumen radius at points, mm: the wall distance, or in a flat phantom the in-plane half-width.
+
+    A flat channel's inscribed sphere is set by its depth, but its branches and corner hairs
+    scale with its width, so significance there is judged in the footprint's plane.
+    """
+    if not flat:
+        return lambda p: np.asarray(geo.sdf(p))
+    mask = np.asarray(geo.mask)
+    d2 = ndimage.distance_transform_edt(mask.any(axis=2)) * geo.pitch_mm - 0.5 * geo.pitch_mm
+
+    def r2(p: FloatArray) -> FloatArray:
+        q = (np.atleast_2d(p)[:, :2] - geo.origin_mm[:2]) / geo.pitch_mm
+        return np.asarray(ndimage.map_coordinates(d2, q.T, order=1, mode="nearest"))
+
+    return r2
 
 
 # ----------------------------------------------------------------------------- public API
@@ -738,9 +768,12 @@ def extract_centerline(
             continue
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes.
-    _prune_spurs(g, s.spur_factor, geo)
+    radius = _radius_fn(geo, flat)
+    for n in g.nodes:
+        g.nodes[n]["radius_mm"] = float(radius(g.nodes[n]["position_mm"][None])[0]) if flat else g.nodes[n]["radius_mm"]
+    _prune_spurs(g, s.significance, radius)
     _contract_junctions(g, s.junction_merge_factor)
-    _prune_spurs(g, s.spur_factor, geo)
+    _prune_spurs(g, s.significance, radius)
     _merge_degree2(g)
 
     # Classify and refine node positions.

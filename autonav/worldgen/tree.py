@@ -44,6 +44,8 @@ GOAL_INSET_MM = 4.0  # START and the goals lie this far inside the open ends (at
 def inset_mm(branch_length_mm: float) -> float:
     """How far inside an open end START or a goal lies: GOAL_INSET_MM, or half a shorter branch."""
     return min(GOAL_INSET_MM, 0.5 * branch_length_mm)
+
+
 JUNCTIONS = ("sharp", "sphere", "fillet")
 
 

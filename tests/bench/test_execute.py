@@ -9,8 +9,19 @@ from autonav.bench.store import ResultStore
 from autonav.bench.suite import parse_suite
 
 # Fields that depend on where and when a run happened, not on what it computed.
-VOLATILE = {"seconds", "peak_mem_mb", "worker", "experiment_id", "finished_at", "load_s", "centerline_s",
-            "control_p50_ms", "control_p99_ms", "step_p50_ms", "step_p99_ms"}
+VOLATILE = {
+    "seconds",
+    "peak_mem_mb",
+    "worker",
+    "experiment_id",
+    "finished_at",
+    "load_s",
+    "centerline_s",
+    "control_p50_ms",
+    "control_p99_ms",
+    "step_p50_ms",
+    "step_p99_ms",
+}
 
 
 def _rows(out):

@@ -55,15 +55,37 @@ def test_report_and_compare_on_a_run_suite(tiny_text, tmp_path):
 
 
 def test_failures_get_a_class_and_a_command(tmp_path):
-    row = {"status": "done", "ok": False, "task": "loop", "family": "tube", "world_key": "tube-abc", "goal": "END",
-           "controller": "mpc", "perception": "xray", "seed": 3, "faults": "drop=0.3",
-           "outcome": "goal not reached in 60 s (magnet stopped: robot lost for 0.5 s)"}
+    row = {
+        "status": "done",
+        "ok": False,
+        "task": "loop",
+        "family": "tube",
+        "world_key": "tube-abc",
+        "goal": "END",
+        "controller": "mpc",
+        "perception": "xray",
+        "seed": 3,
+        "faults": "drop=0.3",
+        "outcome": "goal not reached in 60 s (magnet stopped: robot lost for 0.5 s)",
+    }
     assert failure_class(row) == "goal not reached in N s (magnet stopped: robot lost for N s)"
     cmd = reproduce(row, tmp_path)
-    assert cmd == (f"autonav run {tmp_path}/worlds/tube-abc --goal END --controller mpc --perception xray"
-                   " --seed 3 --faults drop=0.3")
-    cl = {"status": "done", "ok": False, "task": "centerline", "outcome": "wrong topology", "ends_found": 7,
-          "ends_true": 10, "junctions_found": 8, "junctions_true": 8, "loops_found": 0, "loops_true": 0}
+    assert cmd == (
+        f"autonav run {tmp_path}/worlds/tube-abc --goal END --controller mpc --perception xray"
+        " --seed 3 --faults drop=0.3"
+    )
+    cl = {
+        "status": "done",
+        "ok": False,
+        "task": "centerline",
+        "outcome": "wrong topology",
+        "ends_found": 7,
+        "ends_true": 10,
+        "junctions_found": 8,
+        "junctions_true": 8,
+        "loops_found": 0,
+        "loops_true": 0,
+    }
     assert failure_class(cl) == "missing ends"
 
 

@@ -125,7 +125,11 @@ def test_builtin_suites_keep_their_promises():
     assert any(w.family == "maze" and w.params.get("braid", 0) > 0 for w in std.worlds)
     assert any(w.family == "murray" and w.params.get("three_d") for w in std.worlds)
     assert {w.params.get("algorithm", "backtracker") for w in std.worlds if w.family == "maze"} >= {
-        "backtracker", "prim", "kruskal", "wilson"}
+        "backtracker",
+        "prim",
+        "kruskal",
+        "wilson",
+    }
     # Centerline and plan on every world; the loop with both controllers.
     for kind in ("centerline", "plan"):
         assert {p.world.key for p in std.problems if p.task.kind == kind} == {w.key for w in std.worlds}

@@ -107,8 +107,9 @@ kind = "plan"
 
 
 def test_a_broken_problem_is_recorded_not_raised(tmp_path):
-    s = parse_suite('name = "x"\n[[worlds]]\nfamily = "maze"\nparams = { rows = 2, cols = 2 }\n'
-                    '[[tasks]]\nkind = "plan"\n')
+    s = parse_suite(
+        'name = "x"\n[[worlds]]\nfamily = "maze"\nparams = { rows = 2, cols = 2 }\n[[tasks]]\nkind = "plan"\n'
+    )
     p = s.problems[0].to_json()
     p["task"]["goal"] = "NOWHERE"  # a goal the world does not have
     (rec,) = run_unit([p], str(tmp_path), 60)
@@ -146,8 +147,14 @@ def test_feasibility_flips_at_the_narrowest_place(tmp_path, delta_mm):
     a = WorldAssets.of(w)
 
     def plan():
-        return plan_route(a.centerline, np.asarray(w.start.position_mm), np.asarray(w.goal("END").position_mm),
-                          w.robot, RouteSettings(margin_mm=0.0), index=a.route_index)
+        return plan_route(
+            a.centerline,
+            np.asarray(w.start.position_mm),
+            np.asarray(w.goal("END").position_mm),
+            w.robot,
+            RouteSettings(margin_mm=0.0),
+            index=a.route_index,
+        )
 
     if delta_mm < 0:
         assert plan().robot_radius_mm == pytest.approx(0.5 * robot_d)

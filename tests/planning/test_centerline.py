@@ -147,12 +147,41 @@ def test_disconnected_lumens_are_reported(straight_tube):
     assert len(cl.endpoints) == 4
 
 
-def test_self_intersecting_mesh_is_refused():
+def test_crossing_shells_are_joined_into_one_lumen():
     a = union(tube((0, 0, 0), (30, 0, 0), 3.0))
     b = union(tube((15, -15, 0), (15, 15, 0), 3.0))
     crossed = trimesh.util.concatenate([a, b])  # two closed tubes through each other, not unioned
-    with pytest.raises(SelfIntersectingMeshError, match="intersects itself"):
-        extract_centerline(crossed)
+    cl = extract_centerline(crossed)
+    assert any("boolean union" in r for r in cl.repairs)
+    assert cl.components == 1
+    assert len(cl.endpoints) == 4 and len(cl.junctions) == 1
+    # The crossing's wall distance is flat (3 mm) along both axes near the centre, so the
+    # junction is only determined to a fraction of the radius there.
+    j = cl.graph.nodes[cl.junctions[0]]["position_mm"]
+    assert np.linalg.norm(j - [15, 0, 0]) < 0.3 * 3.0
+
+
+def _folded_box() -> trimesh.Trimesh:
+    """One closed, consistently wound shell whose top centre is pushed through its floor."""
+    m = trimesh.creation.box([20.0, 20.0, 10.0])
+    v, f = trimesh.remesh.subdivide(m.vertices, m.faces)
+    v, f = trimesh.remesh.subdivide(v, f)
+    m = trimesh.Trimesh(v, f, process=False)
+    m.merge_vertices()
+    top = np.nonzero(np.all(np.isclose(m.vertices, [0, 0, 5]), axis=1))[0][0]
+    v = m.vertices.copy()
+    v[top] = [0, 0, -9.0]
+    return trimesh.Trimesh(v, m.faces, process=False)
+
+
+def test_self_intersecting_shell_is_refused_with_the_place():
+    m = _folded_box()
+    assert m.is_watertight and m.is_winding_consistent
+    with pytest.raises(SelfIntersectingMeshError, match=r"intersects itself: faces \d+ and \d+ cross near \(") as e:
+        extract_centerline(m)
+    # The named place lies on the floor (z = -5), where the pushed faces go through it.
+    xyz = [float(t) for t in str(e.value).split("near (")[1].split(")")[0].split(",")]
+    assert abs(xyz[2] + 5.0) < 1e-6 and abs(xyz[0]) <= 10 and abs(xyz[1]) <= 10
 
 
 def test_non_closable_mesh_is_refused(straight_tube):

@@ -58,10 +58,14 @@ def test_topology_routes_and_largest_robot_follow_the_pieces(gen, params):
         root_len = g[path[0]][path[1]]["length"]
         tip_len = g[path[-2]][path[-1]]["length"]
         assert np.linalg.norm(start - np.asarray(root)) == pytest.approx(min(GOAL_INSET_MM, root_len / 2), abs=1e-4)
-        assert np.linalg.norm(np.asarray(pos) - np.asarray(tip)) == pytest.approx(min(GOAL_INSET_MM, tip_len / 2),
-                                                                                    abs=1e-4)
-        length = (sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True))
-                  - min(GOAL_INSET_MM, root_len / 2) - min(GOAL_INSET_MM, tip_len / 2))
+        assert np.linalg.norm(np.asarray(pos) - np.asarray(tip)) == pytest.approx(
+            min(GOAL_INSET_MM, tip_len / 2), abs=1e-4
+        )
+        length = (
+            sum(g[a][b]["length"] for a, b in zip(path[:-1], path[1:], strict=True))
+            - min(GOAL_INSET_MM, root_len / 2)
+            - min(GOAL_INSET_MM, tip_len / 2)
+        )
         last = g[path[-2]][path[-1]]["piece"]
         frac = 1.0 - min(GOAL_INSET_MM, tip_len / 2) / tip_len
         r_goal = last.r0 + frac * (last.r1 - last.r0)
