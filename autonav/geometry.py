@@ -246,7 +246,9 @@ def prepare_lumen(
             repairs.append("flipped inward-wound faces")
         fixed.append(s)
     for k, s in enumerate(fixed):
-        _check_self_intersection(s, f"{source}" if len(fixed) == 1 else f"{source} (shell {k + 1} of {len(fixed)})")
+        note = _check_self_intersection(s, source if len(fixed) == 1 else f"{source} (shell {k + 1} of {len(fixed)})")
+        if note:
+            repairs.append(note)
     if len(fixed) > 1:
         fixed, joined = _union_crossing_shells(fixed, source)
         if joined:
@@ -257,7 +259,7 @@ def prepare_lumen(
     return LumenMesh(out, tuple(repairs), open_ends, source)
 
 
-def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> None:
+def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> str | None:
     """Refuse a closed shell only when two of its faces certainly cross (``autonav.meshcheck``).
 
     An exact triangle-triangle test, not a volume comparison: a coarse voxel fill disagrees
@@ -266,13 +268,19 @@ def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> None:
     from autonav.meshcheck import self_intersections
 
     hits = self_intersections(mesh.vertices, mesh.faces, limit=200)
-    if len(hits):
+    # Crossings far below the mesh's scale (float32 rounding in an STL) leave the inside defined.
+    tiny = 0.02 * float(np.sqrt(mesh.area))
+    if len(hits) and hits.total_length_mm > tiny:
         p = ", ".join(f"{v:.2f}" for v in hits.points_mm[0])
         raise SelfIntersectingMeshError(
             f"{source}: surface intersects itself: faces {hits.pairs[0, 0]} and {hits.pairs[0, 1]} cross "
-            f"near ({p}) mm ({len(hits)}{'+' if len(hits) >= 200 else ''} crossing face pairs in all); "
+            f"near ({p}) mm ({len(hits)}{'+' if len(hits) >= 200 else ''} crossing face pairs, "
+            f"{hits.total_length_mm:.2f} mm of crossing curve); "
             "its inside is not defined. Rebuild it as a boolean union (e.g. manifold3d) or remesh it"
         )
+    if len(hits):
+        return f"kept {len(hits)} microscopic face crossing(s) ({hits.total_length_mm:.3f} mm in all, rounding)"
+    return None
 
 
 def _union_crossing_shells(shells: list[trimesh.Trimesh], source: str) -> tuple[list[trimesh.Trimesh], int]:
@@ -598,17 +606,62 @@ def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 1.5e6) -> float:
     return float(np.clip(pitch, 0.05, 1.0))
 
 
-def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 1500) -> float:
-    """Smallest wall-to-opposite-wall distance, mm: inward rays from seeded surface samples."""
-    pts, fi = trimesh.sample.sample_surface_even(lumen, samples, seed=0)
-    n = lumen.face_normals[fi]
-    origins = pts - n * 1e-4
-    loc, ri, _ = lumen.ray.intersects_location(origins, -n, multiple_hits=False)
-    d = np.linalg.norm(loc - origins[ri], axis=1)
-    d = d[d > 1e-3]
-    if len(d) == 0:
+def inscribed_radii(
+    mesh: trimesh.Trimesh, probes: int = 4000, samples: int = 60000, iterations: int = 30
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Radius of the largest inside ball touching the wall at seeded surface points (shrinking ball).
+
+    Each probe ``p`` with inward normal ``n`` starts with a huge ball centred at ``p + r n`` and
+    shrinks it to the ball through the nearest wall sample ``q`` that lies inside it,
+    ``r = |p - q|^2 / (2 n . (q - p))`` (Ma, Bae, Choi and Hu 2012), until no sample is inside.
+    Only k-d tree queries: the cost grows with the sample counts, not with the lumen's size or
+    how open it is (ray casting through a blob tests every face against every ray).
+
+    Returns
+    -------
+    points_mm : (k, 3) float, mm
+        The probes.
+    radius_mm : (k,) float, mm
+    opposite : (k,) bool
+        The final ball touches a wall facing the probe's (normals more than 107 degrees apart).
+    """
+    pts, fi = trimesh.sample.sample_surface(mesh, samples, seed=0)
+    probe_idx = np.random.default_rng(0).choice(len(pts), size=min(probes, len(pts)), replace=False)
+    tree = cKDTree(pts)
+    normals = -np.asarray(mesh.face_normals)[fi]  # inward: the lumen is wound outward
+    p = pts[probe_idx]
+    n = normals[probe_idx]
+    r = np.full(len(p), float(np.linalg.norm(mesh.extents)))
+    contact = np.full(len(p), -1)
+    active = np.arange(len(p))
+    for _ in range(iterations):
+        c = p[active] + r[active, None] * n[active]
+        d, j = tree.query(c)
+        q = pts[j]
+        shrink = d < r[active] * (1 - 1e-6)
+        pq = q - p[active]
+        den = 2 * np.einsum("ij,ij->i", n[active], pq)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_new = np.einsum("ij,ij->i", pq, pq) / den
+        ok = shrink & (den > 0) & np.isfinite(r_new) & (r_new < r[active])
+        r[active[ok]] = r_new[ok]
+        contact[active[ok]] = j[ok]
+        active = active[ok]
+        if not len(active):
+            break
+    opposite = (contact >= 0) & (np.einsum("ij,ij->i", n, normals[np.maximum(contact, 0)]) < -0.3)
+    return p, r, opposite
+
+
+def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 4000) -> float:
+    """Smallest channel diameter, mm: a low percentile of the inscribed-ball diameters at the wall."""
+    _, r, opposite = inscribed_radii(lumen, probes=samples)
+    # Balls that touch the opposite wall measure the channel; those squeezed into a corner by
+    # the neighbouring wall (normals at right angles) are small near any edge and do not.
+    r = r[(r > 1e-6) & opposite]
+    if len(r) == 0:
         return float(np.min(lumen.extents))
-    return float(np.percentile(d, 0.2))
+    return float(2.0 * np.percentile(r, 0.2))
 
 
 def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeometry:

@@ -33,10 +33,18 @@ class Intersections:
         Face indices, ``pairs[:, 0] < pairs[:, 1]``.
     points_mm : (k, 3) float
         A point on each pair's crossing, mm, the mesh's frame.
+    lengths_mm : (k,) float
+        Length of each pair's crossing segment, mm.
     """
 
     pairs: IntArray
     points_mm: FloatArray
+    lengths_mm: FloatArray
+
+    @property
+    def total_length_mm(self) -> float:
+        """Summed length of the crossing segments, mm."""
+        return float(self.lengths_mm.sum())
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -162,7 +170,7 @@ def self_intersections(
     f = np.asarray(faces, np.int64)
     tri = v[f]
     if len(tri) < 2:
-        return Intersections(np.zeros((0, 2), np.int64), np.zeros((0, 3)))
+        return Intersections(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros(0))
     scale = float(np.ptp(v, axis=0).max()) or 1.0
     eps = 1e-9 * scale
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -173,6 +181,7 @@ def self_intersections(
     cand = _candidate_pairs(tri)
     found_pairs: list[IntArray] = []
     found_pts: list[FloatArray] = []
+    found_len: list[FloatArray] = []
     total = 0
     for k0 in range(0, len(cand), chunk):
         pr = cand[k0 : k0 + chunk]
@@ -205,9 +214,12 @@ def self_intersections(
             mid = x0 + t[:, None] * u
             found_pairs.append(hp)
             found_pts.append(mid)
+            found_len.append((over_hi - over_lo)[hit])
             total += len(hp)
             if total >= limit:
                 break
     if not found_pairs:
-        return Intersections(np.zeros((0, 2), np.int64), np.zeros((0, 3)))
-    return Intersections(np.vstack(found_pairs)[:limit], np.vstack(found_pts)[:limit])
+        return Intersections(np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros(0))
+    return Intersections(
+        np.vstack(found_pairs)[:limit], np.vstack(found_pts)[:limit], np.concatenate(found_len)[:limit]
+    )
