@@ -47,10 +47,11 @@ class CenterlineSettings:
     significance : float
         A terminal branch is kept when it reaches at least this many of its own radii beyond
         its junction's inscribed sphere (:func:`branch_significance`); medial-axis hairs into
-        corners score about 1.4, real dead ends 3 and more.
+        corners score 1.4-2.2 (measured on the standard suite), a dead end that reaches three
+        radii past the corridor wall about 4.
     junction_merge_factor : float
-        Junction-to-junction branches shorter than this x the larger junction radius (the two
-        inscribed spheres overlap) are contracted into one junction.
+        Two junctions closer than this x the sum of their inscribed-sphere radii (the spheres
+        overlap) are contracted into one junction.
     spacing_mm : float or None
         Point spacing of the output polylines, mm (default: the pitch, at most 0.5 mm).
     refine_iterations : int
@@ -59,8 +60,8 @@ class CenterlineSettings:
 
     pitch_mm: float | None = None
     max_voxels: float = 1.5e6
-    significance: float = 2.0
-    junction_merge_factor: float = 1.2
+    significance: float = 3.0
+    junction_merge_factor: float = 1.25
     spacing_mm: float | None = None
     refine_iterations: int = 40
 
@@ -613,8 +614,11 @@ def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
         for u, v, k, d in list(g.edges(keys=True, data=True)):
             if u == v or g.degree(u) < 3 or g.degree(v) < 3:
                 continue
-            r = max(g.nodes[u]["radius_mm"], g.nodes[v]["radius_mm"])
-            if _polyline_length(d["points_mm"]) <= factor * r:
+            # One junction when the two inscribed spheres (nearly) overlap: branches that leave
+            # a joint at a small angle split the medial axis into a chain of close branch points.
+            reach = factor * (g.nodes[u]["radius_mm"] + g.nodes[v]["radius_mm"])
+            gap = float(np.linalg.norm(g.nodes[u]["position_mm"] - g.nodes[v]["position_mm"]))
+            if gap <= reach and _polyline_length(d["points_mm"]) <= 1.5 * reach:
                 g.remove_edge(u, v, k)
                 # Re-attach v's branches to u; their polylines get u's position later.
                 for _, w, _, dw in list(g.edges(v, keys=True, data=True)):
@@ -625,10 +629,18 @@ def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
                     wu + wv
                 )
                 g.nodes[u]["weight"] = wu + wv
+                g.nodes[u]["radius_mm"] = max(g.nodes[u]["radius_mm"], g.nodes[v]["radius_mm"])
                 g.remove_node(v)
                 merged += 1
                 changed = True
                 break
+    # Contraction turns the small cycles between branch points of one joint into self-loops
+    # that stay inside the joint; a real loop (a braided corridor) reaches far beyond it.
+    for u, _, k, d in list(g.edges(keys=True, data=True)):
+        if u == _ and np.max(np.linalg.norm(d["points_mm"] - g.nodes[u]["position_mm"], axis=1)) <= 3 * g.nodes[u][
+            "radius_mm"
+        ]:
+            g.remove_edge(u, u, k)
     return merged
 
 
