@@ -24,6 +24,8 @@ FloatArray = NDArray[np.float64]
 
 # Relative tolerance for merging duplicated STL vertices (fraction of the bbox diagonal).
 _MERGE_DIGITS = 6
+# Up to this many faces every shell gets the exact self-intersection test.
+_EXACT_CHECK_FACES = 100_000
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,14 @@ def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> str | None:
     """
     from autonav.meshcheck import self_intersections
 
+    if len(mesh.faces) > _EXACT_CHECK_FACES:
+        # Large meshes: the exact test (seconds per 100k faces) runs only when a coarse voxel fill
+        # disagrees with the signed volume, which a crossing usually makes them do.
+        vol = float(mesh.volume)
+        pitch = (vol / 20000.0) ** (1 / 3)
+        mask, _ = voxelize(mesh, pitch)
+        if abs(mask.sum() * pitch**3 - vol) <= 0.02 * vol + 0.15 * pitch * mesh.area:
+            return None
     hits = self_intersections(mesh.vertices, mesh.faces, limit=200)
     # Crossings far below the mesh's scale (float32 rounding in an STL) leave the inside defined.
     tiny = 0.02 * float(np.sqrt(mesh.area))
@@ -597,17 +607,22 @@ class LumenGeometry:
         return planes
 
 
-def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 1.5e6) -> float:
-    """Voxel pitch that resolves the thinnest channel with about 6 voxels, capped in count."""
+def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxels: float = 1.5e6) -> float:
+    """Voxel pitch that resolves the thinnest channel with about 6 voxels, capped in count.
+
+    Two caps: the dense grid (the bounding box, ``max_voxels``: memory) and the voxels inside
+    the lumen (``max_inside_voxels``: the work of thinning and tracing). A sparse 3-D tree
+    fills little of its box, so the box cap allows it a finer pitch than a compact lumen.
+    """
     thin = thinnest_diameter(lumen)
-    pitch = thin / 6.0
+    pitch = float(np.clip(thin / 6.0, 0.05, 1.0))
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
-    pitch = max(pitch, (vol_box / max_voxels) ** (1 / 3))
-    return float(np.clip(pitch, 0.05, 1.0))
+    # The caps win over the 1 mm ceiling, so a lumen metres long still gets a grid that fits.
+    return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))
 
 
 def inscribed_radii(
-    mesh: trimesh.Trimesh, probes: int = 4000, samples: int = 60000, iterations: int = 30
+    mesh: trimesh.Trimesh, probes: int = 3000, samples: int = 30000, iterations: int = 30
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Radius of the largest inside ball touching the wall at seeded surface points (shrinking ball).
 
@@ -653,7 +668,7 @@ def inscribed_radii(
     return p, r, opposite
 
 
-def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 4000) -> float:
+def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 3000) -> float:
     """Smallest channel diameter, mm: a low percentile of the inscribed-ball diameters at the wall."""
     _, r, opposite = inscribed_radii(lumen, probes=samples)
     # Balls that touch the opposite wall measure the channel; those squeezed into a corner by

@@ -63,6 +63,9 @@ def _candidate_pairs(tri: FloatArray, max_pairs: int = 50_000_000) -> IntArray:
     c1 = np.floor((hi - lo.min(axis=0)) / cell).astype(np.int64)
     n = c1 - c0 + 1
     cnt = n.prod(axis=1)
+    if cnt.sum() > 16 * len(tri) + 100_000:
+        # Long faces (a cylinder's sides) span thousands of cells: an R-tree handles them better.
+        return _rtree_pairs(lo, hi)
     face = np.repeat(np.arange(len(tri)), cnt)
     start = np.cumsum(cnt) - cnt
     local = np.arange(len(face)) - np.repeat(start, cnt)
@@ -79,7 +82,7 @@ def _candidate_pairs(tri: FloatArray, max_pairs: int = 50_000_000) -> IntArray:
     sizes = np.diff(np.concatenate([starts, [len(key)]]))
     raw = float(np.sum(sizes.astype(float) * (sizes - 1) / 2))
     if raw > 40.0 * len(tri) + 1e6:
-        # Long slivers crowd the cells (each spans hundreds): an R-tree handles them better.
+        # Crowded cells (fans, slivers) make too many pairs to test: an R-tree again.
         return _rtree_pairs(lo, hi)
     base = lo.min(axis=0)
     out: list[IntArray] = []

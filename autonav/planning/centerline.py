@@ -59,7 +59,7 @@ class CenterlineSettings:
     """
 
     pitch_mm: float | None = None
-    max_voxels: float = 1.5e6
+    max_voxels: float = 6e6
     significance: float = 3.0
     junction_merge_factor: float = 1.25
     spacing_mm: float | None = None
@@ -480,12 +480,19 @@ class _WallField(Protocol):
 
 
 def _ridge_ascent(
-    geo: _WallField, pts: FloatArray, tangents: FloatArray | None, step0: float, iters: int
+    geo: _WallField,
+    pts: FloatArray,
+    tangents: FloatArray | None,
+    step0: float,
+    iters: int,
+    inside: Callable[[FloatArray], FloatArray] | None = None,
 ) -> FloatArray:
     """Move points uphill on the wall-distance field, in the normal plane when tangents are given.
 
     Each point keeps its own step, halved when a step does not increase the distance;
-    points whose step fell below 1e-3 of the first step stop.
+    points whose step fell below 1e-3 of the first step stop. The distance is unsigned, so
+    with ``inside`` (signed distance, positive inside) a step that would leave the lumen is
+    refused: a point that starts near a wall must not climb away from it on the outside.
     """
     p = pts.copy()
     if iters == 0 or len(p) == 0:
@@ -502,6 +509,8 @@ def _ridge_ascent(
         trial = p[active] + alpha[active, None] * g
         d2, q2 = geo.nearest_wall(trial)
         better = d2 > d[active]
+        if inside is not None:
+            better &= inside(trial) > 0
         ib = active[better]
         p[ib], d[ib], q[ib] = trial[better], d2[better], q2[better]
         alpha[active[~better]] *= 0.5
@@ -637,9 +646,11 @@ def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
     # Contraction turns the small cycles between branch points of one joint into self-loops
     # that stay inside the joint; a real loop (a braided corridor) reaches far beyond it.
     for u, _, k, d in list(g.edges(keys=True, data=True)):
-        if u == _ and np.max(np.linalg.norm(d["points_mm"] - g.nodes[u]["position_mm"], axis=1)) <= 3 * g.nodes[u][
-            "radius_mm"
-        ]:
+        if (
+            u == _
+            and np.max(np.linalg.norm(d["points_mm"] - g.nodes[u]["position_mm"], axis=1))
+            <= 3 * g.nodes[u]["radius_mm"]
+        ):
             g.remove_edge(u, u, k)
     return merged
 
@@ -795,7 +806,7 @@ def extract_centerline(
     junc = [n for n in g.nodes if g.nodes[n]["kind"] == "junction"]
     if junc:
         jp = np.array([g.nodes[n]["position_mm"] for n in junc])
-        jp = _ridge_ascent(geo, jp, None, 0.5 * pitch, s.refine_iterations)
+        jp = _ridge_ascent(geo, jp, None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         for n, p in zip(junc, jp, strict=True):
             g.nodes[n]["position_mm"] = p
 
@@ -818,10 +829,10 @@ def extract_centerline(
         free = ~fixed
         if side is not None:
             # Flat channel: centre between the side walls in the x-y plane, then between floor and ceiling.
-            pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
-            pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations)
+            pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         else:
-            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations)
+            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         d["points_mm"] = pts
         d["u0"] = u
     # End nodes sit where their branch ends.
