@@ -582,7 +582,7 @@ class LumenGeometry:
             # come from both faces); the exact closest point on each, the nearest of them wins.
             faces_of = self.wall_faces
             if faces_of is None:
-                _, faces_of = surface_samples(mesh, spacing_mm=min(self.pitch_mm, 0.5), return_faces=True)
+                _, faces_of = surface_samples(mesh, spacing_mm=wall_spacing(self.pitch_mm), return_faces=True)
             _, js = self._tree.query(x, k=4)
             tri = mesh.triangles
             best_d = np.full(len(x), np.inf)
@@ -605,6 +605,16 @@ class LumenGeometry:
         planes.setflags(write=False)
         cache[key] = planes
         return planes
+
+
+def wall_spacing(pitch_mm: float) -> float:
+    """Spacing of the wall samples behind the exact wall distance, mm, for a voxel pitch.
+
+    The pitch up to 0.5 mm, 0.5 mm up to a 1 mm pitch, half the pitch beyond: the samples'
+    count then follows the wall's area in voxels, not in square millimetres, so a lumen metres
+    long does not need tens of millions of them.
+    """
+    return float(min(pitch_mm, max(0.5, 0.5 * pitch_mm)))
 
 
 def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxels: float = 1.5e6) -> float:
@@ -651,7 +661,10 @@ def inscribed_radii(
     active = np.arange(len(p))
     for _ in range(iterations):
         c = p[active] + r[active, None] * n[active]
-        d, j = tree.query(c)
+        # Approximate (within 5 %) and bounded by the ball: near the centre of a round lumen all
+        # wall samples are about equally far, the k-d tree's worst case for an exact query.
+        d, j = tree.query(c, eps=0.05, distance_upper_bound=float(np.max(r[active])))
+        j = np.minimum(j, len(pts) - 1)
         q = pts[j]
         shrink = d < r[active] * (1 - 1e-6)
         pq = q - p[active]
@@ -659,9 +672,17 @@ def inscribed_radii(
         with np.errstate(divide="ignore", invalid="ignore"):
             r_new = np.einsum("ij,ij->i", pq, pq) / den
         ok = shrink & (den > 0) & np.isfinite(r_new) & (r_new < r[active])
+        # Denoising (Ma et al.): a contact within 60 degrees of the probe, seen from the new
+        # centre, is the tessellation's own facets (the ball creeping into a convex edge of a
+        # faceted wall), not another wall: the ball keeps its radius.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos_sep = 1.0 - np.einsum("ij,ij->i", pq, pq) / (2 * r_new**2)
+        ok &= ~(cos_sep > 0.5)
+        # A ball that shrank by under 0.1 % has converged.
+        moving = ok & (r_new < r[active] * (1 - 1e-3))
         r[active[ok]] = r_new[ok]
         contact[active[ok]] = j[ok]
-        active = active[ok]
+        active = active[moving]
         if not len(active):
             break
     opposite = (contact >= 0) & (np.einsum("ij,ij->i", n, normals[np.maximum(contact, 0)]) < -0.3)
@@ -698,7 +719,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     band_vox = 3
     sdf = np.where(mask, d_in - 0.5 * pitch, -band_vox * pitch)
-    wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=min(pitch, 0.5), return_faces=True)
+    wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
     tree = cKDTree(wall)
     near_out = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
     band = near_out | (mask & (sdf < band_vox * pitch))

@@ -29,7 +29,15 @@ from numpy.typing import NDArray
 from scipy import ndimage, sparse
 
 from autonav.errors import MeshError, SettingsError
-from autonav.geometry import LumenGeometry, LumenMesh, auto_pitch, lumen_geometry, prepare_lumen, surface_samples
+from autonav.geometry import (
+    LumenGeometry,
+    LumenMesh,
+    auto_pitch,
+    lumen_geometry,
+    prepare_lumen,
+    surface_samples,
+    wall_spacing,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -47,8 +55,8 @@ class CenterlineSettings:
     significance : float
         A terminal branch is kept when it reaches at least this many of its own radii beyond
         its junction's inscribed sphere (:func:`branch_significance`); medial-axis hairs into
-        corners score 1.4-2.2 (measured on the standard suite), a dead end that reaches three
-        radii past the corridor wall about 4.
+        corners score 1.4-2.2 (measured on the standard suite), a dead end that sticks out
+        three radii past the corridor's wall about 2.9.
     junction_merge_factor : float
         Two junctions closer than this x the sum of their inscribed-sphere radii (the spheres
         overlap) are contracted into one junction.
@@ -60,7 +68,7 @@ class CenterlineSettings:
 
     pitch_mm: float | None = None
     max_voxels: float = 6e6
-    significance: float = 3.0
+    significance: float = 2.5
     junction_merge_factor: float = 1.25
     spacing_mm: float | None = None
     refine_iterations: int = 40
@@ -202,6 +210,23 @@ class _SideWalls:
         return d, q
 
 
+class _NearWall:
+    """Nearest wall sample within a relative tolerance (k-d tree ``eps``).
+
+    On the axis of a round or square channel a whole ring of wall samples is about equally
+    near, the exact query's worst case (seconds per branch in a wide tube); 1 % in the
+    distance moves a ridge point by well under the 0.1 r the extraction aims at.
+    """
+
+    def __init__(self, geo: LumenGeometry, rel_tol: float = 0.01) -> None:
+        self.geo = geo
+        self.rel_tol = rel_tol
+
+    def nearest_wall(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        d, i = self.geo.wall_tree.query(np.atleast_2d(p), eps=self.rel_tol)
+        return d, self.geo.wall_points_mm[i]
+
+
 class _AlongZ:
     """Wall distance restricted to moves along z (floor/ceiling centring)."""
 
@@ -278,8 +303,9 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
             continue
         # Tip: the deepest-axis voxel farthest from the skeleton.
         tip = np.unravel_index(np.argmax(np.where(deep, dist, -1)), mask.shape)
-        # Search region: the lost part grown until it touches the skeleton.
-        grow = int(np.ceil(r_near[tip] + 3))
+        # Search region: the lost part grown until it touches the skeleton. The lost part ends
+        # where it comes within r + max(2, 0.75 r) of the skeleton, so grow by more than that.
+        grow = int(np.ceil(2.0 * float(r_near[comp].max()) + 4))
         sl = tuple(slice(max(0, int(i.min()) - grow), int(i.max()) + grow + 1) for i in np.nonzero(comp))
         sub_mask = mask[sl]
         sub_sk = sk[sl]
@@ -565,7 +591,8 @@ def branch_significance(
     ``max(|p - J| + r(p)) - R_J``; the branch's own radius is ``r`` where its axis leaves the
     junction's ball. A real dead end (even a short one in a thin channel) reaches several of its
     radii; a hair of the medial axis into a corner or an end wall's edge reaches about
-    0.4 R_J with a radius of about 0.3 R_J there (ratio about 1.4), whatever the scale.
+    0.4 R_J with a radius of about 0.3 R_J there (ratio about 1.4 in a square section, up to
+    2.2 into a cube's corner at a coarse pitch), whatever the scale.
 
     Parameters
     ----------
@@ -748,12 +775,12 @@ def extract_centerline(
     else:
         geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels))
     pitch = geo.pitch_mm
-    spacing = s.spacing_mm or min(pitch, 0.5)
+    spacing = s.spacing_mm or wall_spacing(pitch)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
     depth = np.where(geo.mask, np.asarray(geo.sdf.values_mm) / pitch + 0.5, 0.0)
     flat = _is_flat(np.asarray(geo.mask), depth)
     sk = _skeleton_flat(np.asarray(geo.mask), depth) if flat else None
-    side = _SideWalls(lumen.mesh, min(pitch, 0.5)) if sk is not None else None
+    side = _SideWalls(lumen.mesh, wall_spacing(pitch)) if sk is not None else None
     if sk is None:
         sk = _skeleton(np.asarray(geo.mask), depth)
     idx, adj = _voxel_graph(sk)
@@ -811,6 +838,7 @@ def extract_centerline(
             g.nodes[n]["position_mm"] = p
 
     # Resample, smooth and refine every branch; pin ends to node positions.
+    near = _NearWall(geo)
     for u, v, _k, d in list(g.edges(keys=True, data=True)):
         pts = _oriented(d, u, u).astype(float)
         pu, pv = g.nodes[u]["position_mm"], g.nodes[v]["position_mm"]
@@ -832,7 +860,7 @@ def extract_centerline(
             pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
             pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         else:
-            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            pts[free] = _ridge_ascent(near, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         d["points_mm"] = pts
         d["u0"] = u
     # End nodes sit where their branch ends.

@@ -280,10 +280,23 @@ def plan_route(
     need = r_robot + s.margin_mm
     start = np.asarray(start_mm, float)
     goal = np.asarray(goal_mm, float)
-    ix = index if index is not None else RouteIndex.of(cl)
-    es, ps, qs = snap_to_centerline(cl, "start", start, ix)
-    eg, pg, qg = snap_to_centerline(cl, "goal", goal, ix)
-    best = best_path(cl, ix, (es, ps), (eg, pg), need)
+    if cl.graph.number_of_edges() == 0:
+        # A blob (a chamber, an aneurysm on its own) whose medial axis is a point: the route is
+        # the straight segment, when the robot fits along it.
+        for name, p in (("start", start), ("goal", goal)):
+            if float(cl.geometry.sdf(p[None])[0]) <= 0:
+                raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
+        if not _segment_clear(cl, start, goal, need, s.check_step_mm):
+            raise NoRouteError(
+                "the lumen has no branches (its medial axis is a point) and the straight segment from "
+                f"start to goal does not keep {need:.2f} mm from the wall"
+            )
+        best: tuple[FloatArray, FloatArray] | None = (np.zeros((0, 3)), np.zeros(0))
+    else:
+        ix = index if index is not None else RouteIndex.of(cl)
+        es, ps, qs = snap_to_centerline(cl, "start", start, ix)
+        eg, pg, qg = snap_to_centerline(cl, "goal", goal, ix)
+        best = best_path(cl, ix, (es, ps), (eg, pg), need)
     if best is None:
         free = best_path(cl, ix, (es, ps), (eg, pg), 0.0)
         if free is None:

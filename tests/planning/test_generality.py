@@ -1,0 +1,204 @@
+"""The failure classes of the generality issue (#14), each on a mesh made here with known truth.
+
+1. a valid boolean-union mesh refused; 2. real one-cell dead ends pruned; 3. a long trunk lost;
+4. a sphere junction read as a small loop; 5. a blob (a closed sphere) and a lumen metres long.
+"""
+
+from __future__ import annotations
+
+import math
+
+import manifold3d as mf
+import networkx as nx
+import numpy as np
+import pytest
+import trimesh
+
+from autonav.geometry import inscribed_radii, prepare_lumen, read_mesh, thinnest_diameter
+from autonav.meshcheck import self_intersections
+from autonav.planning.centerline import branch_significance, extract_centerline
+from autonav.planning.compare import score_against_pieces
+from autonav.planning.route import plan_route
+from autonav.world import TruthPiece
+
+from .conftest import SEG, to_mesh, tube, union
+
+
+def _loops(cl) -> int:  # type: ignore[no-untyped-def]
+    g = nx.Graph(cl.graph)
+    return int(cl.graph.number_of_edges() - g.number_of_nodes() + nx.number_connected_components(g))
+
+
+def _stl_round_trip(m: trimesh.Trimesh, tmp_path) -> trimesh.Trimesh:  # type: ignore[no-untyped-def]
+    p = tmp_path / "lumen.stl"
+    m.export(p)
+    return read_mesh(p)
+
+
+# ------------------------------------------------------------------ 1. valid meshes are accepted
+
+
+def _box_maze() -> tuple[mf.Manifold, list[tuple[tuple[float, float], tuple[float, float]]]]:
+    """A 3 x 3 perfect maze of 5 mm square corridors on a 12 mm grid (boxes and cell cubes unioned)."""
+    cell, w = 12.0, 5.0
+    links = [((0, 0), (1, 0)), ((1, 0), (2, 0)), ((1, 0), (1, 1)), ((1, 1), (1, 2)), ((1, 1), (0, 1)),
+             ((0, 1), (0, 2)), ((1, 2), (2, 2)), ((2, 2), (2, 1))]  # fmt: skip
+    parts = []
+    for a, b in links:
+        pa, pb = np.array(a) * cell, np.array(b) * cell
+        lo, hi = np.minimum(pa, pb) - w / 2, np.maximum(pa, pb) + w / 2
+        parts.append(mf.Manifold.cube((*(hi - lo), w), center=True).translate((*((lo + hi) / 2), 0.0)))
+    return mf.Manifold.batch_boolean(parts, mf.OpType.Add), [
+        ((a[0] * cell, a[1] * cell), (b[0] * cell, b[1] * cell)) for a, b in links
+    ]
+
+
+def test_boolean_union_maze_is_accepted_after_an_stl_round_trip(tmp_path):
+    m, links = _box_maze()
+    mesh = _stl_round_trip(to_mesh(m), tmp_path)
+    lumen = prepare_lumen(mesh, "maze.stl")
+    assert lumen.mesh.is_watertight
+    assert abs(lumen.mesh.volume - m.volume()) < 1e-3 * m.volume()
+    # No face pair of a valid union crosses.
+    assert len(self_intersections(lumen.mesh.vertices, lumen.mesh.faces)) == 0
+
+
+def test_zero_area_sliver_faces_are_kept_so_the_surface_stays_closed():
+    # Split one edge of a box with a vertex on it: the two faces beside the split get a zero-area
+    # sliver partner. Dropping "degenerate" faces here used to open a hole.
+    box = trimesh.creation.box([10.0, 10.0, 10.0])
+    v = np.vstack([box.vertices, [[5.0, 5.0, 0.0]]])  # the middle of the edge (5, 5, -5)-(5, 5, 5)
+    f = box.faces.tolist()
+    # Find the two faces on that edge and split each at the new vertex.
+    a = int(np.nonzero(np.all(np.isclose(box.vertices, [5, 5, -5]), axis=1))[0][0])
+    b = int(np.nonzero(np.all(np.isclose(box.vertices, [5, 5, 5]), axis=1))[0][0])
+    mid = len(v) - 1
+    out = []
+    for tri in f:
+        if a in tri and b in tri:
+            i = tri.index(a)
+            t = tri[i:] + tri[:i]  # rotate so the face starts at a
+            if t[1] == b:
+                out += [[a, mid, t[2]], [mid, b, t[2]]]
+            else:  # t = [a, c, b]
+                out += [[a, t[1], mid], [mid, t[1], b]]
+        else:
+            out.append(tri)
+    out.append([a, b, mid])  # a zero-area face along the split edge, and its twin
+    out.append([b, a, mid])
+    mesh = trimesh.Trimesh(v, np.array(out), process=False)
+    lumen = prepare_lumen(mesh, "slivers")
+    assert lumen.mesh.is_watertight
+    assert abs(lumen.mesh.volume - 1000.0) < 1e-6
+
+
+def test_two_faces_crossing_far_apart_are_found_and_adjacent_ones_are_not():
+    a = trimesh.creation.box([10.0, 10.0, 10.0])
+    assert len(self_intersections(a.vertices, a.faces)) == 0
+    b = a.copy()
+    b.apply_translation([5.0, 5.0, 5.0])
+    both = trimesh.util.concatenate([a, b])
+    hits = self_intersections(both.vertices, both.faces)
+    assert len(hits) > 0
+    # Every reported point lies on both boxes' surfaces: a wall of one inside the other.
+    assert np.all(np.abs(hits.points_mm).max(axis=1) <= 5.0 + 1e-9)
+    assert np.all(np.abs(hits.points_mm - 5.0).max(axis=1) <= 5.0 + 1e-9)
+
+
+# ------------------------------------------------------------------ 2. real dead ends are kept
+
+
+def test_one_cell_dead_ends_of_a_perfect_maze_are_kept():
+    m, links = _box_maze()
+    cl = extract_centerline(to_mesh(m))
+    deg: dict[tuple[float, float], int] = {}
+    for a, b in links:
+        deg[a] = deg.get(a, 0) + 1
+        deg[b] = deg.get(b, 0) + 1
+    ends = [c for c, k in deg.items() if k == 1]
+    juncs = [c for c, k in deg.items() if k >= 3]
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (len(ends), len(juncs), 0)
+    # Each true junction has an extracted junction within a quarter corridor.
+    jp = np.array([cl.graph.nodes[n]["position_mm"][:2] for n in cl.junctions])
+    for c in juncs:
+        assert np.min(np.linalg.norm(jp - np.array(c), axis=1)) < 0.25 * 5.0
+
+
+def test_significance_separates_corner_hairs_from_a_short_dead_end():
+    # A square 6 mm corridor along x with a dead end going +y from x = 20 that sticks out
+    # 9 mm (three radii) past the corridor's wall, as in the issue.
+    h = 3.0
+    bar = mf.Manifold.cube((40.0, 2 * h, 2 * h), center=True).translate((20.0, 0.0, 0.0))
+    stub = mf.Manifold.cube((2 * h, 9.0 + h, 2 * h), center=True).translate((20.0, (9.0 + h) / 2, 0.0))
+    lumen = prepare_lumen(to_mesh(bar + stub))
+    from autonav.geometry import lumen_geometry
+
+    geo = lumen_geometry(lumen, 0.25)
+    radius = geo.sdf
+    j = np.array([20.0, 0.0, 0.0])
+    # Its axis ends a radius before the end wall (y = 12), as the extraction trims it.
+    stub_axis = np.column_stack([np.full(40, 20.0), np.linspace(0, 9.0, 40), np.zeros(40)])
+    # A medial-axis hair from the corridor's axis to a corner of its cross-section, as thinning leaves.
+    hair = np.column_stack([np.full(20, 5.0), np.linspace(0, 2.4, 20), np.linspace(0, 2.4, 20)])
+    real = branch_significance(stub_axis, j, h, radius)
+    fake = branch_significance(hair, np.array([5.0, 0.0, 0.0]), h, radius)
+    assert real > 2.5 > 2.2 > fake  # 2.5: the default threshold
+
+
+# ------------------------------------------------------------------ 3-4. trunks and junction spheres
+
+
+def _trunk_and_cones(sphere: bool) -> tuple[trimesh.Trimesh, list[TruthPiece]]:
+    """Trunk 50 mm, radius 3 mm, splitting at (50, 0, 0) into three 45 mm cones (3 -> 1 mm) 40 degrees apart."""
+    j = np.array([50.0, 0.0, 0.0])
+    parts = [tube((0, 0, 0), j, 3.0)]
+    pieces = [TruthPiece((0.0, 0.0, 0.0), tuple(j), 3.0, 3.0)]
+    for ang in (-40.0, 0.0, 40.0):
+        e = j + 45.0 * np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang)), 0.0])
+        parts.append(tube(j, e, 3.0, 1.0))
+        pieces.append(TruthPiece(tuple(j), tuple(e), 3.0, 1.0))
+    parts.append(mf.Manifold.sphere(4.0 if sphere else 3.0, SEG).translate(tuple(j)))
+    return union(*parts), pieces
+
+
+@pytest.mark.parametrize("sphere", [False, True], ids=["plain", "sphere-junction"])
+def test_long_trunk_into_three_cones_is_one_junction_with_the_trunk_kept(sphere):
+    mesh, pieces = _trunk_and_cones(sphere)
+    cl = extract_centerline(mesh)
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (4, 1, 0)
+    sc = score_against_pieces(cl, pieces, junction_zone="overlap")
+    assert sc.coverage > 0.95
+    assert sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
+    assert sc.median_radius_err_rel <= 0.1
+    # The trunk's closed start end is found within 1.5 radii of where the trunk begins.
+    ends = np.array([cl.graph.nodes[n]["position_mm"] for n in cl.endpoints])
+    assert np.min(np.linalg.norm(ends - [0.0, 0.0, 0.0], axis=1)) <= 1.5 * 3.0
+
+
+# ------------------------------------------------------------------ 5. blobs and sizes
+
+
+def test_a_closed_sphere_is_a_lumen_and_can_be_planned_in():
+    blob = trimesh.creation.uv_sphere(10.0, count=[64, 64])
+    lumen = prepare_lumen(blob)
+    assert 2 * 10.0 * 0.9 < thinnest_diameter(lumen.mesh) <= 2 * 10.0 * 1.01
+    cl = extract_centerline(lumen)
+    assert cl.components == 1 and cl.graph.number_of_nodes() >= 1
+    route = plan_route(cl, np.array([-5.0, 0.0, 0.0]), np.array([5.0, 0.0, 0.0]), 1.0)
+    assert route.length_mm == pytest.approx(10.0, rel=0.2)
+
+
+def test_inscribed_radii_of_a_tube_are_its_radius():
+    m = to_mesh(tube((0, 0, 0), (60, 0, 0), 2.5))
+    p, r, opposite = inscribed_radii(m)
+    side = (p[:, 0] > 5) & (p[:, 0] < 55)
+    assert np.median(r[side & opposite]) == pytest.approx(2.5, rel=0.02)
+
+
+def test_a_ten_metre_box_gets_a_grid_that_fits():
+    box = trimesh.creation.box([10_000.0, 200.0, 200.0])
+    cl = extract_centerline(box)
+    assert cl.pitch_mm > 1.0  # the voxel caps, not the 1 mm ceiling
+    assert len(cl.endpoints) == 2 and len(cl.junctions) == 0
+    length = sum(d["length_mm"] for _, _, d in cl.graph.edges(data=True))
+    assert 10_000.0 - 2 * 200.0 < length < 10_000.0
