@@ -73,7 +73,9 @@ def score_against_pieces(
     junction_zone : {"radius", "overlap"}
         How much around a junction is excluded: one radius, or the whole zone where the
         branches' tubes still overlap (r / sin(theta / 2) for the smallest angle theta between
-        branches), inside which the medial axis is not the pieces' axes.
+        branches), inside which the medial axis is not the pieces' axes; with "overlap" the
+        zone at a closed end is 1.5 r (the medial axis ends about a radius before the end wall
+        and bends into its corners).
     """
     pts, rad = cl.all_points()
     a = np.array([p.start_mm for p in pieces], float)
@@ -102,6 +104,8 @@ def score_against_pieces(
             dirs = [np.subtract(m, n) / np.linalg.norm(np.subtract(m, n)) for m in g.neighbors(n)]
             ang = min(np.arccos(np.clip(np.dot(a_, b_), -1, 1)) for i, a_ in enumerate(dirs) for b_ in dirs[i + 1 :])
             zone = node_r[n] / max(np.sin(ang / 2), 1e-3)
+        elif junction_zone == "overlap" and g.degree(n) == 1:
+            zone = 1.5 * node_r[n]
         keep &= np.linalg.norm(pts - np.array(n), axis=1) > zone
     ends = sum(1 for n in g.nodes if g.degree(n) == 1)
     juncs = sum(1 for n in g.nodes if g.degree(n) >= 3)
