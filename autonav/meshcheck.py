@@ -139,9 +139,9 @@ def _plane_interval(
     hi = np.full(len(t), -np.inf)
     for a, b in ((0, 1), (1, 2), (2, 0)):
         cut = (pos[:, a] & neg[:, b]) | (neg[:, a] & pos[:, b])
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # NaN only where the edge is not cut
             s = d[:, a] / (d[:, a] - d[:, b])
-        x = p[:, a] + s * (p[:, b] - p[:, a])
+            x = p[:, a] + s * (p[:, b] - p[:, a])
         lo = np.where(cut, np.minimum(lo, x), lo)
         hi = np.where(cut, np.maximum(hi, x), hi)
     for a in range(3):

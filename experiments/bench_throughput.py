@@ -62,10 +62,17 @@ def main() -> None:
         if res.failed or res.done != res.runs:
             raise SystemExit(f"{n} worker(s): {res.failed} runs failed, {res.done}/{res.runs} done")
         per_min = 60.0 * res.runs / wall
-        results[n] = {"episodes": res.runs, "wall_s": round(wall, 2), "episodes_per_min": round(per_min, 3),
-                      "episodes_per_min_per_core": round(per_min / n, 3)}
-        print(f"{n} worker(s): {res.runs} episodes in {wall:6.1f} s = {per_min:5.2f} episodes/min "
-              f"= {per_min / n:5.2f} per core per min", flush=True)
+        results[n] = {
+            "episodes": res.runs,
+            "wall_s": round(wall, 2),
+            "episodes_per_min": round(per_min, 3),
+            "episodes_per_min_per_core": round(per_min / n, 3),
+        }
+        print(
+            f"{n} worker(s): {res.runs} episodes in {wall:6.1f} s = {per_min:5.2f} episodes/min "
+            f"= {per_min / n:5.2f} per core per min",
+            flush=True,
+        )
     speedup = results[1]["wall_s"] / results[2]["wall_s"]
     print(f"speed-up 1 -> 2 workers: {speedup:.2f}x (goal >= 1.8x)")
     print(json.dumps({"workers": results, "speedup": round(speedup, 3), "out": str(root)}))

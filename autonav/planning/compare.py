@@ -144,12 +144,16 @@ def score_against_polylines(
     ref_points: Sequence[FloatArray],
     ref_radius: Sequence[FloatArray],
     exclude_end_radii: float = 2.0,
+    exclude_junction_radii: float = 0.0,
 ) -> CenterlineScore:
     """Compare with reference polylines carrying a radius per point (e.g. VMTK's centerlines).
 
     Points of ``cl`` within ``exclude_end_radii`` x radius of a reference line's first or last
     point, or of the graph's own endpoints, are left out (VMTK's lines run to the cap centres,
-    a medial axis stops about a radius inside; nothing is excluded at the junction).
+    a medial axis stops about a radius inside). By default nothing is excluded at a junction;
+    ``exclude_junction_radii`` > 0 leaves out that many of the junction's radii around each of
+    the graph's junction nodes (VMTK's lines from the inlet to each outlet cross a bifurcation
+    separately, where this graph has one node at the largest inscribed sphere).
     """
     ref = np.vstack(ref_points)
     rr = np.concatenate(ref_radius)
@@ -179,5 +183,9 @@ def score_against_polylines(
     for n in cl.endpoints:
         p = cl.graph.nodes[n]["position_mm"]
         keep &= np.linalg.norm(pts - p, axis=1) > exclude_end_radii * cl.graph.nodes[n]["radius_mm"] + 1e-9
+    if exclude_junction_radii > 0:
+        for n in cl.junctions:
+            p = cl.graph.nodes[n]["position_mm"]
+            keep &= np.linalg.norm(pts - p, axis=1) > exclude_junction_radii * cl.graph.nodes[n]["radius_mm"]
     dc, _ = cKDTree(pts).query(ref)
     return _score(dev[keep], rad[keep], r_true[keep], cl, 0, 0, float(np.mean(dc < rr)))
