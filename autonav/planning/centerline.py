@@ -210,23 +210,6 @@ class _SideWalls:
         return d, q
 
 
-class _NearWall:
-    """Nearest wall sample within a relative tolerance (k-d tree ``eps``).
-
-    On the axis of a round or square channel a whole ring of wall samples is about equally
-    near, the exact query's worst case (seconds per branch in a wide tube); 1 % in the
-    distance moves a ridge point by well under the 0.1 r the extraction aims at.
-    """
-
-    def __init__(self, geo: LumenGeometry, rel_tol: float = 0.01) -> None:
-        self.geo = geo
-        self.rel_tol = rel_tol
-
-    def nearest_wall(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
-        d, i = self.geo.wall_tree.query(np.atleast_2d(p), eps=self.rel_tol)
-        return d, self.geo.wall_points_mm[i]
-
-
 class _AlongZ:
     """Wall distance restricted to moves along z (floor/ceiling centring)."""
 
@@ -546,6 +529,80 @@ def _ridge_ascent(
     return p
 
 
+def _wall_hit(geo: LumenGeometry, p: FloatArray, e: FloatArray, max_mm: FloatArray) -> FloatArray:
+    """Distance from points p (n, 3) along unit directions e (n, 3) to the wall, mm; inf beyond ``max_mm``.
+
+    Marches the signed-distance field in steps of the local clearance (sphere tracing), then
+    bisects the last step; exact to the SDF's accuracy near the wall.
+    """
+    t = np.zeros(len(p))
+    hit = np.full(len(p), np.inf)
+    active = np.arange(len(p))
+    for _ in range(64):
+        q = p[active] + t[active, None] * e[active]
+        dist = geo.sdf(q)
+        out = dist <= 0.05 * geo.pitch_mm
+        if out.any():
+            a = active[out]
+            lo, hi = np.maximum(t[a] - 0.25 * geo.pitch_mm, 0.0), t[a]
+            for _ in range(8):
+                mid = 0.5 * (lo + hi)
+                inside = geo.sdf(p[a] + mid[:, None] * e[a]) > 0
+                lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+            hit[a] = 0.5 * (lo + hi)
+        active = active[~out]
+        if not len(active):
+            break
+        t[active] += np.maximum(dist[~out], 0.25 * geo.pitch_mm)
+        active = active[t[active] <= max_mm[active]]
+    return hit
+
+
+def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArray) -> FloatArray:
+    """Move points to the midpoint between opposite walls along two axes of their normal plane.
+
+    The wall distance is flat along the long side of a rectangular corridor (its medial axis
+    is a segment there, not a point), so the ridge ascent stops anywhere on it; the midpoints
+    between the walls, taken horizontally and then vertically in the normal plane, are the
+    corridor's centre, and also the centre of a round tube. An axis is left alone where a wall
+    is farther than 1.6 local radii (a junction or an opening beside the point).
+    """
+    if len(p) == 0:
+        return p
+    out = p.copy()
+    r = geo.wall_distance(out)
+    z = np.array([0.0, 0.0, 1.0])
+    e1 = np.cross(tangents, z)
+    bad = np.linalg.norm(e1, axis=1) < 1e-6
+    e1[bad] = np.cross(tangents[bad], [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(tangents, e1)
+    e2 /= np.maximum(np.linalg.norm(e2, axis=1, keepdims=True), 1e-12)
+    for e in (e1, e2):
+        cap = 1.6 * r + geo.pitch_mm
+        a = _wall_hit(geo, out, e, cap)
+        b = _wall_hit(geo, out, -e, cap)
+        with np.errstate(invalid="ignore"):
+            shift = 0.5 * (a - b)
+        ok = np.isfinite(shift)
+        # A branch whose points sit on a flat ridge (a rectangular corridor) is off centre by a
+        # share of its radius along the whole branch; in a round or square channel the shifts
+        # are the trilinear field's noise, and the exact-distance ascent is the better estimate.
+        if not ok.any() or np.median(np.abs(shift[ok])) <= 0.1 * float(np.median(r)):
+            continue
+        move = np.where(ok, shift, 0.0)[:, None] * e
+        # The offset along a flat ridge varies slowly; per-point wall hits are noisy at the
+        # voxel scale, so the moves are smoothed along the branch first (binomial passes
+        # spanning about a radius).
+        if len(out) > 2:
+            step = float(np.median(np.linalg.norm(np.diff(out, axis=0), axis=1)))
+            span = float(np.median(r)) / max(step, 1e-6)
+            for _ in range(int(np.clip(span**2, 1, 50))):
+                move[1:-1] = 0.25 * move[:-2] + 0.5 * move[1:-1] + 0.25 * move[2:]
+        out += move
+    return out
+
+
 # ----------------------------------------------------------------------------- graph surgery
 
 
@@ -838,7 +895,6 @@ def extract_centerline(
             g.nodes[n]["position_mm"] = p
 
     # Resample, smooth and refine every branch; pin ends to node positions.
-    near = _NearWall(geo)
     for u, v, _k, d in list(g.edges(keys=True, data=True)):
         pts = _oriented(d, u, u).astype(float)
         pu, pv = g.nodes[u]["position_mm"], g.nodes[v]["position_mm"]
@@ -860,7 +916,8 @@ def extract_centerline(
             pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
             pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         else:
-            pts[free] = _ridge_ascent(near, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            pts[free] = _centre_between_walls(geo, pts[free], tang[free])
         d["points_mm"] = pts
         d["u0"] = u
     # End nodes sit where their branch ends.
