@@ -78,6 +78,15 @@ def cmd_run(a: Any) -> int:
         if unknown:
             raise AutonavError(f"--only: no problem {', '.join(sorted(unknown))} in suite {suite.name}")
         suite = dataclasses.replace(suite, problems=tuple(p for p in suite.problems if p.id in ids))
+    if a.tasks:
+        kinds = set(a.tasks.split(","))
+        have = {p.task.kind for p in suite.problems}
+        if not kinds <= have:
+            raise AutonavError(
+                f"--tasks: suite {suite.name} has no {', '.join(sorted(kinds - have))} task "
+                f"(it has {', '.join(sorted(have))})"
+            )
+        suite = dataclasses.replace(suite, problems=tuple(p for p in suite.problems if p.task.kind in kinds))
     es = ExecSettings(
         executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout, retry_failed=a.retry_failed
     )
@@ -156,6 +165,9 @@ def register(sub: Any) -> None:
     q.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-clock limit per run (suite's)")
     q.add_argument("--retry-failed", action="store_true", help="run again the stored runs that errored or timed out")
     q.add_argument("--only", default=None, metavar="ID[,ID]", help="only these problem ids")
+    q.add_argument(
+        "--tasks", default=None, metavar="KIND[,KIND]", help="only these task kinds (centerline, plan, loop)"
+    )
     q.add_argument("--limit", type=int, default=None, metavar="N", help="at most N units this call (a trial run)")
     q.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     q.add_argument("--json", action="store_true")

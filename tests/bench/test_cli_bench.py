@@ -14,7 +14,7 @@ def _json(capsys):
 def test_list_names_runs_and_tasks(capsys):
     assert main(["bench", "list", "--json"]) == 0
     suites = {s["name"]: s for s in _json(capsys)}
-    assert {"smoke", "standard", "faults"} <= set(suites)
+    assert {"smoke", "standard", "faults", "heldout"} <= set(suites)
     for s in suites.values():
         assert {"name", "runs", "tasks"} <= set(s) and s["runs"] > 0
 
@@ -56,3 +56,16 @@ def test_bad_suite_and_bad_flags_exit_2_with_a_named_error(tiny_file, tmp_path, 
     assert "workers" in capsys.readouterr().err
     assert main(["bench", "report", str(tmp_path / "empty")]) == 2
     assert "no results.sqlite" in capsys.readouterr().err
+
+
+def test_tasks_flag_runs_only_those_kinds(tiny_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["bench", "run", str(tiny_file), "--out", str(out), "--json", "--quiet", "--tasks", "centerline"]) == 0
+    res = _json(capsys)
+    assert res["failed"] == 0 and res["done"] == res["runs"]
+    import csv
+
+    kinds = {r["task"] for r in csv.DictReader(open(out / "runs.csv"))}
+    assert kinds == {"centerline"}
+    assert main(["bench", "run", str(tiny_file), "--out", str(out), "--tasks", "centreline"]) == 2
+    assert "--tasks: suite tiny has no centreline task" in capsys.readouterr().err
