@@ -387,32 +387,42 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     ni = np.maximum(i1 - i0 + 1, 0)
     nj = np.maximum(j1 - j0 + 1, 0)
     cnt = ni * nj
-    keep = cnt > 0
-    t_idx = np.repeat(np.nonzero(keep)[0], cnt[keep])
-    if len(t_idx) == 0:
-        return np.zeros(shape, bool), origin
-    starts = np.cumsum(cnt[keep]) - cnt[keep]
-    local = np.arange(len(t_idx)) - np.repeat(starts, cnt[keep])
-    njr = nj[t_idx]
-    gi = i0[t_idx] + local // njr
-    gj = j0[t_idx] + local % njr
-    a, b, c = xy[t_idx, 0], xy[t_idx, 1], xy[t_idx, 2]
-    px, py = gi.astype(float), gj.astype(float)
-    det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
-    ok = np.abs(det) > 1e-12
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l1 = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
-        l2 = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
-        l3 = 1 - l1 - l2
-        # Faces seen edge-on from z (det = 0) give NaN here and are excluded by ``ok``.
-        inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
-        zt = z[t_idx]
-        zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
-    gi, gj, zh = gi[inside], gj[inside], zh[inside]
-    k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
     nz = shape[2] + 1
-    lin = (gi * shape[1] + gj) * nz + k
-    toggles = np.bincount(lin, minlength=shape[0] * shape[1] * nz).astype(np.uint8).reshape(shape[0], shape[1], nz)
+    parity = np.zeros(shape[0] * shape[1] * nz, dtype=np.uint8)
+    # Triangles in chunks of about 2M (triangle, column) pairs, so memory stays bounded however
+    # many columns the faces' boxes cover (long slivers at a fine pitch cover tens of millions).
+    tris = np.nonzero(cnt > 0)[0]
+    ends = np.searchsorted(np.cumsum(cnt[tris]), np.arange(2_000_000, int(cnt[tris].sum()) + 2_000_000, 2_000_000))
+    lo = 0
+    for hi in np.unique(np.concatenate([np.minimum(ends + 1, len(tris)), [len(tris)]])):
+        part = tris[lo:hi]
+        lo = int(hi)
+        if not len(part):
+            continue
+        c_part = cnt[part]
+        t_idx = np.repeat(part, c_part)
+        starts = np.cumsum(c_part) - c_part
+        local = np.arange(len(t_idx)) - np.repeat(starts, c_part)
+        njr = nj[t_idx]
+        gi = i0[t_idx] + local // njr
+        gj = j0[t_idx] + local % njr
+        a, b, c = xy[t_idx, 0], xy[t_idx, 1], xy[t_idx, 2]
+        px, py = gi.astype(float), gj.astype(float)
+        det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+        ok = np.abs(det) > 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            l1 = ((b[:, 1] - c[:, 1]) * (px - c[:, 0]) + (c[:, 0] - b[:, 0]) * (py - c[:, 1])) / det
+            l2 = ((c[:, 1] - a[:, 1]) * (px - c[:, 0]) + (a[:, 0] - c[:, 0]) * (py - c[:, 1])) / det
+            l3 = 1 - l1 - l2
+            # Faces seen edge-on from z (det = 0) give NaN here and are excluded by ``ok``.
+            inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
+            zt = z[t_idx]
+            zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
+        gi, gj, zh = gi[inside], gj[inside], zh[inside]
+        k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
+        lin = (gi * shape[1] + gj) * nz + k
+        parity ^= (np.bincount(lin, minlength=len(parity)) & 1).astype(np.uint8)
+    toggles = parity.reshape(shape[0], shape[1], nz)
     mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
 

@@ -290,8 +290,11 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
         # where it comes within r + max(2, 0.75 r) of the skeleton, so grow by more than that.
         grow = int(np.ceil(2.0 * float(r_near[comp].max()) + 4))
         sl = tuple(slice(max(0, int(i.min()) - grow), int(i.max()) + grow + 1) for i in np.nonzero(comp))
-        sub_mask = mask[sl]
-        sub_sk = sk[sl]
+        # Only voxels within ``grow`` of the lost part: the bounding box of a long diagonal branch
+        # is mostly other lumen, and the path search's memory grows with its voxel count.
+        near = ndimage.distance_transform_edt(~comp[sl]) <= grow
+        sub_mask = mask[sl] & near
+        sub_sk = sk[sl] & near
         if not sub_sk.any():
             continue
         path = _cheapest_path(
