@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 # Relative tolerance for merging duplicated STL vertices (fraction of the bbox diagonal).
 _MERGE_DIGITS = 6
 # Up to this many faces every shell gets the exact self-intersection test.
-_EXACT_CHECK_FACES = 100_000
+_EXACT_CHECK_FACES = 50_000
 
 
 @dataclass(frozen=True)
@@ -270,7 +270,7 @@ def _check_self_intersection(mesh: trimesh.Trimesh, source: str) -> str | None:
     from autonav.meshcheck import self_intersections
 
     if len(mesh.faces) > _EXACT_CHECK_FACES:
-        # Large meshes: the exact test (seconds per 100k faces) runs only when a coarse voxel fill
+        # Large meshes: the exact test (seconds per 50k faces of long slivers) runs only when a coarse voxel fill
         # disagrees with the signed volume, which a crossing usually makes them do.
         vol = float(mesh.volume)
         pitch = (vol / 20000.0) ** (1 / 3)
