@@ -5,12 +5,14 @@ Method (chosen and measured against VMTK, see ``experiments/bench_centerline.py`
 1. close and orient the surface (cap open ends, take a block's inner shells, merge STL
    vertices, flip inward winding; every repair is reported);
 2. voxelize by ray parity, 3-D thinning (Lee 1994, scikit-image) for the topology;
-3. trace the voxel skeleton into branches between endpoints and junctions, prune spurs
-   shorter than about a local radius, contract junction clusters into single nodes;
+3. trace the voxel skeleton into branches between endpoints and junctions, prune terminal
+   branches that reach fewer than 2.5 of their own radii beyond their junction's inscribed
+   sphere (:func:`branch_significance`), contract junctions whose inscribed spheres overlap;
 4. refine every point off the voxel grid: gradient ascent of the exact wall distance
    (a k-d tree of dense wall samples) in the plane normal to the branch, which puts the
    point on the medial ridge; the radius is the wall distance there (the maximal
    inscribed sphere). Junction nodes are refined in 3-D (a local maximum of the distance).
+   A branch on the flat ridge of a rectangular corridor is then centred between opposite walls.
 
 All positions are mm in the twin frame (the mesh's own frame).
 """
@@ -49,9 +51,11 @@ class CenterlineSettings:
     Attributes
     ----------
     pitch_mm : float or None
-        Voxel edge, mm. None picks about a quarter of the thinnest channel diameter.
+        Voxel edge, mm. None picks a sixth of the thinnest channel diameter (at most 1 mm), coarser
+        where the voxel caps need it.
     max_voxels : float
-        Cap on the voxel count when the pitch is picked automatically.
+        Cap on the voxel count of the dense grid (the bounding box) when the pitch is picked
+        automatically; the voxels inside the lumen are capped at 1.5e6 as well.
     significance : float
         A terminal branch is kept when it reaches at least this many of its own radii beyond
         its junction's inscribed sphere (:func:`branch_significance`); medial-axis hairs into
