@@ -127,9 +127,20 @@ def _segment_clear(cl: CenterlineGraph, a: FloatArray, b: FloatArray, clearance:
     return bool(np.all(d >= need))
 
 
+def _inside(cl: CenterlineGraph, p: FloatArray) -> bool:
+    """Whether a point lies inside the lumen: the voxel SDF, or where it says no, the mesh itself.
+
+    A tip thinner than a voxel is outside the voxel mask although inside the surface; the exact
+    containment test (a ray through the mesh) decides there.
+    """
+    if float(cl.geometry.sdf(p[None])[0]) > 0:
+        return True
+    return bool(cl.geometry.lumen.mesh.contains(np.asarray(p, float)[None])[0])
+
+
 def snap_to_centerline(cl: CenterlineGraph, name: str, p: FloatArray, ix: RouteIndex) -> tuple[int, int, FloatArray]:
     """Edge index and point index of the nearest visible centerline point."""
-    if float(cl.geometry.sdf(p[None])[0]) <= 0:
+    if not _inside(cl, p):
         raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
     k = min(16, ix.tree.n)
     dist, cand = ix.tree.query(p, k=k)
@@ -284,7 +295,7 @@ def plan_route(
         # A blob (a chamber, an aneurysm on its own) whose medial axis is a point: the route is
         # the straight segment, when the robot fits along it.
         for name, p in (("start", start), ("goal", goal)):
-            if float(cl.geometry.sdf(p[None])[0]) <= 0:
+            if not _inside(cl, p):
                 raise PointOutsideLumenError(name, p.tolist(), float(cl.geometry.wall_distance(p[None])[0]))
         if not _segment_clear(cl, start, goal, need, s.check_step_mm):
             raise NoRouteError(

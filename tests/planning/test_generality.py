@@ -202,3 +202,19 @@ def test_a_ten_metre_box_gets_a_grid_that_fits():
     assert len(cl.endpoints) == 2 and len(cl.junctions) == 0
     length = sum(d["length_mm"] for _, _, d in cl.graph.edges(data=True))
     assert 10_000.0 - 2 * 200.0 < length < 10_000.0
+
+
+def test_a_goal_in_a_tip_thinner_than_a_voxel_is_inside_the_lumen():
+    from autonav.errors import InfeasibleRouteError, PointOutsideLumenError
+    from autonav.planning.centerline import CenterlineSettings
+
+    cone = to_mesh(tube((0, 0, 0), (40, 0, 0), 2.0, 0.2))
+    cl = extract_centerline(cone, CenterlineSettings(pitch_mm=0.5))
+    goal = np.array([39.8, 0.0, 0.0])  # lumen radius about 0.2 mm: inside the mesh, outside the voxels
+    assert float(cl.geometry.sdf(goal[None])[0]) <= 0 and cone.contains(goal[None])[0]
+    try:
+        plan_route(cl, np.array([2.0, 0.0, 0.0]), goal, 0.05)
+    except InfeasibleRouteError:
+        pass  # a refusal for the robot's size is right; "outside the lumen" would not be
+    with pytest.raises(PointOutsideLumenError):
+        plan_route(cl, np.array([2.0, 0.0, 0.0]), np.array([39.8, 1.0, 0.0]), 0.05)
