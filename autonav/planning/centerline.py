@@ -883,8 +883,9 @@ def extract_centerline(
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes.
     radius = _radius_fn(geo, flat)
-    for n in g.nodes:
-        g.nodes[n]["radius_mm"] = float(radius(g.nodes[n]["position_mm"][None])[0]) if flat else g.nodes[n]["radius_mm"]
+    if flat:  # judge a flat phantom's junctions by their in-plane radius too
+        for n in g.nodes:
+            g.nodes[n]["radius_mm"] = float(radius(g.nodes[n]["position_mm"][None])[0])
     _prune_spurs(g, s.significance, radius)
     _contract_junctions(g, s.junction_merge_factor)
     _prune_spurs(g, s.significance, radius)
