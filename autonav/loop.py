@@ -165,6 +165,8 @@ class NavStep:
         The control stages' status (HOLD also when there was nothing to control).
     contact : Contact
         The wall the control assumed the robot rests on.
+    last_seen_s : float or None
+        When perception last saw the robot, as the supervisor judged it at this frame, s.
     """
 
     time_s: float
@@ -178,6 +180,7 @@ class NavStep:
     control: ControlStep | None = None
     control_status: ControlStatus = ControlStatus.HOLD
     contact: Contact = NO_CONTACT
+    last_seen_s: float | None = None
 
 
 def _status_text(c: ControlStep | None) -> str:
@@ -339,6 +342,7 @@ class Navigator:
             ctl,
             cstat,
             contact,
+            last_seen,
         )
 
     @property

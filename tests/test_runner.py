@@ -45,6 +45,10 @@ def test_hidden_robot_stops_the_magnet_within_one_frame(worlds):
     # After the robot reappears the run resumes.
     assert any("resume" in e for e in s["safety_events"])
     assert not hold[t > 4.5].any()
+    # The summary's own check of the same thing, on the log.
+    assert s["lost_stops"] == 1 and s["lost_stops_missed"] == 0
+    assert 0.0 <= s["lost_stop_delay_max_s"] <= s["frame_period_s"] + 1e-9
+    assert s["commands_beyond_limits"] == 0
 
 
 def test_truth_and_xray_runs_repeat_exactly_with_one_seed(worlds):

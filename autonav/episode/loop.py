@@ -169,6 +169,7 @@ def run_loop(
                 )
             arm_sink.send(step.command)  # validated again at the sink
             cmd = delivered[0]
+            log.beyond_limits.append(len(ep.limits.violations(cmd)))  # independent of the sinks' own checks
             if spike and step.safety_hold is None:
                 # The command arrives late: the arm keeps the previous one for this period
                 # (a safety hold is never delayed).
@@ -194,6 +195,8 @@ def run_loop(
             log.status.append(step.status)
             log.control_status.append(step.control_status)
             log.safety_hold.append(step.safety_hold)
+            log.last_seen_s.append(step.last_seen_s)
+            log.frame_t_s.append(t)
             log.hidden.append(hidden)
             log.velocities_mm_s.append(vel)
             log.total_ms.append(step.timings_ms["total"])
@@ -246,6 +249,9 @@ def summarize(
     lat2 = [a for a, _ in log.lateral_mm]
     lat3 = [b for _, b in log.lateral_mm]
     xray = spec.perception.kind == "xray"
+    n_lost, n_missed, lost_delay = mt.lost_stops(
+        log.frame_t_s, log.last_seen_s, log.frequency_hz, spec.safety.lost_timeout_s
+    )
     return EpisodeResult(
         world=ep.world.id,
         goal=ep.goal_label,
@@ -263,6 +269,11 @@ def summarize(
         wall_contact_s=round(float(sum(log.contact_s)), 4),
         wall_penetrations=int(sum(log.penetrated)),
         clipped_commands=int(sum(log.clips)),
+        commands_beyond_limits=int(sum(1 for b in log.beyond_limits if b)),
+        lost_stops=n_lost,
+        lost_stops_missed=n_missed,
+        lost_stop_delay_max_s=None if lost_delay is None else round(lost_delay, 4),
+        frame_period_s=round(ep.period_s, 6),
         moves=moves + 1 if moves is not None else None,
         route_moves=route.n_moves if route is not None else None,
         replans=nav.replans,

@@ -36,6 +36,9 @@ class RunLog:
     contact_s: list[float] = field(default_factory=list)
     clips: list[int] = field(default_factory=list)
     penetrated: list[bool] = field(default_factory=list)
+    frame_t_s: list[float] = field(default_factory=list)  # the frame's time (t_s is the time after the step)
+    last_seen_s: list[float | None] = field(default_factory=list)  # the supervisor's "last seen" at each frame
+    beyond_limits: list[int] = field(default_factory=list)  # limits each delivered command breaks (must be 0)
 
 
 def stats(xs: Sequence[float]) -> dict[str, float]:
@@ -98,3 +101,58 @@ def dose(pulses: int, photons_per_px_per_pulse: float) -> dict[str, float | int]
         "photons_per_px_per_pulse": photons_per_px_per_pulse,
         "photons_per_px_total": round(pulses * photons_per_px_per_pulse, 1),
     }
+
+
+def lost_stops(
+    t_s: Sequence[float],
+    last_seen_s: Sequence[float | None],
+    frequency_hz: Sequence[float],
+    lost_timeout_s: float,
+) -> tuple[int, int, float | None]:
+    """Lost-robot stops: how many, how many never stopped the magnet, and the longest delay, s.
+
+    The robot is lost from ``last_seen + lost_timeout_s`` (from the first frame when it was
+    never seen); the magnet is stopped at the first frame of that interval whose applied
+    rotation frequency is zero. An interval that ends (the robot seen again, the run over)
+    before the magnet stopped is a missed stop. Checked on the log, independently of the
+    supervisor's own bookkeeping.
+
+    Parameters
+    ----------
+    t_s : (n,) float, s
+        Frame times (the command of frame i is applied from ``t_s[i]``).
+    last_seen_s : (n,) float or None, s
+        When perception last saw the robot, as known at each frame.
+    frequency_hz : (n,) float, Hz
+        Applied rotation frequency at each frame.
+    lost_timeout_s : float, s
+
+    Returns
+    -------
+    stops : int
+        Intervals in which the robot was lost.
+    missed : int
+        Of those, intervals in which the magnet never stopped.
+    max_delay_s : float or None
+        Longest delay from losing the robot to the stop, over the stopped intervals, s.
+    """
+    stops, missed, worst = 0, 0, None
+    lost_from: float | None = None
+    stopped = False
+    t_first = float(t_s[0]) if len(t_s) else 0.0
+    for t, seen, f in zip(t_s, last_seen_s, frequency_hz, strict=True):
+        start = t_first if seen is None else seen + lost_timeout_s
+        lost = seen is None or t > start + 1e-9
+        if lost and lost_from is None:
+            lost_from, stopped = start, False
+            stops += 1
+        if not lost and lost_from is not None:
+            missed += 0 if stopped else 1
+            lost_from = None
+        if lost_from is not None and not stopped and f == 0.0:
+            stopped = True
+            d = max(0.0, t - lost_from)
+            worst = d if worst is None else max(worst, d)
+    if lost_from is not None and not stopped:
+        missed += 1
+    return stops, missed, worst

@@ -42,6 +42,15 @@ class EpisodeResult:
     final_position_mm: list[float]
     final_distance_to_goal_mm: float
     episode_id: str
+    # Safety, checked on the log independently of the supervisor: delivered commands that break an
+    # arm, workspace or frequency limit (must be 0); intervals with the robot lost; the longest
+    # of those, ones in which the magnet never stopped (must be 0); the longest delay from losing it
+    # to a stopped magnet (must be <= frame_period_s), s.
+    commands_beyond_limits: int = 0
+    lost_stops: int = 0
+    lost_stops_missed: int = 0
+    lost_stop_delay_max_s: float | None = None
+    frame_period_s: float | None = None
     legs: list[dict[str, Any]] | None = None
     detector: str | None = None
     mode: str | None = None
