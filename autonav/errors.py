@@ -128,6 +128,31 @@ class FrameError(AutonavError, ValueError):
     """A frame or image source is unusable (empty, wrong type, NaN, truncated, corrupt)."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """A signal asked the process to stop (SIGINT or SIGTERM), raised by the CLI's handler.
+
+    A ``KeyboardInterrupt``, so the loop's Ctrl-C path (stop the magnet, close the sinks,
+    report) serves SIGTERM too.
+
+    Attributes
+    ----------
+    signum : int
+        The signal's number.
+    """
+
+    def __init__(self, signum: int) -> None:
+        import signal
+
+        self.signum = int(signum)
+        self.signal_name = signal.Signals(self.signum).name
+        super().__init__(self.signal_name)
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal's number: 130 for SIGINT, 143 for SIGTERM."""
+        return 128 + self.signum
+
+
 class RunTimeout(BaseException):  # noqa: N818 (like KeyboardInterrupt: not an error of the input)
     """A benchmark run passed its wall-clock limit (raised asynchronously in the running thread).
 

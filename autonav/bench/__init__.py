@@ -8,3 +8,7 @@
 - :mod:`~autonav.bench.stats`, :mod:`~autonav.bench.report`: intervals, profiles, the HTML report
   and the comparison of two result folders.
 """
+
+# The executors a suite runs on (here, not in execute.py, so the CLI's parser is built without
+# importing the benchmark's machinery).
+EXECUTORS = ("serial", "process", "dask")

@@ -18,12 +18,12 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from autonav.bench import EXECUTORS
 from autonav.bench.store import ResultStore
 from autonav.bench.suite import Problem, Suite
 from autonav.bench.tasks import run_unit, worker_failed
 from autonav.errors import SettingsError
 
-EXECUTORS = ("serial", "process", "dask")
 Unit = list[dict[str, Any]]
 
 

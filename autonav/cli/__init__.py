@@ -9,13 +9,21 @@ with a one-line error on stderr on bad input (exit 2). Library code never import
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from autonav.cli import bench, perception, planning, run, sim, worlds
-from autonav.cli.common import EXIT_BAD_INPUT, EXIT_GOAL_NOT_REACHED, EXIT_INFEASIBLE, EXIT_OK
-from autonav.errors import AutonavError
+from autonav.cli.common import (
+    EXIT_BAD_INPUT,
+    EXIT_GOAL_NOT_REACHED,
+    EXIT_INFEASIBLE,
+    EXIT_OK,
+    StopSignals,
+    normalize_argv,
+)
+from autonav.errors import AutonavError, Interrupted
 
 __all__ = [
     "COMMAND_GROUPS",
@@ -47,11 +55,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = build_parser()
-    a = ap.parse_args(argv)
-    try:
-        return int(a.func(a))
-    except (AutonavError, ValueError, LookupError, OSError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        sys.stderr.write(f"autonav {a.command}: error: {msg}\n")
-        return EXIT_BAD_INPUT
+    """Run one command; returns the exit status (0 ok, 2 bad input, 3 infeasible, 4 goal not reached,
+    130 SIGINT, 143 SIGTERM)."""
+    with StopSignals() as stop:
+        command = "?"
+        try:
+            ap = build_parser()
+            a = ap.parse_args(normalize_argv(sys.argv[1:] if argv is None else argv))
+            command = a.command
+            code = int(a.func(a))
+        except KeyboardInterrupt as exc:
+            sig = stop.received or (exc if isinstance(exc, Interrupted) else Interrupted(signal.SIGINT))
+            sys.stderr.write(f"autonav {command}: interrupted ({sig.signal_name})\n")
+            return sig.exit_code
+        except (AutonavError, ValueError, LookupError, OSError) as exc:
+            if stop.received is not None:  # an error while shutting down after a signal
+                sys.stderr.write(f"autonav {command}: interrupted ({stop.received.signal_name})\n")
+                return stop.received.exit_code
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            sys.stderr.write(f"autonav {command}: error: {msg}\n")
+            return EXIT_BAD_INPUT
+        except Exception:
+            # A signal that landed inside a library can come out as another exception (an
+            # import cut short); after a signal, report the signal. Otherwise it is a bug: raise.
+            if stop.received is None:
+                raise
+            sys.stderr.write(f"autonav {command}: interrupted ({stop.received.signal_name})\n")
+            return stop.received.exit_code
+        if stop.received is not None:  # the command handled the signal itself (stopped, wrote its summary)
+            return stop.received.exit_code
+        return code

@@ -4,23 +4,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from autonav.bench.execute import EXECUTORS, ExecSettings, run_suite
-from autonav.bench.families import ensure_world
-from autonav.bench.report import compare, summarize, write_report
-from autonav.bench.suite import builtin_suites, load_suite, parse_suite
-from autonav.cli.common import EXIT_INTERRUPTED, EXIT_OK, emit
+from autonav.bench import EXECUTORS
+from autonav.cli.common import EXIT_INTERRUPTED, EXIT_OK, arg_number, emit
 from autonav.errors import AutonavError
 
 EXIT_RUNS_FAILED = 1  # some runs errored or timed out (unsuccessful navigation is a result, not this)
 
 
 def cmd_list(a: Any) -> int:
+    from autonav.bench.suite import builtin_suites, parse_suite
+
     suites = [parse_suite(text, path=f"builtin:{name}").summary() for name, text in builtin_suites().items()]
     if a.json:
         emit(suites)
@@ -34,6 +32,9 @@ def cmd_list(a: Any) -> int:
 
 
 def cmd_generate(a: Any) -> int:
+    from autonav.bench.families import ensure_world
+    from autonav.bench.suite import load_suite
+
     suite = load_suite(a.suite)
     root = Path(a.out) / "worlds"
     index, refused = [], []
@@ -71,6 +72,9 @@ def _progress(quiet: bool, t0: float):  # type: ignore[no-untyped-def]
 
 
 def cmd_run(a: Any) -> int:
+    from autonav.bench.execute import ExecSettings, run_suite
+    from autonav.bench.suite import load_suite
+
     suite = load_suite(a.suite)
     if a.only:
         ids = set(a.only.split(","))
@@ -91,18 +95,12 @@ def cmd_run(a: Any) -> int:
         executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout, retry_failed=a.retry_failed
     )
 
-    def term(_sig: int, _frame: Any) -> None:  # SIGTERM: stop like Ctrl-C (stored runs are kept)
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, term)
     t0 = time.perf_counter()
-    try:
+    try:  # SIGTERM stops like Ctrl-C (the CLI's handler): stored runs are kept
         res = run_suite(suite, a.out, es, on_record=_progress(a.quiet, t0), limit=a.limit)
     except KeyboardInterrupt:
         sys.stderr.write(f"autonav bench run: interrupted; finished runs are stored in {a.out} (run again to resume)\n")
         return EXIT_INTERRUPTED
-    finally:
-        signal.signal(signal.SIGTERM, old)
     if a.json:
         emit(res.to_json())
     else:
@@ -115,6 +113,8 @@ def cmd_run(a: Any) -> int:
 
 
 def cmd_report(a: Any) -> int:
+    from autonav.bench.report import summarize, write_report
+
     path = write_report(a.out)
     if a.json:
         emit({**summarize(a.out), "report": str(path)})
@@ -124,6 +124,8 @@ def cmd_report(a: Any) -> int:
 
 
 def cmd_compare(a: Any) -> int:
+    from autonav.bench.report import compare
+
     res = compare(a.a, a.b)
     if a.json:
         emit(res)
@@ -160,15 +162,29 @@ def register(sub: Any) -> None:
     q.add_argument("suite", metavar="SUITE_OR_FILE")
     q.add_argument("--out", required=True, metavar="DIR")
     q.add_argument("--executor", choices=EXECUTORS, default="serial")
-    q.add_argument("--workers", type=int, default=1, help="processes or Dask workers (default 1)")
+    q.add_argument(
+        "--workers", type=arg_number(1, 256, integer=True), default=1, help="processes or Dask workers (default 1)"
+    )
     q.add_argument("--scheduler", default=None, metavar="ADDR", help="an existing Dask scheduler, tcp://HOST:PORT")
-    q.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-clock limit per run (suite's)")
+    q.add_argument(
+        "--timeout",
+        type=arg_number(0, 1e6, lo_open=True, unit="s"),
+        default=None,
+        metavar="S",
+        help="wall-clock limit per run (suite's)",
+    )
     q.add_argument("--retry-failed", action="store_true", help="run again the stored runs that errored or timed out")
     q.add_argument("--only", default=None, metavar="ID[,ID]", help="only these problem ids")
     q.add_argument(
         "--tasks", default=None, metavar="KIND[,KIND]", help="only these task kinds (centerline, plan, loop)"
     )
-    q.add_argument("--limit", type=int, default=None, metavar="N", help="at most N units this call (a trial run)")
+    q.add_argument(
+        "--limit",
+        type=arg_number(1, 1e9, integer=True),
+        default=None,
+        metavar="N",
+        help="at most N units this call (a trial run)",
+    )
     q.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_run)

@@ -7,22 +7,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from autonav.cli.common import EXIT_OK, emit
+from autonav.cli.common import EXIT_OK, arg_number, check_stop, emit
+from autonav.validate import MAX_FPS
 
 
 def cmd_detect(a: argparse.Namespace) -> int:
-    import cv2
     import numpy as np
 
-    from autonav.errors import FrameError
     from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+    from autonav.perception.sources import _grey, read_image
 
     p = Path(a.image)
-    if not p.is_file():
-        raise FrameError(f"{p}: image not found")
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise FrameError(f"{p}: not a readable image (corrupt or unsupported format)")
+    img = _grey(read_image(p), False, str(p))
     if a.detector == "learned":
         from autonav.perception.learned import LearnedDetector, LearnedSettings
         from autonav.perception.localize import BEAD_PX
@@ -52,7 +48,9 @@ def _register_detect(sub: Any) -> None:
     p = sub.add_parser("detect", help="find the robot in one image")
     p.add_argument("image")
     p.add_argument("--detector", choices=["learned", "classical"], default="learned")
-    p.add_argument("--radius-px", type=float, default=8.0, help="robot radius in the image, px")
+    p.add_argument(
+        "--radius-px", type=arg_number(0.5, 200, unit="px"), default=8.0, help="robot radius in the image, px"
+    )
     p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_detect)
@@ -105,6 +103,7 @@ def cmd_track(a: argparse.Namespace) -> int:
 
     try:
         for fr in all_frames():
+            check_stop()
             t0 = time.perf_counter()
             out = loc.step(fr)
             latency = 1e3 * (time.perf_counter() - t0)
@@ -180,7 +179,12 @@ def _register_track(sub: Any) -> None:
     )
     p.add_argument("--detector", choices=["learned", "classical"], default="learned")
     p.add_argument("--video", default=None, help="MP4 with the bounding box and centre drawn")
-    p.add_argument("--fps", type=float, default=15.0, help="frame rate of an image folder")
+    p.add_argument(
+        "--fps",
+        type=arg_number(0, MAX_FPS, lo_open=True, unit="fps"),
+        default=15.0,
+        help="frame rate of an image folder",
+    )
     p.add_argument("--invert", action="store_true", help="dense objects are bright in this source")
     p.add_argument("--out", default=None, help="per-frame CSV (or .json)")
     p.add_argument("--json", action="store_true")

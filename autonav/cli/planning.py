@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from autonav.cli.common import EXIT_INFEASIBLE, emit
+from autonav.cli.common import EXIT_INFEASIBLE, arg_number, emit
 from autonav.errors import InfeasibleRouteError, NoRouteError, WorldError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
@@ -141,7 +141,13 @@ def register(sub: Any) -> None:
     p.add_argument("target", metavar="WORLD_OR_MESH")
     p.add_argument("--start", required=True, help="X,Y,Z in mm or a point name")
     p.add_argument("--goal", required=True, help="X,Y,Z in mm or a point name")
-    p.add_argument("--robot-diameter", type=float, default=None, metavar="MM")
-    p.add_argument("--margin", type=float, default=0.1, metavar="MM", help="clearance beyond the robot radius")
+    p.add_argument("--robot-diameter", type=arg_number(0, 1000, unit="mm"), default=None, metavar="MM")
+    p.add_argument(
+        "--margin",
+        type=arg_number(0, 100, unit="mm"),
+        default=0.1,
+        metavar="MM",
+        help="clearance beyond the robot radius",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from typing import Any
 
-from autonav.cli.common import EXIT_GOAL_NOT_REACHED, EXIT_INTERRUPTED, EXIT_OK, emit
+from autonav.cli.common import EXIT_GOAL_NOT_REACHED, EXIT_INTERRUPTED, EXIT_OK, SEED, arg_number, check_stop, emit
+from autonav.validate import MAX_PULSE_RATE_PPS, MAX_RUN_TIME_S
 
 
 class Progress:
@@ -36,11 +36,24 @@ class Progress:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
+    made: dict[str, Any] = {"world": None, "twin": None}
+    try:
+        return _run(a, made)
+    except KeyboardInterrupt:  # during set-up, before the loop (which handles its own)
+        summary = _setup_interrupted(a, made["world"], made["twin"])
+        _report(a, summary, made["twin"])
+        return EXIT_INTERRUPTED
+    finally:
+        if made["twin"] is not None:
+            made["twin"].view.close()  # the server never outlives the command
+
+
+def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
     from autonav.runner import RunSettings, run_episode
     from autonav.sim.faults import FaultSettings
     from autonav.world import resolve_world
 
-    w = resolve_world(a.world)
+    w = made["world"] = resolve_world(a.world)
     rs = RunSettings(
         goal=a.goal,
         controller=a.controller,
@@ -58,33 +71,96 @@ def cmd_run(a: argparse.Namespace) -> int:
         for name in a.goal.split(","):
             w.goal(name.strip())  # named error before anything runs
     from autonav.episode.spec import SinksSpec
+    from autonav.fileio import check_writable
 
-    sink_spec = SinksSpec(view=a.view, record=a.record, video=a.video)
+    sink_spec = SinksSpec(view=a.view, record=a.record, video=a.video, host=a.host)
     if a.video and rs.perception != "xray":
         from autonav.errors import SettingsError
 
         raise SettingsError("--video needs X-ray perception (frames to draw on)")
+    if a.record:
+        check_writable(a.record, "--record")  # before the run, not after it
     from autonav.viz.sinks import make_sinks
 
-    sinks, twin = make_sinks(sink_spec, w)
-    if a.view and twin is not None:
-        print(f"twin: {twin.url}", file=sys.stderr)
     show_progress = a.progress if a.progress is not None else (sys.stderr.isatty() and not a.json)
     progress = Progress(show_progress)
     try:
-        summary, _ = run_episode(w, rs, on_frame=progress, sinks=sinks)
+        sinks, twin = make_sinks(sink_spec, w)
+        made["twin"] = twin
+        if twin is not None:
+            why = "live twin" if a.view else "for the recording"
+            sys.stderr.write(f"autonav run: meshcat server ({why}) listening on {twin.url}\n")
+        # A signal in the loop: the loop stops the magnet and returns the summary. One during
+        # set-up (here, before the loop) reaches cmd_run.
+        summary, _ = run_episode(w, rs, on_frame=_checked(progress), sinks=sinks)
     finally:
         progress.done()
-        if twin is not None and not a.view:
-            twin.view.close()
+    interrupted = summary["reason"] == "interrupted"
+    _report(a, summary, twin)
+    if a.view and twin is not None and not interrupted:
+        _serve_until_interrupted(twin)
+    if interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
+
+
+def _checked(progress: Progress) -> Any:
+    """The per-frame callback: the progress bar, then a signal swallowed during set-up is raised again."""
+
+    def on_frame(info: dict[str, Any]) -> None:
+        progress(info)
+        check_stop()
+
+    return on_frame
+
+
+def _setup_interrupted(a: argparse.Namespace, w: Any, twin: Any) -> dict[str, Any]:
+    """The summary of a run stopped during set-up (nothing moved), and the recording of the scene so far."""
+    summary: dict[str, Any] = {
+        "world": w.id if w is not None else a.world,
+        "goal": a.goal or (w.goals[0].name if w is not None else None),
+        "success": False,
+        "reason": "interrupted",
+        "detail": "interrupted during set-up, before the magnet turned",
+        "frames": 0,
+        "safety_events": [],
+        "sink_errors": [],
+    }
+    if twin is not None and a.record:
+        try:
+            twin.close(summary)
+        except Exception as exc:  # noqa: BLE001 - say what could not be written, keep the summary
+            summary["sink_errors"].append(f"recording not written: {exc}")
+    elif a.record:
+        summary["detail"] += "; no recording (the twin's server was not up yet)"
+    if not summary["sink_errors"]:
+        summary.pop("sink_errors")
+    return summary
+
+
+def _serve_until_interrupted(twin: Any) -> None:
+    """Keep the twin up after the run, until Ctrl-C or SIGTERM (the CLI's handler raises)."""
+    import threading
+
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        return
+
+
+def _report(a: argparse.Namespace, summary: dict[str, Any], twin: Any) -> None:
     summary.pop("_control_ms", None)
     summary.pop("_total_ms", None)
-    if a.record:
+    if a.record and twin is not None and twin.html_path:
         summary["record"] = str(a.record)
-    if a.video:
+    if a.video and summary.get("frames"):
         summary["video"] = str(a.video)
     if a.json:
         emit(summary)
+    elif "detail" in summary:  # stopped during set-up
+        print(f"{summary['world']} -> {summary['goal']}: {summary['detail']}")
+        if "record" in summary:
+            print(f"  recording of the scene written to {summary['record']}")
     else:
         s = summary
         print(
@@ -112,21 +188,19 @@ def cmd_run(a: argparse.Namespace) -> int:
             f"  frame->command latency p50 {lat['total']['p50']:.2f} ms, p99 {lat['total']['p99']:.2f} ms "
             f"(perception p50 {lat['perception']['p50']:.2f}, control p50 {lat['control']['p50']:.2f} ms)"
         )
+        delay = s.get("lost_stop_delay_max_s")
+        print(
+            f"  commands beyond a limit {s['commands_beyond_limits']}, lost-robot stops {s['lost_stops']}"
+            + (f" (longest delay {delay:.3f} s; frame period {s['frame_period_s']:.3f} s)" if delay is not None else "")
+            + (f", {s['lost_stops_missed']} MISSED" if s["lost_stops_missed"] else "")
+        )
         for e in s["safety_events"][:5]:
             print(f"  safety: {e}")
-        if a.view and twin is not None:
+        for e in s.get("sink_errors") or []:
+            print(f"  sink: {e}")
+        if a.view and twin is not None and s["reason"] != "interrupted":
             print(f"  twin still served at {twin.url} (Ctrl-C to quit)")
-    if a.view and twin is not None:
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            twin.view.close()
-    if summary["reason"] == "interrupted":
-        return EXIT_INTERRUPTED
-    return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
+    sys.stdout.flush()
 
 
 def register(sub: Any) -> None:
@@ -139,17 +213,38 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--detector", choices=["learned", "classical"], default="learned")
     p.add_argument("--mode", choices=["cine", "ds"], default="cine", help="C-arm display: cine or digital subtraction")
-    p.add_argument("--dose", type=float, default=2000.0, help="dose per pulse, photons per pixel")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pps", type=float, default=None, help="imaging/control rate (default: the world's)")
-    p.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before giving up")
     p.add_argument(
-        "--lost-timeout", type=float, default=0.5, help="stop the magnet when the robot is unseen this long, s"
+        "--dose",
+        type=arg_number(0, 1e7, lo_open=True, unit="photons/px"),
+        default=2000.0,
+        help="dose per pulse, photons per pixel",
+    )
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument(
+        "--pps",
+        type=arg_number(0.5, MAX_PULSE_RATE_PPS, unit="pps"),
+        default=None,
+        help="imaging/control rate (default: the world's)",
+    )
+    p.add_argument(
+        "--max-time",
+        type=arg_number(0, MAX_RUN_TIME_S, lo_open=True, unit="s"),
+        default=120.0,
+        help="simulated seconds before giving up",
+    )
+    p.add_argument(
+        "--lost-timeout",
+        type=arg_number(0, 30, lo_open=True, unit="s"),
+        default=0.5,
+        help="stop the magnet when the robot is unseen this long, s",
     )
     p.add_argument(
         "--faults", default=None, help="e.g. drop=0.3,spike_ms=80,false_positive=0.1,frozen=0.05,calib_mm=0.5,hide_s=2"
     )
-    p.add_argument("--view", action="store_true", help="serve the live twin in meshcat (127.0.0.1)")
+    p.add_argument("--view", action="store_true", help="serve the live twin in meshcat (on --host)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address the twin's server binds (default 127.0.0.1, this machine only)"
+    )
     p.add_argument("--record", default=None, help="write a self-contained HTML replay of the run")
     p.add_argument("--video", default=None, help="write the X-ray frames with overlays to this MP4")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar on stderr")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from autonav.cli.common import EXIT_OK, emit
+from autonav.cli.common import EXIT_OK, SEED, emit
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
@@ -40,7 +40,7 @@ def register(sub: Any) -> None:
     p.add_argument("world")
     p.add_argument("--script", required=True, help="TOML file with [[moves]]")
     p.add_argument("--out", default="trajectory.csv", help="CSV path, or - for stdout")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--field", choices=["cylinder", "dipole"], default="cylinder", help="magnet truth model")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_sim)

@@ -11,6 +11,7 @@ reason "interrupted".
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -130,6 +131,10 @@ def run_loop(
     tol = ep.control_settings.goal_tolerance_mm
     for s in sinks:
         s.start(w, nav.route, ep.calibration)
+    # A sink that fails (a display server gone, a full disk) is dropped and named in the result;
+    # it never stops the loop, so the magnet stays under control.
+    active = list(sinks)
+    sink_errors: list[str] = []
     success, reason = False, "time limit"
     applied = state.arm
     applied_cmd = MagnetCommand(applied.position_mm, applied.axis, 0.0, 0.0)
@@ -201,8 +206,12 @@ def run_loop(
             log.velocities_mm_s.append(vel)
             log.total_ms.append(step.timings_ms["total"])
             rec = FrameRecord(step, state, frame, nav.route, vel)
-            for s in sinks:
-                s.frame(rec)
+            for s in list(active):
+                try:
+                    s.frame(rec)
+                except Exception as exc:  # noqa: BLE001 - any sink failure: drop the sink, keep control
+                    active.remove(s)
+                    sink_errors.append(_sink_error(s, state.time_s, exc))
             if on_frame is not None:
                 on_frame({"t_s": state.time_s, "position_mm": state.robot_position_mm, "max_time_s": spec.max_time_s})
             k += 1
@@ -224,18 +233,31 @@ def run_loop(
                 if supervisor.stopped_reason:
                     reason += f" (magnet stopped: {supervisor.stopped_reason})"
                 break
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         # Stop the magnet first: a hold command to the arm, then report.
         hold = supervisor.hold(state.arm, state.time_s)
         arm_sink.send(hold)
         state = sim.step(hold).state
-        supervisor.events.append(SafetyEvent(state.time_s, "stop", "interrupted (Ctrl-C)"))
+        by = getattr(exc, "signal_name", "SIGINT")
+        supervisor.events.append(
+            SafetyEvent(state.time_s, "stop", f"interrupted ({'Ctrl-C' if by == 'SIGINT' else by})")
+        )
         reason = "interrupted"
     result = summarize(ep, log, state, success, reason, pulses, legs)
     summary = result.to_json()
     for s in sinks:
-        s.close(summary)
+        try:
+            s.close(summary)
+        except Exception as exc:  # noqa: BLE001 - the others still write their files
+            sink_errors.append(_sink_error(s, state.time_s, exc))
+    if sink_errors:
+        result = dataclasses.replace(result, sink_errors=sink_errors)
     return result, log
+
+
+def _sink_error(sink: object, t_s: float, exc: BaseException) -> str:
+    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return f"{t_s:.2f} s: {type(sink).__name__} stopped: {why}"
 
 
 def summarize(
@@ -249,8 +271,9 @@ def summarize(
     lat2 = [a for a, _ in log.lateral_mm]
     lat3 = [b for _, b in log.lateral_mm]
     xray = spec.perception.kind == "xray"
+    n = min(len(log.frame_t_s), len(log.last_seen_s), len(log.frequency_hz))  # an interrupt may cut a frame short
     n_lost, n_missed, lost_delay = mt.lost_stops(
-        log.frame_t_s, log.last_seen_s, log.frequency_hz, spec.safety.lost_timeout_s
+        log.frame_t_s[:n], log.last_seen_s[:n], log.frequency_hz[:n], spec.safety.lost_timeout_s
     )
     return EpisodeResult(
         world=ep.world.id,

@@ -56,11 +56,12 @@ class EpisodeResult:
     mode: str | None = None
     calibration: dict[str, Any] | None = None
     faults: dict[str, float] | None = None
+    sink_errors: list[str] | None = None  # sinks (twin, video) that failed and were dropped
     # Raw per-frame control and total times for benchmarks (underscored: not part of the JSON contract).
     control_ms: list[float] = field(default_factory=list, repr=False)
     total_ms: list[float] = field(default_factory=list, repr=False)
 
-    _OPTIONAL = ("legs", "detector", "mode", "calibration", "faults")
+    _OPTIONAL = ("legs", "detector", "mode", "calibration", "faults", "sink_errors")
 
     def to_json(self, raw: bool = True) -> dict[str, Any]:
         """The summary dict (``raw``: with the underscored per-frame times ``_control_ms``, ``_total_ms``)."""

@@ -109,11 +109,14 @@ class SinksSpec:
         Path of a self-contained HTML replay.
     video : str or None
         Path of an MP4 of the X-ray frames with overlays.
+    host : str
+        The address the twin's server binds (127.0.0.1 unless the user asks for another).
     """
 
     view: bool = False
     record: str | None = None
     video: str | None = None
+    host: str = "127.0.0.1"
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """The virtual twin in meshcat: a display sink at the edge of the system.
 
 Nothing in the core imports this module; the CLI hands it what to draw. The
-meshcat server is started as a subprocess bound to 127.0.0.1 only.
+meshcat server is started as a subprocess bound to 127.0.0.1 unless a host is given
+(:mod:`autonav.viz.server`), and ends with the view.
 """
 
 from __future__ import annotations
@@ -9,12 +10,12 @@ from __future__ import annotations
 import contextlib
 import io
 from collections.abc import Iterable
-from pathlib import Path
 
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from autonav.viz.server import LOOPBACK, start_server
 from autonav.world import World
 
 # Colours (0xRRGGBB).
@@ -34,26 +35,47 @@ class TwinView:
     ----------
     world : World
         The world to draw.
+    host : str
+        The address the server binds (both its web page and its ZeroMQ socket).
+    port : int or None
+        The web page's port (None: the first free one from 7000).
     """
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: World, host: str = LOOPBACK, port: int | None = None) -> None:
         import meshcat
 
-        # meshcat prints its URL on start-up; keep library output clean (stdout may carry JSON).
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.vis = meshcat.Visualizer()
-        self.world = world
-        self._draw_world()
-        self.frame_camera()
+        self.server = start_server(host, port)
+        try:
+            # meshcat prints its URL on start-up; keep library output clean (stdout may carry JSON).
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.vis = meshcat.Visualizer(zmq_url=self.server.zmq_url)
+            self.world = world
+            self._draw_world()
+            self.frame_camera()
+        except BaseException:
+            self.server.close()
+            raise
 
     @property
     def url(self) -> str:
-        return str(self.vis.url())
+        return self.server.web_url
+
+    @property
+    def host(self) -> str:
+        return self.server.host
+
+    def reconnect(self) -> None:
+        """A fresh request socket (one interrupted between send and reply cannot send again)."""
+        win = self.vis.window
+        with contextlib.suppress(Exception):
+            win.zmq_socket.close(linger=0)
+        win.connect_zmq()
 
     def close(self) -> None:
+        """Close the connection and stop the server (safe to call twice)."""
         with contextlib.suppress(Exception):
-            self.vis.window.server_proc.kill()
-            self.vis.window.server_proc.wait(timeout=5)
+            self.vis.window.zmq_socket.close(linger=0)
+        self.server.close()
 
     def __enter__(self) -> TwinView:
         return self
@@ -160,12 +182,19 @@ class TwinSink:
         Send the X-ray panel every this many frames (PNG encoding costs a few ms).
     view : TwinView or None
         An existing view to draw into (its server is reused).
+    host : str
+        The address a new view's server binds.
     """
 
     def __init__(
-        self, world: World, record: str | None = None, image_every: int = 3, view: TwinView | None = None
+        self,
+        world: World,
+        record: str | None = None,
+        image_every: int = 3,
+        view: TwinView | None = None,
+        host: str = LOOPBACK,
     ) -> None:
-        self.view = view or TwinView(world)
+        self.view = view or TwinView(world, host=host)
         self.vis = self.view.vis
         self.record = record
         self.image_every = max(1, int(image_every))
@@ -298,11 +327,25 @@ class TwinSink:
         self._k += 1
 
     def close(self, summary: dict[str, object]) -> None:
+        """Draw the final trail and write the recording (atomically: a whole file or none)."""
+        import zmq
+
+        try:
+            self._finish()
+        except zmq.ZMQError:
+            # A signal between a request and its reply leaves the socket unable to send:
+            # a fresh one, and the recording is written all the same.
+            self.view.reconnect()
+            self._finish()
+
+    def _finish(self) -> None:
         if len(self._trail) >= 2:
             self.view.polyline("robot/trail", np.array(self._trail), TRAIL)
         if self.record:
+            from autonav.fileio import write_text_atomic
+
             if self._anim is not None:
                 self.vis.set_animation(self._anim, play=False)
             html = self.view.static_html()
-            Path(self.record).write_text(html, encoding="utf-8")
+            write_text_atomic(self.record, html)
             self.html_path = str(self.record)

@@ -20,9 +20,13 @@ class VideoSink:
     """Writes the run's X-ray frames with overlays (OpenCV, mp4v codec)."""
 
     def __init__(self, path: str | Path, fps: float | None = None) -> None:
+        from autonav.fileio import check_writable
+
         self.path = Path(path)
         if self.path.suffix.lower() not in (".mp4", ".avi"):
             raise SettingsError(f"{self.path}: video must be .mp4 or .avi")
+        check_writable(self.path, "video")  # before the run, not after it
+        self._tmp: Path | None = None
         self.fps = fps
         self._w: Any = None
         self._cal: Any = None
@@ -46,9 +50,13 @@ class VideoSink:
         img = cv2.cvtColor(np.asarray(rec.frame.image), cv2.COLOR_GRAY2BGR)
         if self._w is None:
             h, w = img.shape[:2]
+            from autonav.fileio import temp_beside
+
             fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
-            self._w = cv2.VideoWriter(str(self.path), fourcc, float(self.fps or 15.0), (w, h))
+            self._tmp = temp_beside(self.path)  # renamed over the path when complete
+            self._w = cv2.VideoWriter(str(self._tmp), fourcc, float(self.fps or 15.0), (w, h))
             if not self._w.isOpened():
+                self._tmp.unlink(missing_ok=True)
                 raise SettingsError(f"{self.path}: cannot open the video for writing")
         if self._route_px is not None:
             cv2.polylines(img, [self._route_px.reshape(-1, 1, 2)], False, (200, 0, 200), 1, cv2.LINE_AA)
@@ -78,6 +86,12 @@ class VideoSink:
         self.frames += 1
 
     def close(self, summary: dict[str, Any]) -> None:
+        """Finish the file: every frame written so far (also after an interrupt), renamed into place."""
+        from autonav.fileio import commit
+
         if self._w is not None:
             self._w.release()
             self._w = None
+            if self._tmp is not None:
+                commit(self._tmp, self.path)
+                self._tmp = None
