@@ -22,6 +22,7 @@ import numpy as np
 
 from autonav.errors import MeshError, UnknownWorldError, WorldError
 from autonav.geometry import LumenGeometry, LumenMesh, lumen_geometry, prepare_lumen, read_mesh
+from autonav.validate import MAX_PULSE_RATE_PPS, MAX_WORLD_IMAGE_SIDE_PX, range_text
 
 ROBOT_KINDS = ("helix", "bead")
 SCHEMA_VERSION = 1
@@ -262,6 +263,9 @@ class _Reader:
         *,
         positive: bool = True,
         allow_zero: bool = False,
+        hi: float = math.inf,
+        lo: float = -math.inf,
+        unit: str = "",
     ) -> float:
         v = self.get(tbl, prefix, key, default)
         k = f"{prefix}.{key}"
@@ -272,6 +276,12 @@ class _Reader:
             raise self.err(k, f"must be finite, got {v}")
         if positive and (v < 0 or (v == 0 and not allow_zero)):
             raise self.err(k, f"must be {'non-negative' if allow_zero else 'positive'}, got {v:g}")
+        if v > hi or v < lo:
+            lo_s = lo if lo > -math.inf else (0.0 if positive else -math.inf)
+            raise self.err(
+                k,
+                f"must be in {range_text(lo_s, hi, positive and not allow_zero and lo == -math.inf, False, unit)}, got {v:g}",
+            )
         return v
 
     def vec(self, tbl: dict[str, Any], prefix: str, key: str, n: int = 3, default: Any = ...) -> tuple[float, ...]:
@@ -331,11 +341,11 @@ def _robot(r: _Reader) -> RobotSpec:
     kind = r.text(t, "robot", "kind")
     if kind not in ROBOT_KINDS:
         raise r.err("robot.kind", f"unknown robot kind {kind!r} (known: {', '.join(ROBOT_KINDS)})")
-    d = r.num(t, "robot", "diameter_mm")
-    length = r.num(t, "robot", "length_mm", d)
+    d = r.num(t, "robot", "diameter_mm", hi=100.0, unit="mm")
+    length = r.num(t, "robot", "length_mm", d, hi=1000.0, unit="mm")
     pitch = r.num(t, "robot", "pitch_mm", 0.0, allow_zero=kind == "bead")
     hand = t.get("handedness", 1)
-    if hand not in (1, -1):
+    if isinstance(hand, bool) or hand not in (1, -1):  # TOML true == 1 in Python: not a handedness
         raise r.err("robot.handedness", f"must be 1 (right) or -1 (left), got {hand!r}")
     return RobotSpec(
         kind=kind,
@@ -381,7 +391,7 @@ def _fiducials(r: _Reader) -> tuple[Fiducial, ...]:
             Fiducial(
                 r.text(f, f"fiducials[{i}]", "name"),
                 r.vec(f, f"fiducials[{i}]", "position_mm"),  # type: ignore[arg-type]
-                r.num(f, f"fiducials[{i}]", "diameter_mm", 2.0),
+                r.num(f, f"fiducials[{i}]", "diameter_mm", 2.0, hi=1000.0, unit="mm"),
             )
         )
     if len(out) < 2:
@@ -392,14 +402,19 @@ def _fiducials(r: _Reader) -> tuple[Fiducial, ...]:
 def _imaging(r: _Reader) -> ImagingSpec:
     t = r.table("imaging")
     size = r.vec(t, "imaging", "image_size_px", 2)
-    if any(s < 16 or s != int(s) for s in size):
-        raise r.err("imaging.image_size_px", f"must be two integers >= 16, got {list(size)}")
+    if any(s < 16 or s > MAX_WORLD_IMAGE_SIDE_PX or s != int(s) for s in size):
+        raise r.err(
+            "imaging.image_size_px",
+            f"must be two integers in [16, {MAX_WORLD_IMAGE_SIDE_PX}] px, got {list(size)}",
+        )
     return ImagingSpec(
-        pixel_size_mm=r.num(t, "imaging", "pixel_size_mm"),
+        pixel_size_mm=r.num(t, "imaging", "pixel_size_mm", hi=100.0, unit="mm"),
         image_size_px=(int(size[0]), int(size[1])),
         phantom_origin_px=r.vec(t, "imaging", "phantom_origin_px", 2),  # type: ignore[arg-type]
-        rotation_deg=r.num(t, "imaging", "rotation_deg", 0.0, positive=False),
-        pulse_rate_pps=r.num(t, "imaging", "pulse_rate_pps", 15.0),
+        rotation_deg=r.num(t, "imaging", "rotation_deg", 0.0, positive=False, lo=-360.0, hi=360.0, unit="deg"),
+        # The simulator steps once per pulse: a rate beyond a C-arm's would make a run of
+        # seconds take millions of steps (1e6 pps never ended).
+        pulse_rate_pps=r.num(t, "imaging", "pulse_rate_pps", 15.0, lo=0.5, hi=MAX_PULSE_RATE_PPS, unit="pps"),
     )
 
 
@@ -410,7 +425,7 @@ def _magnet_arm(r: _Reader) -> tuple[MagnetSpec, ArmSpec]:
         moment_A_m2=r.num(m, "magnet", "moment_A_m2"),
         diameter_mm=r.num(m, "magnet", "diameter_mm"),
         length_mm=r.num(m, "magnet", "length_mm"),
-        max_frequency_hz=r.num(m, "magnet", "max_frequency_hz", 100.0),
+        max_frequency_hz=r.num(m, "magnet", "max_frequency_hz", 100.0, hi=1000.0, unit="Hz"),
     )
     base = r.vec(a, "arm", "base_mm")
     arm = ArmSpec(
@@ -419,7 +434,7 @@ def _magnet_arm(r: _Reader) -> tuple[MagnetSpec, ArmSpec]:
         max_speed_mm_s=r.num(a, "arm", "max_speed_mm_s"),
         max_axis_rate_rad_s=r.num(a, "arm", "max_axis_rate_rad_s"),
         min_magnet_distance_mm=r.num(a, "arm", "min_magnet_distance_mm"),
-        lag_s=r.num(a, "arm", "lag_s", 0.03),
+        lag_s=r.num(a, "arm", "lag_s", 0.03, allow_zero=True, hi=10.0, unit="s"),
         home_mm=r.vec(a, "arm", "home_mm"),  # type: ignore[arg-type]
     )
     if np.linalg.norm(np.subtract(arm.home_mm, base)) > arm.reach_mm:
@@ -435,6 +450,8 @@ def _truth(r: _Reader) -> tuple[TruthPiece, ...]:
     out = []
     for i, p in enumerate(pieces):
         k = f"truth.centerline[{i}]"
+        if not isinstance(p, dict):
+            raise r.err(k, f"must be a table with start_mm, end_mm, radius_start_mm, radius_end_mm, got {p!r}")
         out.append(
             TruthPiece(
                 r.vec(p, k, "start_mm"),  # type: ignore[arg-type]

@@ -57,19 +57,21 @@ def _register_detect(sub: Any) -> None:
 
 
 def cmd_track(a: argparse.Namespace) -> int:
-    import csv
-    import json as _json
 
     import numpy as np
 
-    from autonav.errors import CalibrationError
-    from autonav.perception.calibrate import Calibration, find_fiducials
+    from autonav.errors import CalibrationError, FrameError
+    from autonav.fileio import check_writable, commit, temp_beside
+    from autonav.perception.calibrate import find_fiducials, load_calibration
     from autonav.perception.localize import make_localizer
     from autonav.perception.sources import open_source
     from autonav.sim.xray import world_calibration
     from autonav.world import resolve_world
 
     w = resolve_world(a.world)
+    for path, what in ((a.out, "--out"), (a.video, "--video")):
+        if path:
+            check_writable(path, what)  # before the frames are processed, not after
     frames = open_source(a.source, fps=a.fps, invert=a.invert)
     first = None
     if a.calib == "auto":
@@ -80,16 +82,7 @@ def cmd_track(a: argparse.Namespace) -> int:
         dia = np.array([f.diameter_mm for f in w.fiducials])
         cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
     elif a.calib:
-        try:
-            data = _json.loads(Path(a.calib).read_text())
-            cal = Calibration(
-                np.array(data["T_image_twin"], float),
-                str(data.get("kind", "file")),
-                0.0,
-                float(data.get("tre_mm", 0.0)),
-            )
-        except (OSError, KeyError, ValueError, TypeError) as exc:
-            raise CalibrationError(f"{a.calib}: unusable calibration file ({type(exc).__name__}: {exc})") from None
+        cal = load_calibration(a.calib)
     else:
         cal = world_calibration(w)
     loc = make_localizer(w, cal, a.detector)
@@ -132,7 +125,11 @@ def cmd_track(a: argparse.Namespace) -> int:
                 img = cv2.cvtColor(np.asarray(fr.image), cv2.COLOR_GRAY2BGR)
                 if writer is None:
                     fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
-                    writer = cv2.VideoWriter(str(a.video), fourcc, float(a.fps), (img.shape[1], img.shape[0]))
+                    video_tmp = temp_beside(Path(a.video))
+                    writer = cv2.VideoWriter(str(video_tmp), fourcc, float(a.fps), (img.shape[1], img.shape[0]))
+                    if not writer.isOpened():
+                        video_tmp.unlink(missing_ok=True)
+                        raise FrameError(f"{a.video}: cannot open the video for writing")
                 if d.center_px is not None and d.bbox_px is not None:
                     x0, y0, x1, y1 = (int(round(q)) for q in d.bbox_px)
                     cv2.rectangle(img, (x0, y0), (x1, y1), (0, 165, 255), 1)
@@ -140,17 +137,12 @@ def cmd_track(a: argparse.Namespace) -> int:
                     cv2.drawMarker(img, (int(round(c[0])), int(round(c[1]))), (0, 165, 255), cv2.MARKER_CROSS, 8, 1)
                 writer.write(img)
     finally:
+        # The frames so far are kept, also after an interrupt: the video and the table are whole files.
         if writer is not None:
             writer.release()
-    if a.out:
-        out_p = Path(a.out)
-        if out_p.suffix.lower() == ".json":
-            out_p.write_text(_json.dumps(rows), encoding="utf-8")
-        else:
-            with open(out_p, "w", newline="", encoding="utf-8") as f:
-                wr = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["time_s"])
-                wr.writeheader()
-                wr.writerows(rows)
+            commit(video_tmp, Path(a.video))
+        if a.out:
+            _write_rows(Path(a.out), rows)
     summary = {
         "frames": len(rows),
         "detections": sum(1 for r in rows if r["u_px"] is not None),
@@ -168,6 +160,22 @@ def cmd_track(a: argparse.Namespace) -> int:
             + (f", written to {a.out}" if a.out else "")
         )
     return EXIT_OK
+
+
+def _write_rows(out_p: Path, rows: list[dict[str, Any]]) -> None:
+    import csv
+    import json as _json
+
+    from autonav.fileio import atomic_path
+
+    with atomic_path(out_p, "--out") as tmp:
+        if out_p.suffix.lower() == ".json":
+            tmp.write_text(_json.dumps(rows), encoding="utf-8")
+        else:
+            with open(tmp, "w", newline="", encoding="utf-8") as f:
+                wr = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["time_s"])
+                wr.writeheader()
+                wr.writerows(rows)
 
 
 def _register_track(sub: Any) -> None:

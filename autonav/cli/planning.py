@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -33,18 +34,24 @@ def _graph(lumen: Any) -> Any:
 
 
 def cmd_centerline(a: argparse.Namespace) -> int:
+    if a.html:
+        from autonav.fileio import check_writable
+
+        check_writable(a.html, "--html")  # before the extraction, not after
     world, lumen = load_target(a.target)
     cl = _graph(lumen)
     out = cl.to_json()
     if a.html:
+        from autonav.fileio import write_text_atomic
         from autonav.viz.meshcat_twin import TwinView
 
         if world is None:
             raise WorldError(a.target, "", "--html needs a world (a bare mesh has no twin to draw)")
         with TwinView(world) as view:
+            sys.stderr.write(f"autonav centerline: meshcat server (for --html) listening on {view.url}\n")
             for i, (_u, _v, d) in enumerate(cl.graph.edges(data=True)):
                 view.polyline(f"centerline/{i}", d["points_mm"], 0x000000)
-            Path(a.html).write_text(view.static_html(), encoding="utf-8")
+            write_text_atomic(a.html, view.static_html(), "--html")
     if a.json:
         emit(out)
     else:

@@ -10,17 +10,20 @@ from autonav.cli.common import EXIT_OK, SEED, emit
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
+    from autonav.fileio import atomic_path, check_writable
     from autonav.sim.simulator import SimSettings, Simulator
     from autonav.sim.teleop import load_script, replay
     from autonav.world import resolve_world
 
+    if a.out != "-":
+        check_writable(a.out, "--out")
     w = resolve_world(a.world)
     moves = load_script(a.script)
     sim = Simulator(w, SimSettings(field_model=a.field))
     if a.out == "-":
         summary = replay(sim, moves, sys.stdout, seed=a.seed)
     else:
-        with open(a.out, "w", newline="", encoding="utf-8") as f:
+        with atomic_path(a.out, "--out") as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
             summary = replay(sim, moves, f, seed=a.seed)
     summary["csv"] = a.out
     if a.out != "-":

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import time
-from pathlib import Path
 from typing import Any
 
 from autonav.cli.common import EXIT_OK, emit
@@ -33,24 +31,31 @@ def cmd_show(a: argparse.Namespace) -> int:
     w = resolve_world(a.world)
     s = w.summary()
     if a.view or a.html:
+        import sys
+        import threading
+
+        from autonav.fileio import check_writable, write_text_atomic
         from autonav.viz.meshcat_twin import TwinView
 
-        view = TwinView(w)
+        if a.html:
+            check_writable(a.html, "--html")
+        view = TwinView(w, host=a.host)
         try:
+            sys.stderr.write(f"autonav show: meshcat server listening on {view.url}\n")
             if a.html:
-                Path(a.html).write_text(view.static_html(), encoding="utf-8")
+                write_text_atomic(a.html, view.static_html(), "--html")
                 s["html"] = str(a.html)
             if a.view:
                 s["url"] = view.url
                 if not a.json:
-                    print(f"meshcat: {view.url}  (Ctrl-C to close)")
+                    print(f"meshcat: {view.url}  (Ctrl-C to close)", flush=True)
                 else:
                     emit(s)
+                    sys.stdout.flush()
                 try:
-                    while True:
-                        time.sleep(3600)
+                    threading.Event().wait()
                 except KeyboardInterrupt:
-                    return EXIT_OK
+                    return EXIT_OK  # the CLI turns a received signal into exit 130 / 143
         finally:
             view.close()
     if a.json:
@@ -85,6 +90,9 @@ def register(sub: Any) -> None:
     p = sub.add_parser("show", help="summarize a world; --view opens it in meshcat")
     p.add_argument("world", help="world id (maze-v1) or path to a world.toml")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--view", action="store_true", help="serve the twin in meshcat on 127.0.0.1")
+    p.add_argument("--view", action="store_true", help="serve the twin in meshcat (on --host)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address the twin's server binds (default 127.0.0.1, this machine only)"
+    )
     p.add_argument("--html", metavar="FILE", help="write meshcat's self-contained static page")
     p.set_defaults(func=cmd_show)

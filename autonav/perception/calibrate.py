@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from autonav.errors import CalibrationError
+from autonav.validate import is_number
 
 FloatArray = NDArray[np.float64]
 
@@ -43,7 +45,32 @@ class Calibration:
     tre_mm: float
 
     def __post_init__(self) -> None:
-        t = np.array(self.T_image_twin, float)
+        try:
+            t = np.array(self.T_image_twin, float)
+        except (TypeError, ValueError):
+            raise CalibrationError(f"T_image_twin must be a 3x3 matrix of numbers, got {self.T_image_twin!r}") from None
+        if t.shape != (3, 3):
+            raise CalibrationError(f"T_image_twin must be 3x3, got shape {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise CalibrationError("T_image_twin holds NaN or infinite values")
+        # A usable mapping: the plane at infinity maps away (h != 0 on the phantom), and the
+        # linear part has a scale a C-arm can have (1e-3 .. 1e3 px per mm).
+        if abs(t[2, 2]) < 1e-12:
+            raise CalibrationError("T_image_twin is degenerate (its [2, 2] element is zero)")
+        t = t / t[2, 2]
+        det = float(np.linalg.det(t[:2, :2]))
+        cond = float(np.linalg.cond(t))
+        if not (1e-6 <= abs(det) <= 1e6) or not math.isfinite(cond) or cond > 1e12:
+            raise CalibrationError(
+                f"T_image_twin is degenerate or implausible (scale {math.sqrt(abs(det)):.3g} px/mm, "
+                "expected 1e-3 .. 1e3)"
+            )
+        if self.kind == "" or not isinstance(self.kind, str):
+            raise CalibrationError(f"calibration kind must be a name, got {self.kind!r}")
+        for name in ("residual_rms_px", "tre_mm"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise CalibrationError(f"{name} must be a finite number >= 0, got {v!r}")
         t.setflags(write=False)
         object.__setattr__(self, "T_image_twin", t)
 
@@ -67,6 +94,47 @@ class Calibration:
         p = np.atleast_2d(np.asarray(uv_px, float))
         h = np.column_stack([p, np.ones(len(p))]) @ self.T_twin_image.T
         return h[:, :2] / h[:, 2:3]
+
+
+MAX_CALIBRATION_FILE_BYTES = 1 << 20
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """A calibration from a JSON file ``{"T_image_twin": 3x3, "kind": str, "tre_mm": float}``.
+
+    Every entry must be a JSON number (``true`` is not 1); ``kind`` and ``tre_mm`` are optional.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the file and what is wrong with it.
+    """
+    import json
+
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_CALIBRATION_FILE_BYTES:
+            raise CalibrationError(f"{p}: calibration file over {MAX_CALIBRATION_FILE_BYTES >> 10} KiB")
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CalibrationError(f"{p}: unusable calibration file ({why})") from None
+    if not isinstance(data, dict) or "T_image_twin" not in data:
+        raise CalibrationError(f"{p}: unusable calibration file (expected an object with T_image_twin)")
+    T = data["T_image_twin"]
+    rows_ok = isinstance(T, list) and len(T) == 3 and all(isinstance(r, list) and len(r) == 3 for r in T)
+    if not rows_ok or not all(is_number(v) for r in T for v in r):
+        raise CalibrationError(f"{p}: T_image_twin must be 3 rows of 3 numbers, got {T!r}"[:200])
+    kind = data.get("kind", "file")
+    tre = data.get("tre_mm", 0.0)
+    if not isinstance(kind, str) or not kind:
+        raise CalibrationError(f"{p}: kind must be a name, got {kind!r}")
+    if not is_number(tre):
+        raise CalibrationError(f"{p}: tre_mm must be a number, got {tre!r}")
+    try:
+        return Calibration(np.array(T, float), kind, 0.0, float(tre))
+    except CalibrationError as exc:
+        raise CalibrationError(f"{p}: {exc}") from None
 
 
 def _check(px: FloatArray, mm: FloatArray, n_min: int) -> tuple[FloatArray, FloatArray]:
