@@ -63,15 +63,25 @@ def read_mesh(path: str | Path) -> trimesh.Trimesh:
     MeshError
         When the file is missing, unreadable or holds no triangles.
     """
+    from autonav.validate import MAX_MESH_BYTES, MAX_MESH_FACES
+
     p = Path(path)
     if not p.is_file():
         raise MeshError(f"{p}: mesh file not found")
+    size = p.stat().st_size
+    if size == 0:
+        raise MeshError(f"{p}: empty file")
+    if size > MAX_MESH_BYTES:
+        raise MeshError(f"{p}: file of {size / 2**20:.0f} MiB is over the {MAX_MESH_BYTES >> 20} MiB limit")
     try:
-        loaded = trimesh.load(p, process=False, force="mesh")
+        # Materials and textures are not geometry: a missing .mtl or texture must not matter.
+        loaded = trimesh.load(p, process=False, force="mesh", skip_materials=True)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{p}: cannot read mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshError(f"{p}: file holds no triangles")
+    if len(loaded.faces) > MAX_MESH_FACES:
+        raise MeshError(f"{p}: {len(loaded.faces)} faces is over the limit of {MAX_MESH_FACES}; decimate it first")
     if not np.all(np.isfinite(loaded.vertices)):
         raise MeshError(f"{p}: mesh has non-finite vertex coordinates")
     return loaded
@@ -197,8 +207,12 @@ def prepare_lumen(
         A surface whose enclosed volume is ill-defined.
     """
     m, repairs = _merge(mesh)
+    if len(m.faces) == 0:
+        raise MeshError(f"{source}: every face repeats a vertex (a degenerate mesh with no surface)")
     m.remove_unreferenced_vertices()
     shells = m.split(only_watertight=False, repair=False)
+    if not shells:
+        raise MeshError(f"{source}: no connected surface in the mesh")
 
     # Shells that enclose nothing (stray slivers, two faces back to back, left by an exporter).
     def _empty(s: trimesh.Trimesh) -> bool:
@@ -255,6 +269,8 @@ def prepare_lumen(
         fixed, joined = _union_crossing_shells(fixed, source)
         if joined:
             repairs.append(f"joined {joined} overlapping shells into one surface (boolean union)")
+    if not fixed:
+        raise MeshError(f"{source}: no closed lumen surface left after the repairs")
     out: trimesh.Trimesh = trimesh.util.concatenate(fixed) if len(fixed) > 1 else fixed[0]  # type: ignore[assignment]
     if out.volume <= 0:
         raise MeshError(f"{source}: lumen has no positive volume")

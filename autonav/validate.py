@@ -22,7 +22,7 @@ MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_WORLD_IMAGE_SIDE_PX = 4096
 # Meshes: faces a lumen may have (the extraction's time and memory are stated up to 400k).
 MAX_MESH_FACES = 2_000_000
-MAX_MESH_BYTES = 1 << 30  # a mesh file over 1 GiB is refused before it is read
+MAX_MESH_BYTES = 512 << 20  # a mesh file over 512 MiB (10M binary STL faces) is refused before it is read
 # Frames per second of any source, pulses per second of a C-arm (cine tops out at 60).
 MAX_FPS = 1000.0
 MAX_PULSE_RATE_PPS = 120.0

@@ -9,8 +9,10 @@ with a one-line error on stderr on bad input (exit 2). Library code never import
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -57,7 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; returns the exit status (0 ok, 2 bad input, 3 infeasible, 4 goal not reached,
     130 SIGINT, 143 SIGTERM)."""
-    with StopSignals() as stop:
+    with StopSignals() as stop, warnings.catch_warnings():
+        if not sys.warnoptions and not os.environ.get("AUTONAV_WARNINGS"):
+            # Library warnings (NumPy, OpenCV bindings, trimesh) are not messages for the user:
+            # errors name the problem. python -W or AUTONAV_WARNINGS=1 shows them.
+            warnings.simplefilter("ignore")
         command = "?"
         try:
             ap = build_parser()
