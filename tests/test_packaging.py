@@ -107,7 +107,7 @@ def test_every_package_folder_is_listed_in_pyproject():
 
 
 # Import name -> distribution name for third-party modules whose names differ.
-DIST = {"cv2": "opencv-python-headless", "skimage": "scikit-image", "zmq": "pyzmq", "yaml": "pyyaml"}
+DIST = {"cv2": "opencv-python-headless", "skimage": "scikit-image", "zmq": "pyzmq", "yaml": "pyyaml", "PIL": "pillow"}
 
 
 def test_every_third_party_import_is_declared():

@@ -95,6 +95,8 @@ def cmd_run(a: Any) -> int:
         executor=a.executor, workers=a.workers, scheduler=a.scheduler, timeout_s=a.timeout, retry_failed=a.retry_failed
     )
 
+    if a.executor == "dask" and not a.scheduler and not a.quiet:
+        sys.stderr.write("autonav bench run: Dask LocalCluster on 127.0.0.1 (scheduler and dashboard on free ports)\n")
     t0 = time.perf_counter()
     try:  # SIGTERM stops like Ctrl-C (the CLI's handler): stored runs are kept
         res = run_suite(suite, a.out, es, on_record=_progress(a.quiet, t0), limit=a.limit)

@@ -299,7 +299,8 @@ class JsonLinesSink:
 
     def send(self, cmd: MagnetCommand) -> None:
         validate_command(cmd, self.limits)
-        assert self.stream is not None
+        if self.stream is None:
+            raise RuntimeError("JsonLinesSink: send after close")
         self.stream.write(json.dumps(cmd.to_json()) + "\n")
         self.stream.flush()
 
@@ -310,16 +311,29 @@ class JsonLinesSink:
 
 
 class ZmqSink:
-    """Publishes commands as JSON on a ZeroMQ PUB socket bound to 127.0.0.1 (topic ``magnet``)."""
+    """Publishes commands as JSON on a ZeroMQ PUB socket (topic ``magnet``), on 127.0.0.1 unless told.
 
-    def __init__(self, limits: ArmLimits, port: int = 5599) -> None:
+    Parameters
+    ----------
+    limits : ArmLimits
+        Every command is validated against them before it is published.
+    port : int
+    host : str
+        The address to bind; loopback unless the caller asks for another.
+    """
+
+    def __init__(self, limits: ArmLimits, port: int = 5599, host: str = "127.0.0.1") -> None:
         import zmq
 
         self.limits = limits
         self._ctx: Any = zmq.Context.instance()
         self._sock = self._ctx.socket(zmq.PUB)
-        self._sock.bind(f"tcp://127.0.0.1:{int(port)}")
-        self.endpoint = f"tcp://127.0.0.1:{int(port)}"
+        self.endpoint = f"tcp://{host}:{int(port)}"
+        try:
+            self._sock.bind(self.endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close(linger=0)
+            raise OSError(f"cannot bind the command publisher to {self.endpoint}: {exc}") from None
 
     def send(self, cmd: MagnetCommand) -> None:
         validate_command(cmd, self.limits)

@@ -87,7 +87,8 @@ class Localization:
 
 def _erase(image: NDArray[np.uint8], d: Detection) -> NDArray[np.uint8]:
     """A copy of ``image`` with the detection's box (grown by half) filled with the surrounding median."""
-    assert d.center_px is not None
+    if d.center_px is None:
+        return np.array(image, copy=True)  # nothing detected: nothing to erase
     out = np.array(image, copy=True)
     if d.bbox_px is not None:
         x0, y0, x1, y1 = d.bbox_px

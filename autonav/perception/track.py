@@ -130,7 +130,8 @@ class Tracker:
 
     def _predict(self, dt: float) -> None:
         kf = self._kf
-        assert kf is not None
+        if kf is None:
+            raise RuntimeError("tracker: predict before the first measurement")
         kf.F = np.array([[1.0, 0, dt, 0], [0, 1.0, 0, dt], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
         q = self.s.accel_sigma_mm_s2**2
         G = np.array([[0.5 * dt * dt, 0], [0, 0.5 * dt * dt], [dt, 0], [0, dt]])

@@ -182,7 +182,8 @@ class XRayCamera:
         acc = np.zeros_like(one[1])
         for du, dv in ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)):
             sub = self._robot_mu_point(p_mm, heading, np.array([du, dv]), win)
-            assert sub is not None
+            if sub is None:  # the window held the robot a moment ago: an internal inconsistency
+                raise RuntimeError("X-ray render: sub-pixel robot sample fell outside its window")
             acc += np.exp(-sub[1])
         return win, -np.log(np.maximum(acc / 4.0, 1e-300))
 
@@ -260,7 +261,8 @@ class XRayCamera:
 
     def _webcam(self, img: NDArray[np.uint8], truth: FloatArray | None) -> tuple[NDArray[np.uint8], FloatArray | None]:
         wc = self.s.webcam
-        assert wc is not None
+        if wc is None:
+            raise RuntimeError("webcam rendering called without webcam settings")
         H = wc.homography(self.size)
         out = cv2.warpPerspective(img, H, self.size, flags=cv2.INTER_LINEAR, borderValue=0)
         if wc.blur_sigma_px > 0:
