@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any
+from typing import Any, TypeGuard
 
 from autonav.errors import SettingsError
 
@@ -30,7 +30,7 @@ MAX_PULSE_RATE_PPS = 120.0
 MAX_RUN_TIME_S = 86_400.0
 
 
-def is_number(value: Any) -> bool:
+def is_number(value: Any) -> TypeGuard[float]:
     """A real number that is not a bool (TOML ``true`` and JSON ``true`` are not 1)."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 

@@ -24,6 +24,7 @@ from autonav.control.magnetics import magnet_axis_for_field_axis
 from autonav.errors import ScriptError
 from autonav.messages import MagnetCommand
 from autonav.sim.simulator import SimState, Simulator
+from autonav.validate import is_number
 
 
 @dataclass(frozen=True)
@@ -39,9 +40,12 @@ class Move:
 def _vec(path: str, i: int, key: str, v: Any) -> tuple[float, float, float] | None:
     if v is None:
         return None
-    if not isinstance(v, list) or len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+    if not isinstance(v, list) or len(v) != 3 or not all(is_number(x) and math.isfinite(x) for x in v):
         raise ScriptError(f"{path}: [moves[{i}].{key}] must be three finite numbers, got {v!r}")
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+MAX_SCRIPT_S = 3600.0  # simulated seconds of one script (the simulator steps at the physics rate)
 
 
 def load_script(path: str | Path) -> list[Move]:
@@ -61,10 +65,10 @@ def load_script(path: str | Path) -> list[Move]:
         if not isinstance(m, dict):
             raise ScriptError(f"{p}: [moves[{i}]] must be a table")
         dur = m.get("duration_s")
-        if not isinstance(dur, (int, float)) or not (0 < dur < 3600):
+        if not is_number(dur) or not (0 < dur < 3600):
             raise ScriptError(f"{p}: [moves[{i}].duration_s] must be in (0, 3600) s, got {dur!r}")
         f = m.get("frequency_hz", 0.0)
-        if not isinstance(f, (int, float)) or not math.isfinite(f):
+        if not is_number(f) or not math.isfinite(f):
             raise ScriptError(f"{p}: [moves[{i}].frequency_hz] must be a number, got {f!r}")
         pos = _vec(str(p), i, "position_mm", m.get("position_mm"))
         off = _vec(str(p), i, "offset_mm", m.get("offset_mm"))
@@ -78,6 +82,9 @@ def load_script(path: str | Path) -> list[Move]:
             if vec is not None and np.linalg.norm(vec) < 1e-9:
                 raise ScriptError(f"{p}: [moves[{i}].{key}] must not be zero")
         moves.append(Move(float(dur), pos, off, ax, fax, float(f)))
+    total = sum(mv.duration_s for mv in moves)
+    if total > MAX_SCRIPT_S:
+        raise ScriptError(f"{p}: the moves last {total:g} s in all, over the limit of {MAX_SCRIPT_S:g} s")
     return moves
 
 
