@@ -9,6 +9,7 @@ with a one-line error on stderr on bad input (exit 2). Library code never import
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
@@ -74,6 +75,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             sig = stop.received or (exc if isinstance(exc, Interrupted) else Interrupted(signal.SIGINT))
             sys.stderr.write(f"autonav {command}: interrupted ({sig.signal_name})\n")
             return sig.exit_code
+        except BrokenPipeError:
+            # The reader went away (``autonav plan ... | head``): stop quietly, as a Unix tool would.
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 128 + 13  # SIGPIPE
         except (AutonavError, ValueError, LookupError, OSError) as exc:
             if stop.received is not None:  # an error while shutting down after a signal
                 sys.stderr.write(f"autonav {command}: interrupted ({stop.received.signal_name})\n")
