@@ -96,3 +96,19 @@ def test_a_signal_during_set_up_still_reports(tmp_path: Path) -> None:
         assert "set-up" in s["detail"]
     assert s["record"] == str(rec) and rec.read_text(encoding="utf-8").rstrip().endswith("</html>")
     assert closed(port_of(seen))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_server_dies_with_its_parent_even_on_sigkill() -> None:
+    import time
+
+    p = start(["show", "maze-v1", "--view"])
+    seen = wait_for(p, "/static/\n")
+    port = port_of(seen)
+    p.kill()
+    p.wait(timeout=30)
+    for _ in range(50):  # the server gets SIGTERM from the kernel when its parent dies
+        if closed(port):
+            break
+        time.sleep(0.1)
+    assert closed(port)
