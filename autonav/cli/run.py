@@ -36,11 +36,11 @@ class Progress:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    made: dict[str, Any] = {"world": None, "twin": None}
+    made: dict[str, Any] = {"world": None, "twin": None, "looping": False}
     try:
         return _run(a, made)
     except KeyboardInterrupt:  # during set-up, before the loop (which handles its own)
-        summary = _setup_interrupted(a, made["world"], made["twin"])
+        summary = _setup_interrupted(a, made["world"], made["twin"], made["looping"])
         _report(a, summary, made["twin"])
         return EXIT_INTERRUPTED
     finally:
@@ -92,7 +92,7 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
             sys.stderr.write(f"autonav run: meshcat server ({why}) listening on {twin.url}\n")
         # A signal in the loop: the loop stops the magnet and returns the summary. One during
         # set-up (here, before the loop) reaches cmd_run.
-        summary, _ = run_episode(w, rs, on_frame=_checked(progress), sinks=sinks)
+        summary, _ = run_episode(w, rs, on_frame=_checked(progress, made), sinks=sinks)
     finally:
         progress.done()
     interrupted = summary["reason"] == "interrupted"
@@ -104,25 +104,34 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
     return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
 
 
-def _checked(progress: Progress) -> Any:
+def _checked(progress: Progress, made: dict[str, Any]) -> Any:
     """The per-frame callback: the progress bar, then a signal swallowed during set-up is raised again."""
 
     def on_frame(info: dict[str, Any]) -> None:
+        made["looping"] = True
         progress(info)
         check_stop()
 
     return on_frame
 
 
-def _setup_interrupted(a: argparse.Namespace, w: Any, twin: Any) -> dict[str, Any]:
-    """The summary of a run stopped during set-up (nothing moved), and the recording of the scene so far."""
+def _setup_interrupted(a: argparse.Namespace, w: Any, twin: Any, looped: bool = False) -> dict[str, Any]:
+    """The summary of a run stopped outside the loop (nothing moved), and the recording of the scene so far.
+
+    ``looped``: the loop had run and ended (the magnet was stopped by it); the signal came while
+    the outputs were written.
+    """
     summary: dict[str, Any] = {
         "world": w.id if w is not None else a.world,
         "goal": a.goal or (w.goals[0].name if w is not None else None),
         "success": False,
         "reason": "interrupted",
-        "detail": "interrupted during set-up, before the magnet turned",
-        "frames": 0,
+        "detail": (
+            "interrupted after the loop had stopped the magnet, while writing the outputs"
+            if looped
+            else "interrupted during set-up, before the magnet turned"
+        ),
+        "frames": None if looped else 0,  # after the loop the count is in the lost summary
         "safety_events": [],
         "sink_errors": [],
     }
