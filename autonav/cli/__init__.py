@@ -68,7 +68,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         command = "?"
         try:
             ap = build_parser()
-            a = ap.parse_args(normalize_argv(sys.argv[1:] if argv is None else argv))
+            try:
+                a = ap.parse_args(normalize_argv(sys.argv[1:] if argv is None else argv))
+            except SystemExit as exc:  # --help (0) or a usage error (2, argparse named it on stderr)
+                return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
             command = a.command
             code = int(a.func(a))
         except KeyboardInterrupt as exc:
