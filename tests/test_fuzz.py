@@ -38,7 +38,16 @@ from autonav.perception.calibrate import load_calibration
 from autonav.perception.sources import read_image
 from autonav.world import worlds_dir
 
-EXAMPLES = {"world": 40, "calibration": 150, "frame": 60, "detect": 15, "mesh": 40, "cli": 60, "run": 8}
+EXAMPLES = {
+    "world": 40,
+    "calibration": 150,
+    "frame": 60,
+    "detect": 15,
+    "mesh": 40,
+    "mesh_cli": 10,
+    "cli": 60,
+    "run": 8,
+}
 ALLOWED_EXIT = {0, 2, 3, 4}
 CASE_LIMIT_S = 60  # one example past this is a hang
 
@@ -78,14 +87,28 @@ def time_bound(seconds: int = CASE_LIMIT_S) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
+HANG_DIR = Path(tempfile.gettempdir()) / "autonav-fuzz-hangs"
+
+
 def cli(argv: list[str]) -> tuple[int, str, str]:
-    """``autonav ARGV`` in-process: (exit status, stdout, stderr); argparse's exits count as exits."""
+    """``autonav ARGV`` in-process: (exit status, stdout, stderr); argparse's exits count as exits.
+
+    A hang keeps its input files in :data:`HANG_DIR` (the command line in ``argv.txt``) to rerun.
+    """
     out, err = io.StringIO(), io.StringIO()
-    with time_bound(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
-            code = int(exc.code or 0)
+    try:
+        with time_bound(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+                code = int(exc.code or 0)
+    except Hang:
+        HANG_DIR.mkdir(exist_ok=True)
+        (HANG_DIR / "argv.txt").write_text(" ".join(argv))
+        for a in argv:
+            if Path(a).is_file():
+                shutil.copy(a, HANG_DIR / Path(a).name)
+        raise
     return code, out.getvalue(), err.getvalue()
 
 
@@ -389,6 +412,25 @@ def test_fuzzed_meshes_are_prepared_or_refused(tmp_path_factory: pytest.TempPath
         return
     event("prepared")
     assert lm.mesh.is_watertight and lm.mesh.volume > 0
+
+
+@fuzz("mesh_cli")
+@given(mesh_files(), st.sampled_from(["centerline", "plan"]))
+def test_fuzzed_meshes_through_the_cli(
+    tmp_path_factory: pytest.TempPathFactory, f: tuple[str, bytes], cmd: str
+) -> None:
+    fmt, data = f
+    d = tmp_path_factory.mktemp("meshcli")
+    p = d / f"lumen.{fmt}"
+    p.write_bytes(data)
+    argv = [cmd, str(p), "--json"]
+    if cmd == "plan":
+        argv += ["--start", "0,0,-10", "--goal", "0,0,10"]
+    code, out, err = cli(argv)
+    event(f"{cmd} exit {code}")
+    assert_clean(code, err, argv)
+    if code in (0, 3):
+        json.loads(out)
 
 
 # ----------------------------------------------------------------------------- command-line arguments
