@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -47,6 +48,9 @@ def _grey(img: np.ndarray, invert: bool, name: str = "frame") -> np.ndarray:
 @contextlib.contextmanager
 def quiet_opencv() -> Iterator[None]:
     """OpenCV's own warnings (codec, V4L2, FFmpeg) off: our errors name the problem instead."""
+    # FFmpeg logs straight to stderr ("moov atom not found"); OpenCV reads this when it first
+    # opens a video. A value the user set is kept.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     logging = getattr(getattr(cv2, "utils", None), "logging", None)
     if logging is None:  # pragma: no cover - every opencv-python build has it
         yield
