@@ -281,22 +281,33 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
     if not lost.any():
         return 0
     lab, n = ndimage.label(lost, structure=np.ones((3, 3, 3)))
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    boxes = ndimage.find_objects(lab)
     added = 0
     for c in range(1, n + 1):
-        comp = lab == c
-        deep = comp & (edt >= 0.8 * edt[comp].max())
+        box = boxes[c - 1]
+        if box is None or sizes[c] < 8:
+            continue
+        # Each component is handled inside its bounding box: a full-grid pass per component
+        # made a blob with hundreds of small lost pockets take a minute.
+        comp_b = lab[box] == c
+        edt_b = edt[box]
+        e_max = float(edt_b[comp_b].max())
+        r_max = float(r_near[box][comp_b].max())
         # A corner pocket is no branch: a lost branch holds axis voxels as deep as its neighbours.
-        if comp.sum() < 8 or edt[comp].max() < 0.5 * r_near[comp].max():
+        if e_max < 0.5 * r_max:
             continue
         # Tip: the deepest-axis voxel farthest from the skeleton.
-        tip = np.unravel_index(np.argmax(np.where(deep, dist, -1)), mask.shape)
+        deep = comp_b & (edt_b >= 0.8 * e_max)
+        tip_b = np.unravel_index(np.argmax(np.where(deep, dist[box], -1)), comp_b.shape)
+        tip = tuple(int(t) + int(s_.start) for t, s_ in zip(tip_b, box, strict=True))
         # Search region: the lost part grown until it touches the skeleton. The lost part ends
         # where it comes within r + max(2, 0.75 r) of the skeleton, so grow by more than that.
-        grow = int(np.ceil(2.0 * float(r_near[comp].max()) + 4))
-        sl = tuple(slice(max(0, int(i.min()) - grow), int(i.max()) + grow + 1) for i in np.nonzero(comp))
+        grow = int(np.ceil(2.0 * r_max + 4))
+        sl = tuple(slice(max(0, int(s_.start) - grow), int(s_.stop) + grow) for s_ in box)
         # Only voxels within ``grow`` of the lost part: the bounding box of a long diagonal branch
         # is mostly other lumen, and the path search's memory grows with its voxel count.
-        near = ndimage.distance_transform_edt(~comp[sl]) <= grow
+        near = ndimage.distance_transform_edt(~(lab[sl] == c)) <= grow
         sub_mask = mask[sl] & near
         sub_sk = sk[sl] & near
         if not sub_sk.any():
@@ -682,19 +693,31 @@ def _prune_spurs(g: nx.MultiGraph, significance: float, radius: RadiusFn) -> int
     where a hair and a real end share a junction the hair goes and the end grows by the merge.
     """
     removed = 0
+    # A spur's significance depends only on its polyline and its junction: kept between rounds
+    # (a merge replaces the polyline object, so an edge that changed is computed afresh). The
+    # cache holds the polyline itself, so its id cannot be reused while the entry lives.
+    cache: dict[tuple[int, int, int], tuple[object, int, float, tuple[float, ...], float]] = {}
     while True:
         best: tuple[float, int, int, int, int] | None = None
+        deg = dict(g.degree())
         for u, v, k, d in g.edges(keys=True, data=True):
             if u == v:
                 continue
-            du, dv = g.degree(u), g.degree(v)
+            du, dv = deg[u], deg[v]
             if (du == 1) == (dv == 1):
                 continue
             end, junc = (u, v) if du == 1 else (v, u)
-            if g.degree(junc) < 3:
+            if deg[junc] < 3:
                 continue
-            pts = _oriented(d, junc, junc)
-            sig = branch_significance(pts, g.nodes[junc]["position_mm"], g.nodes[junc]["radius_mm"], radius)
+            jr = float(g.nodes[junc]["radius_mm"])
+            jp = tuple(float(x) for x in g.nodes[junc]["position_mm"])
+            hit = cache.get((end, junc, k))
+            if hit is not None and hit[0] is d["points_mm"] and hit[1] == d["u0"] and hit[2:4] == (jr, jp):
+                sig = hit[4]
+            else:
+                pts = _oriented(d, junc, junc)
+                sig = branch_significance(pts, g.nodes[junc]["position_mm"], jr, radius)
+                cache[(end, junc, k)] = (d["points_mm"], d["u0"], jr, jp, sig)
             if sig < significance and (best is None or sig < best[0]):
                 best = (sig, u, v, k, end)
         if best is None:
