@@ -146,3 +146,39 @@ def test_ctrl_c_stops_the_magnet_then_saves_the_recording(tmp_path):
     assert s["reason"] == "interrupted" and s["safety_events"][-1].endswith("stop: interrupted (Ctrl-C)")
     assert s["frames"] < 600  # it did not run to the end
     assert rec.is_file() and "<html" in rec.read_text().lower()
+
+
+def test_summary_has_schema_version_settings_contact_split_and_files(tmp_path):
+    import contextlib
+    import io
+
+    from autonav import __version__
+    from autonav.cli import main
+
+    rec = tmp_path / "run.html"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        code = main(["run", "maze-v1", "--perception", "truth", "--max-time", "3", "--record", str(rec), "--json"])
+    assert code == 4  # 3 s is too short for the maze
+    s = json.loads(out.getvalue())
+    assert s["schema"] == 1 and s["version"] == __version__
+    assert s["settings"]["pps"] == 15.0 and s["settings"]["max_time_s"] == 3.0 and s["settings"]["seed"] == 0
+    assert s["settings"]["faults"]["drop"] == 0.0
+    # The bead rests on the floor: nearly all its contact is floor contact, and the split adds up.
+    assert s["floor_contact_s"] + s["side_wall_contact_s"] == pytest.approx(s["wall_contact_s"], abs=1e-3)
+    assert s["floor_contact_s"] > 0.8 * s["wall_contact_s"]
+    assert s["files"] == [str(rec)] and rec.is_file()
+
+
+def test_progress_line_by_distance_along_the_route_and_legs():
+    from autonav.cli.run import Progress
+
+    line = Progress.line(
+        {"t_s": 10.0, "max_time_s": 120.0, "along_mm": 50.0, "route_length_mm": 100.0, "leg": 0, "legs": 1}
+    )
+    assert " 50 %" in line and "50.0 / 100.0 mm" in line and "about 10 s left" in line
+    line = Progress.line(
+        {"t_s": 30.0, "max_time_s": 120.0, "along_mm": 50.0, "route_length_mm": 100.0, "leg": 1, "legs": 2}
+    )
+    assert " 75 %" in line and "leg 2 of 2" in line and "about 10 s left" in line
+    assert "no route yet" in Progress.line({"t_s": 1.0, "max_time_s": 120.0, "along_mm": None, "route_length_mm": None})

@@ -11,26 +11,46 @@ from autonav.validate import MAX_PULSE_RATE_PPS, MAX_RUN_TIME_S
 
 
 class Progress:
-    """A one-line progress bar on stderr (simulated time against the limit)."""
+    """A one-line progress bar on stderr: distance along the route (over the legs), time left.
+
+    The bar fills with the share of the route covered (legs done plus the current leg's share);
+    the time left is the remaining distance at the average progress rate so far. Before a route
+    exists it shows simulated time against the limit.
+    """
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
-        self._last = -1
+        self._last = ""
+
+    @staticmethod
+    def line(info: dict[str, Any]) -> str:
+        t = float(info["t_s"])
+        along, length = info.get("along_mm"), info.get("route_length_mm")
+        legs = max(1, int(info.get("legs") or 1))
+        if along is None or not length:
+            frac = min(1.0, t / float(info["max_time_s"]))
+            return f"[{'#' * int(25 * frac):<25}] {t:6.1f} s simulated (no route yet)"
+        leg = min(int(info.get("leg") or 0), legs - 1)
+        frac = min(1.0, (leg + min(1.0, along / length)) / legs)
+        left = ""
+        if frac > 0.02 and t > 0:
+            eta = t * (1.0 - frac) / frac
+            left = f", about {eta:.0f} s left"
+        where = f"{along:5.1f} / {length:.1f} mm" + (f" (leg {leg + 1} of {legs})" if legs > 1 else "")
+        return f"[{'#' * int(25 * frac):<25}] {100 * frac:3.0f} %  {where}  {t:6.1f} s simulated{left}"
 
     def __call__(self, info: dict[str, Any]) -> None:
         if not self.enabled:
             return
-        frac = min(1.0, float(info["t_s"]) / float(info["max_time_s"]))
-        pct = int(100 * frac)
-        if pct == self._last:
+        text = self.line(info)
+        if text == self._last:
             return
-        self._last = pct
-        bar = "#" * (pct // 4)
-        sys.stderr.write(f"\r  [{bar:<25}] {info['t_s']:6.1f} s simulated")
+        self._last = text
+        sys.stderr.write(f"\r  {text}\033[K")
         sys.stderr.flush()
 
     def done(self) -> None:
-        if self.enabled and self._last >= 0:
+        if self.enabled and self._last:
             sys.stderr.write("\n")
             sys.stderr.flush()
 
@@ -164,6 +184,7 @@ def _report(a: argparse.Namespace, summary: dict[str, Any], twin: Any) -> None:
         summary["record"] = str(a.record)
     if a.video and summary.get("frames"):
         summary["video"] = str(a.video)
+    summary["files"] = [summary[k] for k in ("record", "video") if k in summary]
     if a.json:
         emit(summary)
     elif "detail" in summary:  # stopped during set-up
@@ -189,8 +210,18 @@ def _report(a: argparse.Namespace, summary: dict[str, Any], twin: Any) -> None:
         if s["moves"] is not None:
             print(f"  straight moves: {s['moves']} (route: {s['route_moves']})")
         print(
-            f"  clipped commands {s['clipped_commands']}, solver failures {s['solver_failures']}, "
-            f"wall contact {s['wall_contact_s']:.1f} s, wall penetrations {s['wall_penetrations']}"
+            f"  final distance to goal {s['final_distance_to_goal_mm']:.2f} mm; dose {s['dose']['pulses']} pulses "
+            f"x {s['dose']['photons_per_px_per_pulse']:g} photons/px"
+            + (
+                f"; calibration {s['calibration']['kind']}, TRE {s['calibration']['tre_mm']:.3f} mm"
+                if s.get("calibration")
+                else ""
+            )
+        )
+        print(
+            f"  contact: floor {s['floor_contact_s']:.1f} s (resting on it), side walls {s['side_wall_contact_s']:.1f} s; "
+            f"wall penetrations {s['wall_penetrations']}; clipped commands {s['clipped_commands']}, "
+            f"solver failures {s['solver_failures']}"
         )
         lat = s["latency_ms"]
         print(
@@ -207,6 +238,8 @@ def _report(a: argparse.Namespace, summary: dict[str, Any], twin: Any) -> None:
             print(f"  safety: {e}")
         for e in s.get("sink_errors") or []:
             print(f"  sink: {e}")
+        for f in s["files"]:
+            print(f"  wrote {f}")
         if a.view and twin is not None and s["reason"] != "interrupted":
             print(f"  twin still served at {twin.url} (Ctrl-C to quit)")
     sys.stdout.flush()

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from autonav import __version__
 from autonav.control.arm import CallbackSink
 from autonav.control.reference import plane_distance
 from autonav.episode import metrics as mt
@@ -143,6 +144,7 @@ def run_loop(
     legs: list[dict[str, Any]] = []
     pulses, leg, k = 0, 0, 0
     bounds = w.lumen.mesh.bounds
+    up = -np.asarray(sim.settings.gravity, float)
     geo, radius = w.geometry, w.robot.radius_mm
     try:
         while True:
@@ -189,6 +191,7 @@ def run_loop(
             log.clips.append(len(r.clips))
             log.penetrated.append(mt.penetrates(geo, radius, state.robot_position_mm))
             log.contact_s.append(r.contact_s)
+            log.floor_contact.append(mt.is_floor(state.wall_normal, up))
             if nav.route is not None:
                 log.lateral_mm.append(mt.lateral_errors(nav.route, state.robot_position_mm))
             vel = nav.estimator.velocities() if nav.estimator is not None else {}
@@ -213,7 +216,14 @@ def run_loop(
                     active.remove(s)
                     sink_errors.append(_sink_error(s, state.time_s, exc))
             if on_frame is not None:
-                on_frame({"t_s": state.time_s, "position_mm": state.robot_position_mm, "max_time_s": spec.max_time_s})
+                on_frame(
+                    {
+                        "t_s": state.time_s,
+                        "position_mm": state.robot_position_mm,
+                        "max_time_s": spec.max_time_s,
+                        **_progress(nav.route, state.robot_position_mm, leg, len(goals)),
+                    }
+                )
             k += 1
             if len(goals) > 1:
                 e = state.robot_position_mm - np.asarray(goals[leg].position_mm)
@@ -255,6 +265,19 @@ def run_loop(
     return result, log
 
 
+def _progress(route: Route | None, p_mm: Any, leg: int, legs: int) -> dict[str, Any]:
+    """How far along the route the robot is (for a progress display): mm along, route length, leg."""
+    if route is None or route.length_mm <= 0:
+        return {"leg": leg, "legs": legs, "along_mm": None, "route_length_mm": None}
+    k, _ = route.closest(np.asarray(p_mm, float))
+    return {
+        "leg": leg,
+        "legs": legs,
+        "along_mm": float(route.arc_length_mm[k]),
+        "route_length_mm": float(route.length_mm),
+    }
+
+
 def _sink_error(sink: object, t_s: float, exc: BaseException) -> str:
     why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return f"{t_s:.2f} s: {type(sink).__name__} stopped: {why}"
@@ -271,6 +294,7 @@ def summarize(
     lat2 = [a for a, _ in log.lateral_mm]
     lat3 = [b for _, b in log.lateral_mm]
     xray = spec.perception.kind == "xray"
+    floor_s, side_s = mt.contact_split_s(log.contact_s, log.floor_contact)
     n = min(len(log.frame_t_s), len(log.last_seen_s), len(log.frequency_hz))  # an interrupt may cut a frame short
     n_lost, n_missed, lost_delay = mt.lost_stops(
         log.frame_t_s[:n], log.last_seen_s[:n], log.frequency_hz[:n], spec.safety.lost_timeout_s
@@ -290,6 +314,8 @@ def summarize(
         lateral_error_max_mm=round(float(np.max(lat2)), 4) if lat2 else None,
         lateral_error_3d_rms_mm=mt.rms(lat3),
         wall_contact_s=round(float(sum(log.contact_s)), 4),
+        floor_contact_s=floor_s,
+        side_wall_contact_s=side_s,
         wall_penetrations=int(sum(log.penetrated)),
         clipped_commands=int(sum(log.clips)),
         commands_beyond_limits=int(sum(1 for b in log.beyond_limits if b)),
@@ -316,6 +342,19 @@ def summarize(
         mode=spec.perception.mode if xray else None,
         calibration={"kind": ep.calibration.kind, "tre_mm": round(ep.calibration.tre_mm, 4)} if xray else None,
         faults=spec.faults.to_json() if spec.faults.any else None,
+        settings={
+            "pps": round(1.0 / ep.period_s, 6),
+            "max_time_s": spec.max_time_s,
+            "dose_photons_per_px": spec.perception.dose_photons_per_px if xray else None,
+            "lost_timeout_s": spec.safety.lost_timeout_s,
+            "faults": spec.faults.to_json(),
+            "controller": nav.control.name,
+            "perception": spec.perception.kind,
+            "detector": spec.perception.detector if xray else None,
+            "mode": spec.perception.mode if xray else None,
+            "seed": spec.seed,
+        },
+        version=__version__,
         control_ms=list(log.timings_ms["control"]),
         total_ms=list(log.timings_ms["total"]),
     )

@@ -34,6 +34,7 @@ class RunLog:
     lateral_mm: list[tuple[float, float]] = field(default_factory=list)  # (image plane, 3-D), frames with a route
     twin_error_mm: list[float] = field(default_factory=list)  # frames with a valid estimate
     contact_s: list[float] = field(default_factory=list)
+    floor_contact: list[bool] = field(default_factory=list)  # the step's contact was with the floor
     clips: list[int] = field(default_factory=list)
     penetrated: list[bool] = field(default_factory=list)
     frame_t_s: list[float] = field(default_factory=list)  # the frame's time (t_s is the time after the step)
@@ -156,3 +157,25 @@ def lost_stops(
     if lost_from is not None and not stopped:
         missed += 1
     return stops, missed, worst
+
+
+FLOOR_COS = 0.7  # a wall whose inward normal is within 45 degrees of "up" is the floor
+
+
+def is_floor(wall_normal: FloatArray, up: FloatArray | None = None) -> bool:
+    """Whether an inward wall normal (twin frame) belongs to the floor the robot rests on.
+
+    ``up`` is against gravity (default +z).
+    """
+    n = np.asarray(wall_normal, float)
+    u = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float)
+    norm = float(np.linalg.norm(n)) * float(np.linalg.norm(u))
+    return bool(norm > 0 and float(n @ u) / norm >= FLOOR_COS)
+
+
+def contact_split_s(contact_s: Sequence[float], floor: Sequence[bool]) -> tuple[float, float]:
+    """Contact time with the floor and with the side walls or ceiling, s (each step by its end normal)."""
+    n = min(len(contact_s), len(floor))
+    c = np.asarray(contact_s[:n], float)
+    f = np.asarray(floor[:n], bool)
+    return round(float(c[f].sum()), 4), round(float(c[~f].sum()), 4)

@@ -5,6 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+# The run summary's JSON: 1 is the shape with "schema", "version" and "settings" (every key of
+# the unversioned summary kept; keys are only ever added).
+RESULT_SCHEMA = 1
+
 
 @dataclass(frozen=True)
 class EpisodeResult:
@@ -46,6 +50,10 @@ class EpisodeResult:
     # arm, workspace or frequency limit (must be 0); intervals with the robot lost; the longest
     # of those, ones in which the magnet never stopped (must be 0); the longest delay from losing it
     # to a stopped magnet (must be <= frame_period_s), s.
+    # wall_contact_s split by the wall's inward normal: the floor (within 45 degrees of +z, where a
+    # bead rests and rolls) and the side walls or ceiling (what a reader means by "hitting a wall").
+    floor_contact_s: float = 0.0
+    side_wall_contact_s: float = 0.0
     commands_beyond_limits: int = 0
     lost_stops: int = 0
     lost_stops_missed: int = 0
@@ -57,6 +65,10 @@ class EpisodeResult:
     calibration: dict[str, Any] | None = None
     faults: dict[str, float] | None = None
     sink_errors: list[str] | None = None  # sinks (twin, video) that failed and were dropped
+    # What the run was asked to do: rate, dose, time limit, faults, stages (the command line's settings).
+    settings: dict[str, Any] = field(default_factory=dict)
+    schema: int = RESULT_SCHEMA
+    version: str = ""
     # Raw per-frame control and total times for benchmarks (underscored: not part of the JSON contract).
     control_ms: list[float] = field(default_factory=list, repr=False)
     total_ms: list[float] = field(default_factory=list, repr=False)
