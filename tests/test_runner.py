@@ -103,6 +103,17 @@ def test_cli_run_json_contract(tmp_path):
     html = rec.read_text()
     assert "<html" in html.lower() and len(html) > 10_000
     assert vid.stat().st_size > 1000
+    import cv2
+
+    from autonav.viz.video import BAND_PX
+    from autonav.world import resolve_world
+
+    cap = cv2.VideoCapture(str(vid))
+    ok, first = cap.read()
+    cap.release()
+    w_px, h_px = resolve_world("branch-v1").imaging.image_size_px
+    assert ok and first.shape[:2] == (h_px + BAND_PX, w_px)
+    assert first[: BAND_PX // 4].mean() < 60  # text sits on the dark band above the image, not on it
     bad = subprocess.run(
         [sys.executable, "-m", "autonav", "run", "branch-v1", "--faults", "dorp=1"], capture_output=True, text=True
     )

@@ -48,6 +48,9 @@ class FrameRecord:
     route : Route or None
     velocities_mm_s : dict
         The seed's three speeds: instantaneous, 1 s and 10 s averages, mm/s.
+    frame_truth : SimState or None
+        The state the frame showed (at ``step.time_s``): what overlays and the twin's truth
+        marker draw, so they agree with the image and the estimate of that frame.
     """
 
     step: NavStep
@@ -55,6 +58,7 @@ class FrameRecord:
     frame: Frame | None
     route: Route | None
     velocities_mm_s: dict[str, float]
+    frame_truth: SimState | None = None
 
 
 class RunSink(Protocol):
@@ -186,6 +190,7 @@ def run_loop(
                 log.twin_error_mm.append(
                     float(np.linalg.norm(step.estimate.position_mm[:2] - state.robot_position_mm[:2]))
                 )
+            shown = state  # what the frame showed, before the physics advances
             r = sim.step(cmd)
             state = r.state
             log.clips.append(len(r.clips))
@@ -208,7 +213,7 @@ def run_loop(
             log.hidden.append(hidden)
             log.velocities_mm_s.append(vel)
             log.total_ms.append(step.timings_ms["total"])
-            rec = FrameRecord(step, state, frame, nav.route, vel)
+            rec = FrameRecord(step, state, frame, nav.route, vel, shown)
             for s in list(active):
                 try:
                     s.frame(rec)

@@ -298,7 +298,8 @@ class TwinSink:
             self._fps = 1.0 / (step.time_s - self._t_last)
         self._t_last = step.time_s
         est = step.estimate
-        truth = rec.truth  # type: ignore[attr-defined]
+        # The truth the frame showed, so marker, estimate and X-ray panel are of one moment.
+        truth = getattr(rec, "frame_truth", None) or rec.truth  # type: ignore[attr-defined]
         if step.replanned:
             self._draw_route(rec.route)  # type: ignore[attr-defined]
         poses: dict[str, NDArray[np.float64]] = {}

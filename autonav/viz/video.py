@@ -15,6 +15,8 @@ import numpy as np
 
 from autonav.errors import SettingsError
 
+BAND_PX = 40  # height of the text band above each frame
+
 
 class VideoSink:
     """Writes the run's X-ray frames with overlays (OpenCV, mp4v codec)."""
@@ -50,6 +52,7 @@ class VideoSink:
         img = cv2.cvtColor(np.asarray(rec.frame.image), cv2.COLOR_GRAY2BGR)
         if self._w is None:
             h, w = img.shape[:2]
+            h += BAND_PX  # the text band above the frame
             from autonav.fileio import temp_beside
 
             fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
@@ -70,19 +73,23 @@ class VideoSink:
             e = self._cal.twin_to_image(rec.step.estimate.position_mm[None])[0]
             cv2.circle(img, (int(round(e[0])), int(round(e[1]))), 4, (255, 90, 30), 1, cv2.LINE_AA)
         if self._cal is not None:
-            t = self._cal.twin_to_image(rec.truth.robot_position_mm[None])[0]
+            truth = rec.frame_truth if getattr(rec, "frame_truth", None) is not None else rec.truth
+            t = self._cal.twin_to_image(truth.robot_position_mm[None])[0]
             cv2.circle(img, (int(round(t[0])), int(round(t[1]))), 2, (40, 200, 40), -1)
         v = rec.velocities_mm_s
         txt = (
             f"t {rec.step.time_s:6.2f}s  v {v.get('instant_mm_s', 0):.2f} 1s {v.get('avg_1s_mm_s', 0):.2f} "
             f"10s {v.get('avg_10s_mm_s', 0):.2f} mm/s  {rec.step.timings_ms['total']:.1f} ms"
         )
-        cv2.putText(img, txt, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 255, 255), 1, cv2.LINE_AA)
+        # The text goes on a dark band above the image, not over it (it hid a fiducial, and
+        # yellow on the phantom's pale grey was hard to read).
+        band = np.full((BAND_PX, img.shape[1], 3), 30, np.uint8)
+        cv2.putText(band, txt, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         if rec.step.safety_hold:
             cv2.putText(
-                img, f"HOLD: {rec.step.safety_hold[:60]}", (6, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 255), 1
+                band, f"HOLD: {rec.step.safety_hold[:60]}", (6, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 80, 255), 1
             )
-        self._w.write(img)
+        self._w.write(np.vstack([band, img]))
         self.frames += 1
 
     def close(self, summary: dict[str, Any]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from autonav.control.arm import ArmLimits
 from autonav.control.robots import params_from_spec
@@ -80,3 +81,40 @@ def test_world_assets_are_built_once_per_world(worlds):
     a = WorldAssets.of(w)
     assert WorldAssets.of(w) is a and a.centerline.geometry is w.geometry
     assert a.contact_model((0.0, 0.0, -150.0)) is a.contact_model((0.0, 0.0, -150.0))
+
+
+class Recorder:
+    """A sink that keeps every frame record."""
+
+    def __init__(self):
+        self.records = []
+
+    def start(self, world, route, calibration):
+        pass
+
+    def frame(self, rec):
+        self.records.append(rec)
+
+    def close(self, summary):
+        pass
+
+
+class Broken(Recorder):
+    def frame(self, rec):
+        raise OSError("disk full")
+
+
+def test_sinks_get_the_truth_the_frame_showed_and_a_failing_sink_is_dropped(worlds):
+    w = worlds["branch-v1"]
+    spec = EpisodeSpec("branch-v1", seed=1, goal="END_B2", max_time_s=1.0, perception=PerceptionSpec("truth"))
+    ep = build_episode(spec, world=w)
+    rec, broken = Recorder(), Broken()
+    res, log = run_loop(ep, sinks=[broken, rec])
+    assert len(rec.records) == res.frames > 10
+    period = ep.period_s
+    for r in rec.records:
+        assert r.frame_truth.time_s == pytest.approx(r.step.time_s)  # the state the frame showed
+        assert r.truth.time_s == pytest.approx(r.step.time_s + period)  # the state after the step
+    # The run went on without the broken sink, which is named in the result.
+    assert res.sink_errors and "Broken stopped: disk full" in res.sink_errors[0]
+    assert res.to_json()["sink_errors"] == res.sink_errors
