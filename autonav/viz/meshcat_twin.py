@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -17,6 +18,9 @@ from numpy.typing import NDArray
 
 from autonav.viz.server import LOOPBACK, start_server
 from autonav.world import World
+
+# The top-level groups of the twin's scene (each gets the framing offset; see TwinView.frame_camera).
+SCENE_GROUPS = ("world", "plan", "robot", "magnet", "arm", "xray", "centerline")
 
 # Colours (0xRRGGBB).
 LUMEN = 0x3A8DDE
@@ -123,16 +127,32 @@ class TwinView:
         for i, p in enumerate(w.truth_centerline):
             self.polyline(f"world/truth/{i}", np.array([p.start_mm, p.end_mm]), 0x888888)
 
-    def frame_camera(self) -> None:
-        """Point meshcat's camera at the phantom from above (the scene is a few cm across)."""
+    def frame_camera(self, bounds_mm: NDArray[np.float64] | None = None) -> None:
+        """Frame the phantom (or ``bounds_mm``, (2, 3) mm) in a top view, +y up: the clinician's view.
+
+        meshcat's orbit controls always turn about the scene origin, and moving the camera's
+        group does not move that target (a page of the aorta, 250 mm from the origin, was
+        blank). So the drawing is shifted instead: every top-level group of the twin gets the
+        translation that puts the framed box's centre at the origin, and the camera looks down
+        at it from a height that fits the box in the view.
+        """
         import meshcat.transformations as tf
 
-        lo, hi = self.world.lumen.mesh.bounds
-        c = 0.5 * (lo + hi) * 1e-3
-        size = float(np.max(hi - lo)) * 1e-3
-        self.vis["/Cameras/default"].set_transform(tf.translation_matrix(c))
-        # In the camera's y-up frame: above the phantom, slightly tilted.
-        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 1.4 * size, 0.35 * size])
+        lo, hi = (np.asarray(bounds_mm, float) if bounds_mm is not None else self.world.lumen.mesh.bounds) * 1e-3
+        c = 0.5 * (lo + hi)
+        self.offset_m = -c
+        for group in SCENE_GROUPS:
+            self.vis[group].set_transform(tf.translation_matrix(self.offset_m))
+        # Height that fits the larger of the box's x and y extents (meshcat's 75 degree vertical
+        # field of view, a 4:3 page), plus a margin; +z (up in the twin) is +y in meshcat's camera frame.
+        ext = hi - lo
+        half = 0.5 * max(float(ext[0]) * 0.75, float(ext[1]), 1e-3)
+        height = 1.15 * half / math.tan(math.radians(37.5)) + float(ext[2])
+        self.vis["/Cameras/default"].set_transform(np.eye(4))
+        # meshcat's 1 m grid and axes sit at the (shifted) origin, crossing the phantom: off.
+        self.vis["/Grid"].set_property("visible", False)
+        self.vis["/Axes"].set_property("visible", False)
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, height, 1e-3 * height])
 
     def static_html(self) -> str:
         """Self-contained HTML page of the current scene."""
@@ -184,6 +204,8 @@ class TwinSink:
         An existing view to draw into (its server is reused).
     host : str
         The address a new view's server binds.
+    show_reach : bool
+        Draw the arm's reach (a wireframe sphere of the reach radius around its base).
     """
 
     def __init__(
@@ -193,8 +215,10 @@ class TwinSink:
         image_every: int = 3,
         view: TwinView | None = None,
         host: str = LOOPBACK,
+        show_reach: bool = False,
     ) -> None:
         self.view = view or TwinView(world, host=host)
+        self.show_reach = show_reach
         self.vis = self.view.vis
         self.record = record
         self.image_every = max(1, int(image_every))
@@ -237,18 +261,21 @@ class TwinSink:
             g.Cylinder(1.6 * m.length_mm * 1e-3, 1.5e-3), g.MeshLambertMaterial(color=AXIS)
         )
         lim = world.arm
-        self.vis["arm/reach"].set_object(
-            g.Sphere(lim.reach_mm * 1e-3),
-            g.MeshBasicMaterial(color=0x999999, wireframe=True, opacity=0.15, transparent=True),
-        )
-        self.vis["arm/reach"].set_transform(tf.translation_matrix(np.asarray(lim.base_mm, float) * 1e-3))
+        if self.show_reach:  # off by default: the 800 mm sphere filled the view
+            self.vis["arm/reach"].set_object(
+                g.Sphere(lim.reach_mm * 1e-3),
+                g.MeshBasicMaterial(color=0x999999, wireframe=True, opacity=0.15, transparent=True),
+            )
+            self.vis["arm/reach"].set_transform(tf.translation_matrix(np.asarray(lim.base_mm, float) * 1e-3))
         lo, hi = world.lumen.mesh.bounds
-        # The X-ray panel: beside the twin, facing up (+z), as wide as the phantom.
+        # The X-ray panel: beside the twin (above it in the top view), facing up (+z), as wide as the phantom.
         width = float(hi[0] - lo[0]) * 1e-3
         self._panel_size = (width, width * 0.75)
-        self._panel_pose = tf.translation_matrix(
-            [0.5 * (lo[0] + hi[0]) * 1e-3, (hi[1] * 1e-3) + 0.6 * width + 0.02, 0.5 * (lo[2] + hi[2]) * 1e-3]
-        )
+        centre = [0.5 * (lo[0] + hi[0]) * 1e-3, (hi[1] * 1e-3) + 0.6 * width + 0.02, 0.5 * (lo[2] + hi[2]) * 1e-3]
+        self._panel_pose = tf.translation_matrix(centre)
+        # Frame the phantom and the panel together.
+        panel_hi = 1e3 * (np.array(centre) + [0.5 * width, 0.5 * width * 0.9, 0.0])
+        self.view.frame_camera(np.vstack([lo, np.maximum(hi, panel_hi)]))
         if self.record:
             from meshcat.animation import Animation
 

@@ -67,3 +67,36 @@ def test_live_twin_draws_and_follows_the_robot(worlds, tmp_path):
     assert lumen.mean() > 0.002, "the lumen mesh was not drawn"
     diff = np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 40
     assert 20 < diff.sum() < 0.2 * diff.size, "the robot did not move on screen (or everything changed)"
+
+
+def _drawn(img: np.ndarray, blank: np.ndarray) -> np.ndarray:
+    """Pixels that differ from meshcat's empty page (its background gradient)."""
+    return np.abs(img.astype(int) - blank.astype(int)).max(axis=2) > 30
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None and os.environ.get("AUTONAV_REQUIRE_BROWSER") != "1", reason="chromium not installed"
+)
+def test_every_world_page_is_framed_on_its_phantom(worlds, tmp_path):
+    """``show --html``: the phantom fills a good share of the view, centred (the aorta page was blank)."""
+    from autonav.viz.meshcat_twin import TwinView
+
+    pages = {}
+    with TwinView(worlds["straight-v1"]) as view:
+        view.vis["world"].delete()  # an empty page: meshcat's background only
+        (tmp_path / "blank.html").write_text(view.static_html())
+    blank = _screenshot((tmp_path / "blank.html").as_uri(), tmp_path / "blank.png", tmp_path / "p-blank")
+    for wid, w in worlds.items():
+        with TwinView(w) as view:
+            p = tmp_path / f"{wid}.html"
+            p.write_text(view.static_html())
+        pages[wid] = _drawn(_screenshot(p.as_uri(), tmp_path / f"{wid}.png", tmp_path / f"p-{wid}"), blank)
+    for wid, drawn in pages.items():
+        h, w = drawn.shape
+        drawn[:30, w // 2 :] = False  # meshcat's "Open Controls" bar
+        ys, xs = np.nonzero(drawn)
+        assert drawn.mean() > 0.02, f"{wid}: the phantom covers {drawn.mean():.1%} of the view"
+        span_x, span_y = (xs.max() - xs.min()) / w, (ys.max() - ys.min()) / h
+        assert max(span_x, span_y) > 0.5, f"{wid}: the phantom spans only {span_x:.0%} x {span_y:.0%} of the view"
+        cx, cy = 0.5 * (xs.max() + xs.min()) / w, 0.5 * (ys.max() + ys.min()) / h
+        assert abs(cx - 0.5) < 0.15 and abs(cy - 0.5) < 0.15, f"{wid}: off centre ({cx:.2f}, {cy:.2f})"
