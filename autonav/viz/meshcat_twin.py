@@ -19,6 +19,9 @@ from numpy.typing import NDArray
 from autonav.viz.server import LOOPBACK, start_server
 from autonav.world import World
 
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
 # The top-level groups of the twin's scene (each gets the framing offset; see TwinView.frame_camera).
 SCENE_GROUPS = ("world", "plan", "robot", "magnet", "arm", "xray", "centerline")
 
@@ -54,6 +57,10 @@ class TwinView:
             with contextlib.redirect_stdout(io.StringIO()):
                 self.vis = meshcat.Visualizer(zmq_url=self.server.zmq_url)
             self.world = world
+            lo, hi = world.lumen.mesh.bounds
+            # Lines as tubes of 0.6 % of the phantom's size (a few pixels wide in the framed
+            # view), at most 0.4 of the robot's radius so the robot stays visible on them.
+            self.line_radius_mm = float(min(0.006 * float(np.max(hi - lo)), 0.4 * world.robot.radius_mm))
             self._draw_world()
             self.frame_camera()
         except BaseException:
@@ -103,12 +110,22 @@ class TwinView:
         self.vis[path].set_object(g.Sphere(radius_mm * 1e-3), g.MeshLambertMaterial(color=color))
         self.vis[path].set_transform(tf.translation_matrix(np.asarray(list(center_mm)) * 1e-3))
 
-    def polyline(self, path: str, points_mm: NDArray[np.float64], color: int = CENTERLINE) -> None:
-        """Draw a polyline, (n, 3) mm, twin frame."""
+    def polyline(
+        self, path: str, points_mm: NDArray[np.float64], color: int = CENTERLINE, radius_mm: float | None = None
+    ) -> None:
+        """Draw a polyline, (n, 3) mm, twin frame, as a thin tube (WebGL draws lines 1 px wide).
+
+        ``radius_mm`` defaults to a fraction of the phantom's size, so it reads at any zoom.
+        """
         import meshcat.geometry as g
 
-        pts = np.asarray(points_mm, float).T * 1e-3
-        self.vis[path].set_object(g.Line(g.PointsGeometry(pts), g.LineBasicMaterial(color=color, linewidth=2)))
+        pts = np.asarray(points_mm, float)
+        r = self.line_radius_mm if radius_mm is None else float(radius_mm)
+        tube = tube_mesh(pts, r)
+        if tube is None:
+            return
+        v, f = tube
+        self.vis[path].set_object(g.TriangularMeshGeometry(v * 1e-3, f), g.MeshBasicMaterial(color=color))
 
     def _draw_world(self) -> None:
         w = self.world
@@ -157,6 +174,43 @@ class TwinView:
     def static_html(self) -> str:
         """Self-contained HTML page of the current scene."""
         return str(self.vis.static_html())
+
+
+def tube_mesh(points_mm: NDArray[np.float64], radius_mm: float, sides: int = 6) -> tuple[FloatArray, IntArray] | None:
+    """A tube around a polyline: (vertices (m, 3) mm, faces (k, 3)), or None for fewer than 2 points.
+
+    Each point gets a ring of ``sides`` vertices across the local direction (the ring's normal
+    is carried along the curve, so the tube does not twist); neighbouring rings are joined.
+    """
+    p = np.asarray(points_mm, float)
+    if len(p) >= 2:
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9])
+        p = p[keep]
+    if len(p) < 2:
+        return None
+    t = np.gradient(p, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(t[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    n = np.cross(t[0], ref)
+    n /= np.linalg.norm(n)
+    ang = 2 * np.pi * np.arange(sides) / sides
+    rings = []
+    for i in range(len(p)):
+        n = n - (n @ t[i]) * t[i]
+        nn = float(np.linalg.norm(n))
+        if nn < 1e-9:  # a hairpin: start the ring's normal afresh
+            n = np.cross(t[i], ref if abs(t[i] @ ref) < 0.9 else np.array([0.0, 1.0, 0.0]))
+            nn = float(np.linalg.norm(n))
+        n = n / nn
+        b = np.cross(t[i], n)
+        rings.append(p[i] + radius_mm * (np.cos(ang)[:, None] * n + np.sin(ang)[:, None] * b))
+    v = np.vstack(rings)
+    ring0 = np.arange(len(p) - 1)[:, None] * sides
+    jj = np.arange(sides)[None, :]
+    kk = (jj + 1) % sides
+    f1 = np.stack([ring0 + jj, ring0 + kk, ring0 + sides + kk], axis=-1).reshape(-1, 3)
+    f2 = np.stack([ring0 + jj, ring0 + sides + kk, ring0 + sides + jj], axis=-1).reshape(-1, 3)
+    return v, np.vstack([f1, f2]).astype(np.int64)
 
 
 # --------------------------------------------------------------------------- the run's live twin
@@ -228,6 +282,8 @@ class TwinSink:
         self._fps = world.imaging.pulse_rate_pps  # replaced by the measured frame rate once frames arrive
         self._t_last: float | None = None
         self._panel_pose: NDArray[np.float64] | None = None
+        self._two_sigma_mm = np.zeros(3)
+        self._min_sd_mm = 0.5 * world.robot.radius_mm
         self.html_path: str | None = None
 
     @property
@@ -243,16 +299,16 @@ class TwinSink:
         cl = centerline_for(world)
         for i, (_, _, d) in enumerate(cl.graph.edges(data=True)):
             self.view.polyline(f"plan/centerline/{i}", d["points_mm"], CENTERLINE)
+        # The estimate see-through and a little larger than the robot, the truth solid inside it:
+        # both stay visible when they agree (the opaque estimate used to hide the truth).
         self.vis["robot/estimate"].set_object(
-            g.Sphere(world.robot.radius_mm * 1e-3), g.MeshLambertMaterial(color=ESTIMATE)
+            g.Sphere(1.3 * world.robot.radius_mm * 1e-3),
+            g.MeshLambertMaterial(color=ESTIMATE, opacity=0.35, transparent=True),
         )
         self.vis["robot/uncertainty"].set_object(
-            g.Sphere(1e-3), g.MeshLambertMaterial(color=ESTIMATE, opacity=0.25, transparent=True)
+            g.Sphere(1e-3), g.MeshLambertMaterial(color=ESTIMATE, opacity=0.2, transparent=True)
         )
-        self.vis["robot/truth"].set_object(
-            g.Sphere(0.6 * world.robot.radius_mm * 1e-3),
-            g.MeshLambertMaterial(color=TRUTH, opacity=0.8, transparent=True),
-        )
+        self.vis["robot/truth"].set_object(g.Sphere(world.robot.radius_mm * 1e-3), g.MeshLambertMaterial(color=TRUTH))
         m = world.magnet
         self.vis["magnet/body"].set_object(
             g.Cylinder(m.length_mm * 1e-3, 0.5 * m.diameter_mm * 1e-3), g.MeshLambertMaterial(color=MAGNET)
@@ -285,7 +341,13 @@ class TwinSink:
     def _draw_route(self, route: object) -> None:
         if route is None:
             return
-        self.view.polyline("plan/route", route.points_mm, ROUTE)  # type: ignore[attr-defined]
+        # Thicker than the centerline it runs along, so it shows on top of it.
+        self.view.polyline(
+            "plan/route",
+            route.points_mm,  # type: ignore[attr-defined]
+            ROUTE,
+            radius_mm=1.6 * self.view.line_radius_mm,
+        )
 
     def _panel(self, rec: object) -> None:
         import cv2
@@ -303,7 +365,11 @@ class TwinSink:
         lat = rec.step.timings_ms["total"]  # type: ignore[attr-defined]
         hud = np.full((60, img.shape[1], 3), 30, np.uint8)
         text1 = f"t {rec.step.time_s:6.2f} s  v {v.get('instant_mm_s', 0):5.2f} / 1s {v.get('avg_1s_mm_s', 0):5.2f} / 10s {v.get('avg_10s_mm_s', 0):5.2f} mm/s"  # type: ignore[attr-defined]
-        text2 = f"{self._fps:.1f} fps  frame->command {lat:5.2f} ms  {rec.step.status[:40]}"  # type: ignore[attr-defined]
+        s2 = self._two_sigma_mm
+        text2 = (
+            f"{self._fps:.1f} fps  {lat:5.2f} ms  2-sigma {s2[0]:.2f} x {s2[1]:.2f} x {s2[2]:.2f} mm  "
+            f"{rec.step.status[:24]}"  # type: ignore[attr-defined]
+        )
         cv2.putText(hud, text1, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         cv2.putText(hud, text2, (6, 48), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         img = np.vstack([img, hud])
@@ -333,9 +399,11 @@ class TwinSink:
         if est.valid:
             poses["robot/estimate"] = tf.translation_matrix(est.position_mm * 1e-3)
             sd = np.sqrt(np.clip(np.diag(est.covariance_mm2), 1e-6, None))
-            sd[2] = max(sd[2], 0.05)
+            self._two_sigma_mm = 2.0 * sd
             T = tf.translation_matrix(est.position_mm * 1e-3)
-            T[:3, :3] = np.diag(2.0 * sd * 1.0)  # 2-sigma: the unit sphere is 1 mm
+            # 2-sigma, drawn at least as large as the robot (a 0.06 mm ellipsoid was invisible);
+            # the real size is written on the X-ray panel.
+            T[:3, :3] = np.diag(np.maximum(2.0 * sd, 2.0 * self._min_sd_mm))  # the unit sphere is 1 mm
             poses["robot/uncertainty"] = T
             self._trail.append(est.position_mm.copy())
         poses["robot/truth"] = tf.translation_matrix(truth.robot_position_mm * 1e-3)

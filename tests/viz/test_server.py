@@ -57,3 +57,17 @@ def test_server_listens_on_loopback_only_and_stops() -> None:
     with pytest.raises(OSError), socket.create_connection(("127.0.0.1", web_port), timeout=2):
         pass
     s.close()  # twice is fine
+
+
+def test_tube_mesh_is_a_closed_ring_chain_around_the_polyline() -> None:
+    import numpy as np
+
+    from autonav.viz.meshcat_twin import tube_mesh
+
+    pts = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0], [10.0, 10.0, 0.0]])  # a repeat is dropped
+    v, f = tube_mesh(pts, 0.5, sides=6)
+    assert v.shape == (18, 3) and f.shape == (2 * 6 * 2, 3) and f.max() < len(v)
+    # Every ring vertex lies at the radius from its point.
+    d = np.linalg.norm(v.reshape(3, 6, 3) - pts[:3, None, :], axis=2)
+    assert np.allclose(d, 0.5)
+    assert tube_mesh(pts[:1], 0.5) is None
