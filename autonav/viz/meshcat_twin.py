@@ -441,7 +441,8 @@ class TwinSink:
             from autonav.fileio import write_text_atomic
 
             if self._anim is not None:
-                self.vis.set_animation(self._anim, play=False)
+                # Plays on opening, once (it did not play until Controls -> Animations -> play).
+                self.vis.set_animation(self._anim, play=True, repetitions=1)
             html = self.view.static_html()
             write_text_atomic(self.record, html)
             self.html_path = str(self.record)
