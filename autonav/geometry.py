@@ -63,16 +63,9 @@ def read_mesh(path: str | Path) -> trimesh.Trimesh:
     MeshError
         When the file is missing, unreadable or holds no triangles.
     """
-    from autonav.validate import MAX_MESH_BYTES, MAX_MESH_FACES
+    from autonav.validate import MAX_MESH_BYTES, MAX_MESH_FACES, input_file
 
-    p = Path(path)
-    if not p.is_file():
-        raise MeshError(f"{p}: mesh file not found")
-    size = p.stat().st_size
-    if size == 0:
-        raise MeshError(f"{p}: empty file")
-    if size > MAX_MESH_BYTES:
-        raise MeshError(f"{p}: file of {size / 2**20:.0f} MiB is over the {MAX_MESH_BYTES >> 20} MiB limit")
+    p = input_file(path, "mesh file", MAX_MESH_BYTES, MeshError)
     try:
         # Materials and textures are not geometry: a missing .mtl or texture must not matter.
         loaded = trimesh.load(p, process=False, force="mesh", skip_materials=True)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+from pathlib import Path
 from typing import Any, TypeGuard
 
 from autonav.errors import SettingsError
@@ -81,6 +83,19 @@ def range_text(lo: float, hi: float, lo_open: bool = False, hi_open: bool = Fals
     lo_s = "-inf" if lo == -math.inf else f"{lo:g}"
     hi_s = "inf" if hi == math.inf else f"{hi:g}"
     return f"{a}{lo_s}, {hi_s}{b}" + (f" {unit}" if unit else "")
+
+
+def input_file(path: str | os.PathLike[str], what: str, max_bytes: int, error: type[Exception] = SettingsError) -> Path:
+    """``path`` as a Path if it is a non-empty file of at most ``max_bytes``, else ``error`` saying which."""
+    p = Path(path)
+    if not p.is_file():
+        raise error(f"{p}: {what} not found")
+    size = p.stat().st_size
+    if size == 0:
+        raise error(f"{p}: empty file")
+    if size > max_bytes:
+        raise error(f"{p}: file of {size / 2**20:.0f} MiB is over the {max_bytes >> 20} MiB limit")
+    return p
 
 
 def image_size(name: str, width_px: int, height_px: int, error: type[Exception] = SettingsError) -> None:

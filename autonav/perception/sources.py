@@ -90,16 +90,9 @@ def read_image(path: str | Path) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
     from autonav.errors import SettingsError
-    from autonav.validate import MAX_IMAGE_PIXELS, image_size
+    from autonav.validate import MAX_IMAGE_PIXELS, image_size, input_file
 
-    p = Path(path)
-    if not p.is_file():
-        raise FrameError(f"{p}: image not found")
-    n_bytes = p.stat().st_size
-    if n_bytes == 0:
-        raise FrameError(f"{p}: empty file")
-    if n_bytes > MAX_FILE_BYTES:
-        raise FrameError(f"{p}: file of {n_bytes / 2**20:.0f} MiB is over the {MAX_FILE_BYTES >> 20} MiB limit")
+    p = input_file(path, "image", MAX_FILE_BYTES, FrameError)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Pillow's decompression-bomb warning: our own limit decides
         Image.MAX_IMAGE_PIXELS = None
@@ -186,8 +179,9 @@ def dicom(path: Path, invert: bool | None = None) -> Iterator[Frame]:
     import pydicom
     from pydicom.errors import InvalidDicomError
 
-    if path.stat().st_size > MAX_FILE_BYTES:
-        raise FrameError(f"{path}: file over the {MAX_FILE_BYTES >> 20} MiB limit")
+    from autonav.validate import input_file
+
+    input_file(path, "DICOM file", MAX_FILE_BYTES, FrameError)
     try:
         ds = pydicom.dcmread(str(path))
         rows, cols = int(getattr(ds, "Rows", 0) or 0), int(getattr(ds, "Columns", 0) or 0)
