@@ -50,9 +50,13 @@ def _screenshot(url: str, out: Path, profile: Path) -> np.ndarray:
     CHROMIUM is None and os.environ.get("AUTONAV_REQUIRE_BROWSER") != "1", reason="chromium not installed"
 )
 def test_live_twin_draws_and_follows_the_robot(worlds, tmp_path):
-    from autonav.viz.meshcat_twin import TwinSink
+    from autonav.viz.meshcat_twin import TwinSink, TwinView
 
     w = worlds["branch-v1"]
+    with TwinView(w) as empty:
+        empty.vis["world"].delete()  # meshcat's background only
+        (tmp_path / "blank.html").write_text(empty.static_html())
+    blank = _screenshot((tmp_path / "blank.html").as_uri(), tmp_path / "blank.png", tmp_path / "profile-blank")
     sink = TwinSink(w)
     try:
         run_episode(w, RunSettings(goal="END_B2", seed=0, max_time_s=0.5, perception="truth"), sinks=[sink])
@@ -61,10 +65,9 @@ def test_live_twin_draws_and_follows_the_robot(worlds, tmp_path):
         b = _screenshot(sink.url, tmp_path / "b.png", tmp_path / "profile-b")
     finally:
         sink.view.close()
-    # Not blank: meshcat's background is a smooth gradient; the twin adds structure and colour.
-    assert a.std() > 20
-    lumen = np.all(np.abs(a.astype(int) - [0xDE, 0x8D, 0x3A]) < 60, axis=2)  # BGR of the lumen colour, lit
-    assert lumen.mean() > 0.002, "the lumen mesh was not drawn"
+    # Drawn: against meshcat's empty page (its blue gradient matched the lumen's colour test even
+    # when the view was blank), the twin, its route and the X-ray panel cover a good share.
+    assert _drawn(a, blank).mean() > 0.05, "the twin was not drawn"
     diff = np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 40
     assert 20 < diff.sum() < 0.2 * diff.size, "the robot did not move on screen (or everything changed)"
 
