@@ -11,8 +11,6 @@ import contextlib
 import io
 import json
 import shutil
-import struct
-import zlib
 from pathlib import Path
 
 import cv2
@@ -22,6 +20,7 @@ import trimesh
 
 from autonav.cli import main
 from autonav.world import worlds_dir
+from tests.helpers import png_claiming
 
 
 def cli(*argv: str) -> tuple[int, str, str]:
@@ -53,13 +52,7 @@ def bead_png(tmp_path: Path) -> Path:
 
 
 def _huge_png(p: Path, w: int, h: int) -> Path:
-    def chunk(t: bytes, d: bytes) -> bytes:
-        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
-    p.write_bytes(
-        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 99)) + chunk(b"IEND", b"")
-    )
+    p.write_bytes(png_claiming(w, h))
     return p
 
 

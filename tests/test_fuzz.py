@@ -16,10 +16,8 @@ import math
 import os
 import shutil
 import signal
-import struct
 import tempfile
 import tomllib
-import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -37,6 +35,7 @@ from autonav.geometry import prepare_lumen, read_mesh
 from autonav.perception.calibrate import load_calibration
 from autonav.perception.sources import read_image
 from autonav.world import worlds_dir
+from tests.helpers import png_claiming
 
 EXAMPLES = {
     "world": 40,
@@ -279,14 +278,6 @@ def test_fuzzed_calibration_files(tmp_path_factory: pytest.TempPathFactory, data
 # ----------------------------------------------------------------------------- frames
 
 
-def _png_header(w: int, h: int) -> bytes:
-    def chunk(t: bytes, d: bytes) -> bytes:
-        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
-
-
 @st.composite
 def image_files(draw: Any) -> tuple[str, bytes]:
     kind = draw(st.sampled_from(["array", "truncated", "garbage", "header", "empty"]))
@@ -294,7 +285,7 @@ def image_files(draw: Any) -> tuple[str, bytes]:
     if kind == "header":
         w = draw(st.sampled_from([1, 16, 100_000, 2**31 - 1, 5000]))
         h = draw(st.sampled_from([1, 2, 100_000, 5000, 480]))
-        return ".png", _png_header(w, h)
+        return ".png", png_claiming(w, h)
     if kind == "garbage":
         return suffix, draw(st.binary(min_size=1, max_size=300))
     if kind == "empty":
@@ -480,14 +471,14 @@ def command_lines(draw: Any, out_dir: Path) -> list[str]:
     return argv
 
 
-@pytest.fixture(scope="module")
-def out_dir() -> Iterator[Path]:
-    d = Path(tempfile.mkdtemp(prefix="fuzz-out-"))
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
+# A fresh folder per session (a file left by an earlier session must not pass for this one's).
+FUZZ_OUT = Path(tempfile.mkdtemp(prefix="autonav-fuzz-out-"))
 
 
-FUZZ_OUT = Path(tempfile.gettempdir()) / "autonav-fuzz-out"
+@pytest.fixture(scope="module", autouse=True)
+def _remove_fuzz_out() -> Iterator[None]:
+    yield
+    shutil.rmtree(FUZZ_OUT, ignore_errors=True)
 
 
 @fuzz("cli")
