@@ -93,7 +93,7 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
     from autonav.episode.spec import SinksSpec
     from autonav.fileio import check_writable
 
-    sink_spec = SinksSpec(view=a.view, record=a.record, video=a.video, host=a.host)
+    sink_spec = SinksSpec(view=a.view, record=a.record, video=a.video, host=a.host, follow=a.follow)
     if a.video and rs.perception != "xray":
         from autonav.errors import SettingsError
 
@@ -287,7 +287,16 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--host", default="127.0.0.1", help="address the twin's server binds (default 127.0.0.1, this machine only)"
     )
-    p.add_argument("--record", default=None, help="write a self-contained HTML replay of the run")
+    p.add_argument(
+        "--record",
+        default=None,
+        help="write a self-contained HTML replay of the run (plays on opening; FILE#t=12.5 opens it at 12.5 s)",
+    )
+    p.add_argument(
+        "--follow",
+        action="store_true",
+        help="the twin (--view, --record) follows the robot in a close view (for robots too small to see whole)",
+    )
     p.add_argument("--video", default=None, help="write the X-ray frames with overlays to this MP4")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar on stderr")
     p.add_argument("--json", action="store_true")

@@ -111,12 +111,15 @@ class SinksSpec:
         Path of an MP4 of the X-ray frames with overlays.
     host : str
         The address the twin's server binds (127.0.0.1 unless the user asks for another).
+    follow : bool
+        The twin (live and recorded) keeps the robot at the centre of a close view.
     """
 
     view: bool = False
     record: str | None = None
     video: str | None = None
     host: str = "127.0.0.1"
+    follow: bool = False
 
 
 @dataclass(frozen=True)

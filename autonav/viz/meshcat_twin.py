@@ -23,7 +23,10 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 # The top-level groups of the twin's scene (each gets the framing offset; see TwinView.frame_camera).
-SCENE_GROUPS = ("world", "plan", "robot", "magnet", "arm", "xray", "centerline")
+SCENE_GROUPS = ("world", "plan", "robot", "magnet", "arm", "xray", "centerline", "scale")
+# The groups that move with the phantom in the follow-robot view (the X-ray panel and the
+# scale bar stay put beside the window).
+MOVING_GROUPS = ("world", "plan", "robot", "magnet", "arm", "centerline")
 
 # Colours (0xRRGGBB).
 LUMEN = 0x3A8DDE
@@ -33,6 +36,8 @@ GOAL = 0xDD3333
 FIDUCIAL = 0xFFAA00
 CENTERLINE = 0x111111
 ROUTE = 0xFF00FF
+LABEL = 0xFFFFFF
+SCALE = 0xFFFFFF
 
 
 class TwinView:
@@ -61,6 +66,9 @@ class TwinView:
             # Lines as tubes of 0.6 % of the phantom's size (a few pixels wide in the framed
             # view), at most 0.4 of the robot's radius so the robot stays visible on them.
             self.line_radius_mm = float(min(0.006 * float(np.max(hi - lo)), 0.4 * world.robot.radius_mm))
+            # Labels about 3 % of the phantom's size tall (legible in the framed view).
+            self.label_height_mm = float(max(0.03 * float(np.max(hi - lo)), 1.0))
+            self.offset_m = np.zeros(3)
             self._draw_world()
             self.frame_camera()
         except BaseException:
@@ -143,23 +151,93 @@ class TwinView:
             self._sphere(f"world/fiducials/{f.name}", f.position_mm, 0.5 * f.diameter_mm, FIDUCIAL)
         for i, p in enumerate(w.truth_centerline):
             self.polyline(f"world/truth/{i}", np.array([p.start_mm, p.end_mm]), 0x888888)
+        self.label("world/labels/start", "START", w.start.position_mm, START)
+        for goal in w.goals:
+            self.label(f"world/labels/goals/{goal.name}", goal.name, goal.position_mm, GOAL)
+        for f in w.fiducials:
+            self.label(f"world/labels/fiducials/{f.name}", f.name, f.position_mm, FIDUCIAL, offset_mm=f.diameter_mm)
+        lo, hi = w.lumen.mesh.bounds
+        self.scale_bar("scale", lo, hi)
 
-    def frame_camera(self, bounds_mm: NDArray[np.float64] | None = None) -> None:
+    def label(
+        self,
+        path: str,
+        text: str,
+        at_mm: Iterable[float],
+        color: int = LABEL,
+        height_mm: float | None = None,
+        offset_mm: float = 2.0,
+    ) -> None:
+        """Write ``text`` beside the point ``at_mm`` (mm, twin frame), facing up (+z), above the phantom.
+
+        ``offset_mm`` moves the label's left edge right of the point, so the text does not cover it.
+        """
+        import meshcat.geometry as g
+        import meshcat.transformations as tf
+
+        from autonav.viz.labels import text_png
+
+        h = self.label_height_mm if height_mm is None else float(height_mm)
+        png, aspect = text_png(text, color)
+        tex = g.ImageTexture(image=g.PngImage(png))
+        mat = g.MeshBasicMaterial(map=tex)
+        self.vis[path].set_object(g.Box([aspect * h * 1e-3, h * 1e-3, 1e-4]), mat)
+        p = np.asarray(list(at_mm), float)
+        top = float(self.world.lumen.mesh.bounds[1][2])
+        centre = [p[0] + offset_mm + 0.5 * aspect * h, p[1] + 0.6 * h, max(p[2], top) + 1.0]
+        self.vis[path].set_transform(tf.translation_matrix(np.asarray(centre) * 1e-3))
+
+    def label_ends(self, centerline: object) -> None:
+        """Label the centerline graph's branch ends that are not a named goal or the start."""
+        named = [np.asarray(self.world.start.position_mm, float)] + [
+            np.asarray(g.position_mm, float) for g in self.world.goals
+        ]
+        graph = centerline.graph  # type: ignore[attr-defined]
+        for n, d in graph.nodes(data=True):
+            if d.get("kind") != "end":
+                continue
+            p = np.asarray(d["position_mm"], float)
+            # Goals sit a little inside their branch's end: within a few radii is the same place.
+            size = float(np.max(np.ptp(self.world.lumen.mesh.bounds, axis=0)))
+            near = max(4.0 * float(d.get("radius_mm", 1.0)), 0.06 * size)
+            if any(float(np.linalg.norm(p - q)) < near for q in named):
+                continue
+            self.label(f"centerline/labels/end{n}", f"end {n}", p, 0xDDDDDD)
+
+    def scale_bar(self, path: str, lo_mm: NDArray[np.float64], hi_mm: NDArray[np.float64]) -> None:
+        """A bar of a round length (1, 2 or 5 x 10^k mm) with its length written, below the box's lower-left corner."""
+        from autonav.viz.labels import length_text, scale_bar_length_mm
+
+        lo, hi = np.asarray(lo_mm, float), np.asarray(hi_mm, float)
+        ext = hi - lo
+        size = float(max(ext[0], ext[1]))
+        length = scale_bar_length_mm(size)
+        h = min(self.label_height_mm, 0.04 * size)  # legible in a small (follow) window too
+        y = lo[1] - 0.06 * size
+        z = hi[2] + 1.0
+        r = min(1.5 * self.line_radius_mm, 0.004 * size)
+        bar = np.array([[lo[0], y, z], [lo[0] + length, y, z]])
+        self.polyline(f"{path}/bar", bar, SCALE, radius_mm=r)
+        for i, x in enumerate((lo[0], lo[0] + length)):  # end ticks
+            tick = np.array([[x, y - 0.3 * h, z], [x, y + 0.3 * h, z]])
+            self.polyline(f"{path}/tick{i}", tick, SCALE, radius_mm=r)
+        self.label(
+            f"{path}/text", length_text(length), [lo[0] + length, y - 0.6 * h, z], SCALE, height_mm=h, offset_mm=0.1 * h
+        )
+
+    def frame_camera(self, bounds_mm: NDArray[np.float64] | None = None, shift: bool = True) -> None:
         """Frame the phantom (or ``bounds_mm``, (2, 3) mm) in a top view, +y up: the clinician's view.
 
         meshcat's orbit controls always turn about the scene origin, and moving the camera's
         group does not move that target (a page of the aorta, 250 mm from the origin, was
         blank). So the drawing is shifted instead: every top-level group of the twin gets the
         translation that puts the framed box's centre at the origin, and the camera looks down
-        at it from a height that fits the box in the view.
+        at it from a height that fits the box in the view. With ``shift`` False the groups stay
+        where they are (the follow-robot view moves them itself) and only the height is set.
         """
-        import meshcat.transformations as tf
-
         lo, hi = (np.asarray(bounds_mm, float) if bounds_mm is not None else self.world.lumen.mesh.bounds) * 1e-3
-        c = 0.5 * (lo + hi)
-        self.offset_m = -c
-        for group in SCENE_GROUPS:
-            self.vis[group].set_transform(tf.translation_matrix(self.offset_m))
+        if shift:
+            self.shift(-0.5 * (lo + hi))
         # Height that fits the larger of the box's x and y extents (meshcat's 75 degree vertical
         # field of view, a 4:3 page), plus a margin; +z (up in the twin) is +y in meshcat's camera frame.
         ext = hi - lo
@@ -170,6 +248,14 @@ class TwinView:
         self.vis["/Grid"].set_property("visible", False)
         self.vis["/Axes"].set_property("visible", False)
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, height, 1e-3 * height])
+
+    def shift(self, offset_m: NDArray[np.float64], groups: Iterable[str] = SCENE_GROUPS) -> None:
+        """Translate the scene's top-level ``groups`` by ``offset_m`` (3,) m (meshcat's frame)."""
+        import meshcat.transformations as tf
+
+        self.offset_m = np.asarray(offset_m, float)
+        for group in groups:
+            self.vis[group].set_transform(tf.translation_matrix(self.offset_m))
 
     def static_html(self) -> str:
         """Self-contained HTML page of the current scene."""
@@ -219,7 +305,24 @@ ESTIMATE = 0x1F5FD0
 TRUTH = 0x22AA22
 MAGNET = 0x8A8A8A
 AXIS = 0xFF6600
-TRAIL = 0x1F5FD0
+TRAIL = 0x00D8F0
+MARKER = 0xFFE000
+
+
+def ring_mesh(r_in_mm: float, r_out_mm: float, sides: int = 48) -> tuple[FloatArray, IntArray]:
+    """A flat ring in the xy plane about the origin: (vertices (2 sides, 3) mm, faces (2 sides, 3))."""
+    a = 2 * np.pi * np.arange(sides) / sides
+    c, s = np.cos(a), np.sin(a)
+    v = np.vstack(
+        [
+            np.column_stack([r_in_mm * c, r_in_mm * s, np.zeros(sides)]),
+            np.column_stack([r_out_mm * c, r_out_mm * s, np.zeros(sides)]),
+        ]
+    )
+    i = np.arange(sides)
+    j = (i + 1) % sides
+    f = np.vstack([np.column_stack([i, j, sides + j]), np.column_stack([i, sides + j, sides + i])])
+    return v, f.astype(np.int64)
 
 
 def _axis_transform(p_mm: NDArray[np.float64], axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -242,25 +345,42 @@ def _axis_transform(p_mm: NDArray[np.float64], axis: NDArray[np.float64]) -> NDA
 class TwinSink:
     """The run's virtual twin in meshcat: a :class:`~autonav.runner.RunSink`.
 
-    Draws the twin (semi-transparent), the centerline graph, the route and goal, the robot
-    estimate with its uncertainty (2-sigma ellipsoid) and the truth, the trail, the magnet
-    with its spin axis and the arm's reach, and the latest X-ray frame on a panel beside the
-    twin with the seed's three speeds, the frame rate and the latency written under it.
+    Draws the twin (semi-transparent) with labels and a scale bar, the centerline graph, the
+    route and goal, the robot estimate (see-through) with its uncertainty (2-sigma ellipsoid,
+    drawn at least the robot's size) and the truth (solid), the trail, the magnet with its spin
+    axis, the field's rotation axis at the robot and the magnet-to-robot line, and the latest
+    X-ray frame on a panel beside the twin with the seed's three speeds, the frame rate, the
+    latency and the magnet's distance written under it.
 
     Parameters
     ----------
     record : path or None
-        Write a self-contained HTML replay (meshcat animation of robot, truth and magnet) here
-        when the run ends.
+        Write a self-contained HTML replay here when the run ends: the scene animated in
+        simulated time (robot, truth, uncertainty, trail so far, magnet and field axis) with the
+        X-ray frame of each moment and a clock on a panel beside it. It plays on opening;
+        ``FILE#t=12.5`` opens it paused at 12.5 s.
     image_every : int
-        Send the X-ray panel every this many frames (PNG encoding costs a few ms).
+        Send the live X-ray panel every this many frames (PNG encoding costs a few ms).
     view : TwinView or None
         An existing view to draw into (its server is reused).
     host : str
         The address a new view's server binds.
     show_reach : bool
         Draw the arm's reach (a wireframe sphere of the reach radius around its base).
+    follow : bool
+        Keep the robot at the centre of a close view (for robots too small to see in the
+        whole phantom): a window of ``follow_window_mm`` moves with the estimate.
+    follow_window_mm : float or None
+        The follow view's width, mm (default: 30 robot radii, at least 20 mm).
+    replay : FrameStoreSettings or None
+        How many X-ray frames the replay keeps, and how finely.
     """
+
+    # The replay's animation clock: keyframes at simulated time x this rate, so its seconds
+    # are the run's seconds.
+    ANIM_FPS = 30
+    # The replay's trail is cut into at most this many pieces, each shown once its end is reached.
+    TRAIL_PIECES = 300
 
     def __init__(
         self,
@@ -270,20 +390,40 @@ class TwinSink:
         view: TwinView | None = None,
         host: str = LOOPBACK,
         show_reach: bool = False,
+        follow: bool = False,
+        follow_window_mm: float | None = None,
+        replay: object | None = None,
     ) -> None:
+        from autonav.errors import SettingsError
+        from autonav.viz.replay import FrameStore, FrameStoreSettings
+
+        if follow_window_mm is not None and not (1.0 <= float(follow_window_mm) <= 1e4):
+            raise SettingsError(f"follow_window_mm must be in [1, 10000] mm, got {follow_window_mm}")
+        if replay is not None and not isinstance(replay, FrameStoreSettings):
+            raise SettingsError("replay must be a FrameStoreSettings")
         self.view = view or TwinView(world, host=host)
+        self.world = world
         self.show_reach = show_reach
+        self.follow = bool(follow)
+        self.follow_window_mm = float(
+            follow_window_mm if follow_window_mm is not None else max(20.0, 30.0 * world.robot.radius_mm)
+        )
         self.vis = self.view.vis
         self.record = record
         self.image_every = max(1, int(image_every))
         self._trail: list[NDArray[np.float64]] = []
+        self._trail_t: list[float] = []
         self._k = 0
         self._anim: object | None = None
+        self._store = FrameStore(replay) if record else None
         self._fps = world.imaging.pulse_rate_pps  # replaced by the measured frame rate once frames arrive
         self._t_last: float | None = None
         self._panel_pose: NDArray[np.float64] | None = None
         self._two_sigma_mm = np.zeros(3)
         self._min_sd_mm = 0.5 * world.robot.radius_mm
+        self._centre_mm: NDArray[np.float64] | None = None
+        # The trail over the route it follows (thicker), so progress along the route shows.
+        self._trail_r = 2.0 * self.view.line_radius_mm
         self.html_path: str | None = None
 
     @property
@@ -299,22 +439,45 @@ class TwinSink:
         cl = centerline_for(world)
         for i, (_, _, d) in enumerate(cl.graph.edges(data=True)):
             self.view.polyline(f"plan/centerline/{i}", d["points_mm"], CENTERLINE)
+        self.view.label_ends(cl)
+        r = world.robot.radius_mm
         # The estimate see-through and a little larger than the robot, the truth solid inside it:
         # both stay visible when they agree (the opaque estimate used to hide the truth).
         self.vis["robot/estimate"].set_object(
-            g.Sphere(1.3 * world.robot.radius_mm * 1e-3),
+            g.Sphere(1.3 * r * 1e-3),
             g.MeshLambertMaterial(color=ESTIMATE, opacity=0.35, transparent=True),
         )
         self.vis["robot/uncertainty"].set_object(
             g.Sphere(1e-3), g.MeshLambertMaterial(color=ESTIMATE, opacity=0.2, transparent=True)
         )
-        self.vis["robot/truth"].set_object(g.Sphere(world.robot.radius_mm * 1e-3), g.MeshLambertMaterial(color=TRUTH))
+        self.vis["robot/truth"].set_object(g.Sphere(r * 1e-3), g.MeshLambertMaterial(color=TRUTH))
+        # A ring around the robot, 1.5 % of the phantom's size: a 1.5 mm helix is a few pixels
+        # in the whole-phantom view, the ring finds it (in the top view it circles the robot).
+        lo, hi = world.lumen.mesh.bounds
+        ring_r = max(2.0 * r, 0.015 * float(np.max(hi - lo)))
+        if self.follow:
+            ring_r = max(2.0 * r, 0.04 * self.follow_window_mm)
+        rv, rf = ring_mesh(ring_r, 1.3 * ring_r)
+        self.vis["robot/marker"].set_object(
+            g.TriangularMeshGeometry(rv * 1e-3, rf), g.MeshBasicMaterial(color=MARKER, opacity=0.9, transparent=True)
+        )
+        # The field's rotation axis at the robot (what the helix turns about), 6 radii long.
+        self.vis["robot/field"].set_object(
+            g.Cylinder(6.0 * r * 1e-3, 0.15 * r * 1e-3), g.MeshLambertMaterial(color=AXIS)
+        )
         m = world.magnet
+        # See-through: above the phantom in the top view, an opaque magnet hid the robot.
         self.vis["magnet/body"].set_object(
-            g.Cylinder(m.length_mm * 1e-3, 0.5 * m.diameter_mm * 1e-3), g.MeshLambertMaterial(color=MAGNET)
+            g.Cylinder(m.length_mm * 1e-3, 0.5 * m.diameter_mm * 1e-3),
+            g.MeshLambertMaterial(color=MAGNET, opacity=0.3, transparent=True),
         )
         self.vis["magnet/axis"].set_object(
             g.Cylinder(1.6 * m.length_mm * 1e-3, 1.5e-3), g.MeshLambertMaterial(color=AXIS)
+        )
+        # Magnet to robot: a unit-length (1 mm) rod stretched along the line each frame.
+        self.vis["magnet/link"].set_object(
+            g.Cylinder(1e-3, 0.5 * self.view.line_radius_mm * 1e-3),
+            g.MeshBasicMaterial(color=MAGNET, opacity=0.6, transparent=True),
         )
         lim = world.arm
         if self.show_reach:  # off by default: the 800 mm sphere filled the view
@@ -324,19 +487,43 @@ class TwinSink:
             )
             self.vis["arm/reach"].set_transform(tf.translation_matrix(np.asarray(lim.base_mm, float) * 1e-3))
         lo, hi = world.lumen.mesh.bounds
+        if self.follow:
+            # The window is centred on the origin (the scene moves under it); panel and scale
+            # bar are drawn for the window and stay put.
+            half = 0.5 * self.follow_window_mm
+            lo = np.array([-half, -half, lo[2]])
+            hi = np.array([half, half, hi[2]])
+            self.vis["scale"].delete()
+            self.view.scale_bar("scale", lo, hi)
+            self.view.shift(np.zeros(3), groups=("xray", "scale"))
         # The X-ray panel: beside the twin (above it in the top view), facing up (+z), as wide as the phantom.
         width = float(hi[0] - lo[0]) * 1e-3
         self._panel_size = (width, width * 0.75)
         centre = [0.5 * (lo[0] + hi[0]) * 1e-3, (hi[1] * 1e-3) + 0.6 * width + 0.02, 0.5 * (lo[2] + hi[2]) * 1e-3]
+        if self.follow:
+            centre[1] = hi[1] * 1e-3 + 0.6 * width + 0.1 * width
         self._panel_pose = tf.translation_matrix(centre)
-        # Frame the phantom and the panel together.
+        # Frame the phantom (or the follow window) and the panel together.
         panel_hi = 1e3 * (np.array(centre) + [0.5 * width, 0.5 * width * 0.9, 0.0])
-        self.view.frame_camera(np.vstack([lo, np.maximum(hi, panel_hi)]))
+        self._live_bounds = np.vstack([lo, np.maximum(hi, panel_hi)])
+        self.view.frame_camera(self._live_bounds, shift=not self.follow)
+        if self.follow:
+            self._follow(np.asarray(world.start.position_mm, float))
         if self.record:
             from meshcat.animation import Animation
 
-            self._anim = Animation(default_framerate=int(round(self._fps)))
+            self._anim = Animation(default_framerate=self.ANIM_FPS)
         self._draw_route(route)
+
+    def _follow(self, p_mm: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+        """Move the phantom so that ``p_mm`` is at the centre of the follow view; the groups' transforms."""
+        import meshcat.transformations as tf
+
+        self._centre_mm = np.asarray(p_mm, float)
+        T = tf.translation_matrix(-self._centre_mm * 1e-3)
+        for group in MOVING_GROUPS:
+            self.vis[group].set_transform(T)
+        return {group: T for group in MOVING_GROUPS}
 
     def _draw_route(self, route: object) -> None:
         if route is None:
@@ -349,29 +536,49 @@ class TwinSink:
             radius_mm=1.6 * self.view.line_radius_mm,
         )
 
-    def _panel(self, rec: object) -> None:
+    def _readout(self, rec: object) -> str:
+        """The moment's figures in words (for the live panel and the replay's)."""
+        step = rec.step  # type: ignore[attr-defined]
+        truth = getattr(rec, "frame_truth", None) or rec.truth  # type: ignore[attr-defined]
+        v = rec.velocities_mm_s  # type: ignore[attr-defined]
+        s2 = self._two_sigma_mm
+        d_mm = float(np.linalg.norm(truth.arm.position_mm - truth.robot_position_mm))
+        return (
+            f"speed {v.get('instant_mm_s', 0):.2f} mm/s (1 s {v.get('avg_1s_mm_s', 0):.2f}, "
+            f"10 s {v.get('avg_10s_mm_s', 0):.2f})\n"
+            f"2-sigma {s2[0]:.2f} x {s2[1]:.2f} x {s2[2]:.2f} mm   {self._fps:.1f} fps   "
+            f"{step.timings_ms['total']:.1f} ms\n"
+            f"magnet {d_mm:.0f} mm from the robot, {truth.arm.frequency_hz:.1f} Hz, "
+            f"field {truth.b_min_mT:.1f} mT\n"
+            f"{step.status[:60]}"
+        )
+
+    def _panel_image(self, rec: object) -> NDArray[np.uint8] | None:
+        """The frame in colour with the detection's box (None without a frame)."""
         import cv2
-        import meshcat.geometry as g
 
         fr = rec.frame  # type: ignore[attr-defined]
         if fr is None:
-            return
-        img = cv2.cvtColor(np.asarray(fr.image), cv2.COLOR_GRAY2BGR)
+            return None
+        img = np.asarray(cv2.cvtColor(np.asarray(fr.image), cv2.COLOR_GRAY2BGR), np.uint8)
         loc = rec.step.localization  # type: ignore[attr-defined]
         if loc is not None and loc.detection.bbox_px is not None:
             x0, y0, x1, y1 = (int(round(v)) for v in loc.detection.bbox_px)
             cv2.rectangle(img, (x0, y0), (x1, y1), (0, 200, 255), 1)
-        v = rec.velocities_mm_s  # type: ignore[attr-defined]
-        lat = rec.step.timings_ms["total"]  # type: ignore[attr-defined]
-        hud = np.full((60, img.shape[1], 3), 30, np.uint8)
-        text1 = f"t {rec.step.time_s:6.2f} s  v {v.get('instant_mm_s', 0):5.2f} / 1s {v.get('avg_1s_mm_s', 0):5.2f} / 10s {v.get('avg_10s_mm_s', 0):5.2f} mm/s"  # type: ignore[attr-defined]
-        s2 = self._two_sigma_mm
-        text2 = (
-            f"{self._fps:.1f} fps  {lat:5.2f} ms  2-sigma {s2[0]:.2f} x {s2[1]:.2f} x {s2[2]:.2f} mm  "
-            f"{rec.step.status[:24]}"  # type: ignore[attr-defined]
-        )
-        cv2.putText(hud, text1, (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-        cv2.putText(hud, text2, (6, 48), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        return img
+
+    def _panel(self, rec: object, img: NDArray[np.uint8] | None, text: str) -> None:
+        import cv2
+        import meshcat.geometry as g
+
+        if img is None:
+            return
+        lines = text.split("\n")
+        line_h = 22
+        hud = np.full((line_h * len(lines) + 10, img.shape[1], 3), 30, np.uint8)
+        t = rec.step.time_s  # type: ignore[attr-defined]
+        for i, line in enumerate([f"t {t:.2f} s   " + lines[0]] + lines[1:]):
+            cv2.putText(hud, line, (6, 20 + line_h * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         img = np.vstack([img, hud])
         ok, png = cv2.imencode(".png", img)
         if not ok:
@@ -386,6 +593,8 @@ class TwinSink:
     def frame(self, rec: object) -> None:
         import meshcat.transformations as tf
 
+        from autonav.control.actuation import current_field_axis
+
         step = rec.step  # type: ignore[attr-defined]
         if self._t_last is not None and step.time_s > self._t_last:
             self._fps = 1.0 / (step.time_s - self._t_last)
@@ -396,30 +605,58 @@ class TwinSink:
         if step.replanned:
             self._draw_route(rec.route)  # type: ignore[attr-defined]
         poses: dict[str, NDArray[np.float64]] = {}
+        scales: dict[str, list[float]] = {}
         if est.valid:
             poses["robot/estimate"] = tf.translation_matrix(est.position_mm * 1e-3)
             sd = np.sqrt(np.clip(np.diag(est.covariance_mm2), 1e-6, None))
             self._two_sigma_mm = 2.0 * sd
-            T = tf.translation_matrix(est.position_mm * 1e-3)
             # 2-sigma, drawn at least as large as the robot (a 0.06 mm ellipsoid was invisible);
             # the real size is written on the X-ray panel.
-            T[:3, :3] = np.diag(np.maximum(2.0 * sd, 2.0 * self._min_sd_mm))  # the unit sphere is 1 mm
+            scale = np.maximum(2.0 * sd, 2.0 * self._min_sd_mm)  # the unit sphere is 1 mm
+            T = tf.translation_matrix(est.position_mm * 1e-3)
+            T[:3, :3] = np.diag(scale)
             poses["robot/uncertainty"] = T
+            scales["robot/uncertainty"] = [float(x) for x in scale]
             self._trail.append(est.position_mm.copy())
-        poses["robot/truth"] = tf.translation_matrix(truth.robot_position_mm * 1e-3)
+            self._trail_t.append(float(step.time_s))
+        p = np.asarray(truth.robot_position_mm, float)
+        poses["robot/truth"] = tf.translation_matrix(p * 1e-3)
+        poses["robot/marker"] = poses["robot/truth"]
         arm = truth.arm
         poses["magnet/body"] = _axis_transform(arm.position_mm, arm.axis)
         poses["magnet/axis"] = _axis_transform(arm.position_mm, arm.axis)
+        poses["robot/field"] = _axis_transform(p, current_field_axis(p, arm))
+        link = p - np.asarray(arm.position_mm, float)
+        T = _axis_transform(0.5 * (p + np.asarray(arm.position_mm, float)), link)
+        length = max(float(np.linalg.norm(link)), 1e-3)
+        T[:3, 1] *= length  # the rod is 1 mm long along its y axis
+        poses["magnet/link"] = T
+        scales["magnet/link"] = [1.0, length, 1.0]
+        if self.follow:
+            centre = est.position_mm if est.valid else self._centre_mm
+            if centre is not None:
+                poses.update(self._follow(centre))
         for path, T in poses.items():
-            self.vis[path].set_transform(T)
+            if path not in MOVING_GROUPS:  # the groups were moved by _follow
+                self.vis[path].set_transform(T)
         if self._anim is not None:
-            with self._anim.at_frame(self.vis, self._k) as af:  # type: ignore[attr-defined]
+            k = int(round(step.time_s * self.ANIM_FPS))
+            with self._anim.at_frame(self.vis, k) as af:  # type: ignore[attr-defined]
                 for path, T in poses.items():
-                    af[path].set_transform(T)
-        if self._k % self.image_every == 0:
-            self._panel(rec)
+                    af[path].set_transform(T)  # position and rotation (meshcat drops the scale)
+                for path, sc in scales.items():
+                    af[path].set_property("scale", "vector3", sc)
+        keep = self._store is not None and self._store.wants(step.time_s)
+        live = self._k % self.image_every == 0
+        if keep or live:
+            text, img = self._readout(rec), self._panel_image(rec)
+            if keep and self._store is not None:
+                self._store.add(step.time_s, img, text)
+            if live:
+                self._panel(rec, img, text)
+        if live:
             if len(self._trail) >= 2:
-                self.view.polyline("robot/trail", np.array(self._trail), TRAIL)
+                self.view.polyline("robot/trail", np.array(self._trail), TRAIL, radius_mm=self._trail_r)
         self._k += 1
 
     def close(self, summary: dict[str, object]) -> None:
@@ -434,15 +671,51 @@ class TwinSink:
             self.view.reconnect()
             self._finish()
 
+    def _trail_pieces(self) -> None:
+        """The trail cut into pieces, each shown from the moment its last point was reached."""
+        if self._anim is None or len(self._trail) < 2:
+            return
+        pts = np.array(self._trail)
+        ts = np.array(self._trail_t)
+        n = len(pts)
+        cuts = np.unique(np.linspace(0, n - 1, min(self.TRAIL_PIECES, n - 1) + 1).round().astype(int))
+        self.vis["robot/trail"].delete()
+        for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
+            path = f"robot/trail/{i}"
+            self.view.polyline(path, pts[a : b + 1], TRAIL, radius_mm=self._trail_r)
+            k = int(round(ts[b] * self.ANIM_FPS))
+            with self._anim.at_frame(self.vis, 0) as af:  # type: ignore[attr-defined]
+                af[path].set_property("visible", "boolean", False)
+            with self._anim.at_frame(self.vis, max(k, 1)) as af:  # type: ignore[attr-defined]
+                af[path].set_property("visible", "boolean", True)
+
     def _finish(self) -> None:
         if len(self._trail) >= 2:
-            self.view.polyline("robot/trail", np.array(self._trail), TRAIL)
-        if self.record:
-            from autonav.fileio import write_text_atomic
+            self.view.polyline("robot/trail", np.array(self._trail), TRAIL, radius_mm=self._trail_r)
+        if not self.record:
+            return
+        from autonav.fileio import write_text_atomic
+        from autonav.viz.replay import replay_html
 
-            if self._anim is not None:
-                # Plays on opening, once (it did not play until Controls -> Animations -> play).
-                self.vis.set_animation(self._anim, play=True, repetitions=1)
-            html = self.view.static_html()
-            write_text_atomic(self.record, html)
-            self.html_path = str(self.record)
+        self._trail_pieces()
+        if self._anim is not None:
+            # Plays on opening, once (it did not play until Controls -> Animations -> play).
+            self.vis.set_animation(self._anim, play=True, repetitions=1)
+        # The replay shows the X-ray frame of each moment on its own panel (bottom left): the
+        # 3-D panel (the last frame) is hidden, and the phantom framed to the right of the panel.
+        self.vis["xray/panel"].set_property("visible", False)
+        if not self.follow:
+            lo, hi = self.world.lumen.mesh.bounds
+            width = float(hi[0] - lo[0])
+            self.view.frame_camera(np.vstack([lo - [0.8 * width, 0.0, 0.0], hi]))
+        else:
+            half = 0.5 * self.follow_window_mm
+            self.view.frame_camera(np.array([[-2.6 * half, -half, -half], [half, half, half]]), shift=False)
+        html = self.view.static_html()
+        frames = self._store.frames if self._store is not None else ()
+        duration = self._t_last if self._t_last is not None else 0.0
+        write_text_atomic(self.record, replay_html(html, frames, duration))
+        self.html_path = str(self.record)
+        # The live view goes back to its own framing, with its panel.
+        self.vis["xray/panel"].set_property("visible", True)
+        self.view.frame_camera(self._live_bounds, shift=not self.follow)

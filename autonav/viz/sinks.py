@@ -14,7 +14,7 @@ def make_sinks(spec: SinksSpec, world: World) -> tuple[list[Any], TwinSink | Non
     sinks: list[Any] = []
     twin = None
     if spec.view or spec.record:
-        twin = TwinSink(world, record=spec.record, host=spec.host)
+        twin = TwinSink(world, record=spec.record, host=spec.host, follow=spec.follow)
         sinks.append(twin)
     if spec.video:
         from autonav.viz.video import VideoSink
