@@ -151,9 +151,13 @@ class TwinView:
             self._sphere(f"world/fiducials/{f.name}", f.position_mm, 0.5 * f.diameter_mm, FIDUCIAL)
         for i, p in enumerate(w.truth_centerline):
             self.polyline(f"world/truth/{i}", np.array([p.start_mm, p.end_mm]), 0x888888)
-        self.label("world/labels/start", "START", w.start.position_mm, START)
+        # Start and goal labels clear of the robot's ring (TwinSink) when it sits there.
+        clear = 1.4 * max(
+            2.0 * w.robot.radius_mm, 0.015 * float(np.max(w.lumen.mesh.bounds[1] - w.lumen.mesh.bounds[0]))
+        )
+        self.label("world/labels/start", "START", w.start.position_mm, START, offset_mm=clear)
         for goal in w.goals:
-            self.label(f"world/labels/goals/{goal.name}", goal.name, goal.position_mm, GOAL)
+            self.label(f"world/labels/goals/{goal.name}", goal.name, goal.position_mm, GOAL, offset_mm=clear)
         for f in w.fiducials:
             self.label(f"world/labels/fiducials/{f.name}", f.name, f.position_mm, FIDUCIAL, offset_mm=f.diameter_mm)
         lo, hi = w.lumen.mesh.bounds
@@ -225,7 +229,7 @@ class TwinView:
             f"{path}/text", length_text(length), [lo[0] + length, y - 0.6 * h, z], SCALE, height_mm=h, offset_mm=0.1 * h
         )
 
-    def frame_camera(self, bounds_mm: NDArray[np.float64] | None = None, shift: bool = True) -> None:
+    def frame_camera(self, bounds_mm: NDArray[np.float64] | None = None, shift: bool = True) -> float:
         """Frame the phantom (or ``bounds_mm``, (2, 3) mm) in a top view, +y up: the clinician's view.
 
         meshcat's orbit controls always turn about the scene origin, and moving the camera's
@@ -234,6 +238,11 @@ class TwinView:
         translation that puts the framed box's centre at the origin, and the camera looks down
         at it from a height that fits the box in the view. With ``shift`` False the groups stay
         where they are (the follow-robot view moves them itself) and only the height is set.
+
+        Returns
+        -------
+        float
+            The camera's height above the (shifted) origin, m: it looks straight down at it.
         """
         lo, hi = (np.asarray(bounds_mm, float) if bounds_mm is not None else self.world.lumen.mesh.bounds) * 1e-3
         if shift:
@@ -248,6 +257,7 @@ class TwinView:
         self.vis["/Grid"].set_property("visible", False)
         self.vis["/Axes"].set_property("visible", False)
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, height, 1e-3 * height])
+        return height
 
     def shift(self, offset_m: NDArray[np.float64], groups: Iterable[str] = SCENE_GROUPS) -> None:
         """Translate the scene's top-level ``groups`` by ``offset_m`` (3,) m (meshcat's frame)."""
@@ -310,7 +320,10 @@ MARKER = 0xFFE000
 
 
 def ring_mesh(r_in_mm: float, r_out_mm: float, sides: int = 48) -> tuple[FloatArray, IntArray]:
-    """A flat ring in the xy plane about the origin: (vertices (2 sides, 3) mm, faces (2 sides, 3))."""
+    """A flat ring in the xy plane about the origin: (vertices (2 sides, 3) mm, faces (4 sides, 3)).
+
+    Both windings, so it shows from above and below (three.js culls back faces).
+    """
     a = 2 * np.pi * np.arange(sides) / sides
     c, s = np.cos(a), np.sin(a)
     v = np.vstack(
@@ -322,7 +335,7 @@ def ring_mesh(r_in_mm: float, r_out_mm: float, sides: int = 48) -> tuple[FloatAr
     i = np.arange(sides)
     j = (i + 1) % sides
     f = np.vstack([np.column_stack([i, j, sides + j]), np.column_stack([i, sides + j, sides + i])])
-    return v, f.astype(np.int64)
+    return v, np.vstack([f, f[:, ::-1]]).astype(np.int64)
 
 
 def _axis_transform(p_mm: NDArray[np.float64], axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -425,6 +438,7 @@ class TwinSink:
         # The trail over the route it follows (thicker), so progress along the route shows.
         self._trail_r = 2.0 * self.view.line_radius_mm
         self.html_path: str | None = None
+        self.replay_camera: tuple[NDArray[np.float64], float] | None = None
 
     @property
     def url(self) -> str:
@@ -458,9 +472,7 @@ class TwinSink:
         if self.follow:
             ring_r = max(2.0 * r, 0.04 * self.follow_window_mm)
         rv, rf = ring_mesh(ring_r, 1.3 * ring_r)
-        self.vis["robot/marker"].set_object(
-            g.TriangularMeshGeometry(rv * 1e-3, rf), g.MeshBasicMaterial(color=MARKER, opacity=0.9, transparent=True)
-        )
+        self.vis["robot/marker"].set_object(g.TriangularMeshGeometry(rv * 1e-3, rf), g.MeshBasicMaterial(color=MARKER))
         # The field's rotation axis at the robot (what the helix turns about), 6 radii long.
         self.vis["robot/field"].set_object(
             g.Cylinder(6.0 * r * 1e-3, 0.15 * r * 1e-3), g.MeshLambertMaterial(color=AXIS)
@@ -477,7 +489,7 @@ class TwinSink:
         # Magnet to robot: a unit-length (1 mm) rod stretched along the line each frame.
         self.vis["magnet/link"].set_object(
             g.Cylinder(1e-3, 0.5 * self.view.line_radius_mm * 1e-3),
-            g.MeshBasicMaterial(color=MAGNET, opacity=0.6, transparent=True),
+            g.MeshLambertMaterial(color=MAGNET, opacity=0.6, transparent=True),
         )
         lim = world.arm
         if self.show_reach:  # off by default: the 800 mm sphere filled the view
@@ -707,10 +719,12 @@ class TwinSink:
         if not self.follow:
             lo, hi = self.world.lumen.mesh.bounds
             width = float(hi[0] - lo[0])
-            self.view.frame_camera(np.vstack([lo - [0.8 * width, 0.0, 0.0], hi]))
+            height = self.view.frame_camera(np.vstack([lo - [0.8 * width, 0.0, 0.0], hi]))
         else:
             half = 0.5 * self.follow_window_mm
-            self.view.frame_camera(np.array([[-2.6 * half, -half, -half], [half, half, half]]), shift=False)
+            height = self.view.frame_camera(np.array([[-2.6 * half, -half, -half], [half, half, half]]), shift=False)
+        # Where the replay's camera is (its groups' offset and the height above it, m), for tests.
+        self.replay_camera = (self.view.offset_m.copy(), height)
         html = self.view.static_html()
         frames = self._store.frames if self._store is not None else ()
         duration = self._t_last if self._t_last is not None else 0.0
