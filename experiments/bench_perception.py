@@ -42,7 +42,7 @@ from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
 from autonav.world import World, resolve_world
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plotting import line_plot  # noqa: E402
+from plotting import COLORS, figure, log_axes, save, style  # noqa: E402
 
 OUT = Path("experiments/out/perception")
 HELD_OUT_SEED = 50000
@@ -125,20 +125,75 @@ def part_accuracy(n: int) -> dict:
 
 
 def part_dose(n: int) -> dict:
+    """Centre error of the frames where the robot was found, and the share found, against the dose.
+
+    A miss is counted in ``found``, never as an error value (a placeholder error would be data).
+    """
     doses = [30, 100, 300, 1000, 3000]
-    res: dict[str, list] = {"dose_photons_per_px": doses}
+    res: dict[str, list] = {"dose_photons_per_px": doses, "frames_per_dose": [n] * len(doses)}
     for wid in ("maze-v1", "branch-v1"):
         w = resolve_world(wid)
         for kind in ("learned", "classical"):
-            med, p95 = [], []
+            med, q25, q75, found = [], [], [], []
             for i, dose in enumerate(doses):
                 e = errors(w, render_set(w, "cine", dose, HELD_OUT_SEED + 100 + i, n), kind)
-                e = np.minimum(e, 100.0)  # a miss counts as 100 px
-                med.append(round(float(np.median(e)), 3))
-                p95.append(round(float(np.percentile(e, 95)), 3))
+                f = e[np.isfinite(e)]
+                found.append(round(len(f) / len(e), 3))
+                med.append(round(float(np.median(f)), 3) if len(f) else None)
+                q25.append(round(float(np.percentile(f, 25)), 3) if len(f) else None)
+                q75.append(round(float(np.percentile(f, 75)), 3) if len(f) else None)
             res[f"{wid}/{kind}/median_px"] = med
-            res[f"{wid}/{kind}/p95_px"] = p95
+            res[f"{wid}/{kind}/q25_px"] = q25
+            res[f"{wid}/{kind}/q75_px"] = q75
+            res[f"{wid}/{kind}/found"] = found
     return res
+
+
+def plot_dose(d: dict) -> None:
+    doses = np.array(d["dose_photons_per_px"], float)
+    fig, (ax_e, ax_f) = figure(ncols=2)
+    k = 0
+    for wid in ("maze-v1", "branch-v1"):
+        for kind in ("learned", "classical"):
+            pre = f"{wid}/{kind}"
+            med = np.array([np.nan if v is None else v for v in d[f"{pre}/median_px"]], float)
+            lo = med - np.array([np.nan if v is None else v for v in d[f"{pre}/q25_px"]], float)
+            hi = np.array([np.nan if v is None else v for v in d[f"{pre}/q75_px"]], float) - med
+            ls = "-" if kind == "learned" else "--"
+            ax_e.errorbar(doses, med, yerr=[lo, hi], ls=ls, marker="o", ms=4, capsize=3, color=COLORS[k], label=pre)
+            ax_f.plot(doses, np.array(d[f"{pre}/found"]) * 100.0, ls=ls, marker="o", ms=4, color=COLORS[k], label=pre)
+            k += 1
+    log_axes(ax_e, x=True, y=True)
+    log_axes(ax_f, x=True)
+    ax_f.set_ylim(-5, 105)
+    n = d["frames_per_dose"][0]
+    style(
+        ax_e, "dose, photons/px per pulse", "centre error of found frames, px", "Median (bars: 25-75 %)", legend=False
+    )
+    style(ax_f, "dose, photons/px per pulse", "frames with the robot found, %", "Found")
+    save(
+        fig,
+        OUT / "error_vs_dose.png",
+        f"Detection against dose ({n} held-out frames per dose, whole-frame acquisition)",
+    )
+
+
+def plot_tracking(tr: dict) -> None:
+    fig, ax = figure()
+    for i, (key, label) in enumerate(
+        (("kalman_rms_mm", "Kalman tracker"), ("hold_last_rms_mm", "hold the last measurement"))
+    ):
+        m = np.array(tr[key], float)
+        sd = np.array(tr.get(key.replace("_rms_mm", "_rms_sd_mm"), [0.0] * len(m)), float)
+        ax.errorbar(tr["pps"], m, yerr=sd, marker="o", ms=4, capsize=3, color=COLORS[i], label=label)
+    log_axes(ax, x=True)
+    ax.set_xticks(tr["pps"], [f"{p:g}" for p in tr["pps"]])
+    style(ax, "pulse rate, pulses/s (camera at 30 frames/s)", "in-plane RMS error, mm")
+    save(
+        fig,
+        OUT / "tracking_vs_pps.png",
+        f"Tracking a helix at 5 mm/s between pulses (mean +- 1 sd over {tr.get('seeds', '?')} seeds)",
+    )
 
 
 def part_false(n: int) -> dict:
@@ -165,9 +220,11 @@ def part_tracking(seconds: float, seeds: int) -> dict:
     cal = world_calibration(w)
     speed = 5.0
     res: dict[str, list] = {"pps": [30.0, 15.0, 7.5, 3.75], "kalman_rms_mm": [], "hold_last_rms_mm": []}
+    res["kalman_rms_sd_mm"], res["hold_last_rms_sd_mm"] = [], []
     for pps in res["pps"]:
-        ek, eh = [], []
+        rk, rh = [], []  # per seed
         for s in range(seeds):
+            ek, eh = [], []
             cam = XRayCamera(w, XRaySettings(pps=pps, dose_photons_per_px=1000.0), seed=HELD_OUT_SEED + 300 + s)
             loc = make_localizer(w, cal, "learned", tracker=Tracker(TrackerSettings(accel_sigma_mm_s2=10.0)))
             x0 = 40.0 + 20.0 * s
@@ -183,8 +240,13 @@ def part_tracking(seconds: float, seeds: int) -> dict:
                     continue
                 ek.append(float(np.linalg.norm(out.estimate.position_mm[:2] - p[:2])))
                 eh.append(float(np.linalg.norm(last - p[:2])))
-        res["kalman_rms_mm"].append(round(float(np.sqrt(np.mean(np.square(ek)))), 4))
-        res["hold_last_rms_mm"].append(round(float(np.sqrt(np.mean(np.square(eh)))), 4))
+            rk.append(float(np.sqrt(np.mean(np.square(ek)))))
+            rh.append(float(np.sqrt(np.mean(np.square(eh)))))
+        res["kalman_rms_mm"].append(round(float(np.mean(rk)), 4))
+        res["hold_last_rms_mm"].append(round(float(np.mean(rh)), 4))
+        res["kalman_rms_sd_mm"].append(round(float(np.std(rk, ddof=1)), 4) if seeds > 1 else 0.0)
+        res["hold_last_rms_sd_mm"].append(round(float(np.std(rh, ddof=1)), 4) if seeds > 1 else 0.0)
+    res["seeds"] = seeds  # type: ignore[assignment]
     return res
 
 
@@ -281,27 +343,15 @@ def main() -> None:
     if "dose" in parts:
         report["dose"] = part_dose(max(10, n // 2))
         d = report["dose"]
-        line_plot(
-            OUT / "error_vs_dose.png",
-            [(k, np.log10(d["dose_photons_per_px"]), np.log10(v)) for k, v in d.items() if k.endswith("median_px")],
-            "log10 dose, photons/px",
-            "log10 median centre error, px (miss = 100 px)",
-            "Centre error vs dose",
-        )
+        plot_dose(d)
         print(json.dumps({"dose": d}, indent=1), flush=True)
     if "false" in parts:
         report["false_detections"] = part_false(max(10, n // 2))
         print(json.dumps({"false_detections": report["false_detections"]}, indent=1), flush=True)
     if "tracking" in parts:
-        report["tracking"] = part_tracking(6.0 if a.quick else 10.0, 2 if a.quick else 3)
+        report["tracking"] = part_tracking(6.0 if a.quick else 10.0, 2 if a.quick else 5)
         tr = report["tracking"]
-        line_plot(
-            OUT / "tracking_vs_pps.png",
-            [("Kalman", tr["pps"], tr["kalman_rms_mm"]), ("hold last", tr["pps"], tr["hold_last_rms_mm"])],
-            "pulse rate, pps",
-            "RMS error, mm",
-            "Tracking at 5 mm/s vs pulse rate",
-        )
+        plot_tracking(tr)
         print(json.dumps({"tracking": tr}, indent=1), flush=True)
     if "latency" in parts:
         report["latency_one_core"] = part_latency(100 if a.quick else 400)

@@ -20,7 +20,7 @@ from autonav.runner import RunSettings, run_episode
 from autonav.world import World, resolve_world
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plotting import line_plot  # noqa: E402
+from plotting import COLORS, errorbars, figure, log_axes, save, style  # noqa: E402
 
 OUT = Path("experiments/out/figures")
 PPS = (30.0, 15.0, 7.5, 3.75)
@@ -45,6 +45,8 @@ def _one(job: tuple[str, str, float, int]) -> dict:
         "success": s["success"],
         "twin": s["twin_error_rms_mm"],
         "pulses": s["dose"]["pulses"],
+        "photons_per_px": s["dose"].get("photons_per_px_per_pulse"),
+        "time_to_goal_s": s["time_to_goal_s"],
     }
 
 
@@ -57,31 +59,43 @@ def main() -> None:
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(_one, jobs))
     table = []
-    series_s, series_e = [], []
-    for wid in ("maze-v1", "branch-v1"):
-        succ, err, pulses = [], [], []
-        for p in PPS:
-            rs = [r for r in rows if r["world"] == wid and r["pps"] == p]
-            succ.append(float(np.mean([r["success"] for r in rs])))
-            err.append(float(np.mean([r["twin"] for r in rs if r["twin"] is not None])))
-            pulses.append(float(np.mean([r["pulses"] for r in rs])))
+    fig, (ax_d, ax_e, ax_t) = figure(ncols=3, size=(16.0, 4.4))
+    for i, wid in enumerate(("maze-v1", "branch-v1")):
+        by_rate = [[r for r in rows if r["world"] == wid and r["pps"] == p] for p in PPS]
+        for p, rs in zip(PPS, by_rate, strict=True):
+            twin = [r["twin"] for r in rs if r["twin"] is not None]
+            done = [r["time_to_goal_s"] for r in rs if r["success"]]
             table.append(
                 {
                     "world": wid,
                     "pps": p,
-                    "success_rate": succ[-1],
-                    "twin_error_rms_mm": round(err[-1], 4),
-                    "pulses_mean": pulses[-1],
+                    "seeds": len(rs),
+                    "success": f"{sum(r['success'] for r in rs)}/{len(rs)}",
+                    "pulses_mean": round(float(np.mean([r["pulses"] for r in rs])), 1),
+                    "pulses_sd": round(float(np.std([r["pulses"] for r in rs], ddof=1)), 1) if len(rs) > 1 else 0.0,
+                    "twin_error_rms_mm_mean": round(float(np.mean(twin)), 4) if twin else None,
+                    "twin_error_rms_mm_sd": round(float(np.std(twin, ddof=1)), 4) if len(twin) > 1 else 0.0,
+                    "time_to_goal_s_mean": round(float(np.mean(done)), 2) if done else None,
                 }
             )
-        series_s.append((f"{wid} success", PPS, succ))
-        series_e.append((f"{wid} twin error mm", PPS, err))
-    line_plot(
+        ok = sum(r["success"] for rs in by_rate for r in rs)
+        label = f"{wid} ({ok}/{sum(len(rs) for rs in by_rate)} reached)"
+        errorbars(ax_d, PPS, [[r["pulses"] for r in rs] for rs in by_rate], label, COLORS[i])
+        errorbars(ax_e, PPS, [[r["twin"] for r in rs if r["twin"] is not None] for rs in by_rate], label, COLORS[i])
+        errorbars(ax_t, PPS, [[r["time_to_goal_s"] for r in rs if r["success"]] for rs in by_rate], label, COLORS[i])
+    photons = next((r["photons_per_px"] for r in rows if r["photons_per_px"]), None)
+    per_pulse = f" ({photons:g} photons/px each)" if photons else ""
+    for ax in (ax_d, ax_e, ax_t):
+        log_axes(ax, x=True)
+        ax.set_xticks(PPS, [f"{p:g}" for p in PPS])
+    log_axes(ax_d, y=True)
+    style(ax_d, "pulse rate, pulses/s", f"dose per run, pulses{per_pulse}", "Dose", legend=False)
+    style(ax_e, "pulse rate, pulses/s", "twin RMS error, mm", "Twin error", legend=False)
+    style(ax_t, "pulse rate, pulses/s", "time to goal, s", "Time to goal (reached runs)")
+    save(
+        fig,
         OUT / "dose_vs_pps.png",
-        series_s + series_e,
-        "pulse rate, pps",
-        "success rate / twin RMS error, mm",
-        "Dose vs pulse rate",
+        f"Dose, twin error and time against the pulse rate (mean +- 1 sd over {a.seeds} seeds)",
     )
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "dose_vs_pps.json").write_text(json.dumps(table, indent=1) + "\n")

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from plotting import line_plot
+from plotting import COLORS, figure, log_axes, save, style
 
 from autonav.control import magnetics as mg
 from autonav.sim.field import CylinderField
@@ -37,18 +37,22 @@ def main() -> None:
     for rr, c, a, e, emax in rows:
         print(f"{rr:6.0f}  {c:12.3f}  {a:20.3f}  {e:21.3f}  {emax:10.3f} ({2 * c:.3f})")
     t = np.array(rows)
-    line_plot(
-        OUT / "field_distance.png",
+    fig, ax = figure()
+    for k, (label, ls) in enumerate(
         [
-            ("dipole c(r)", t[:, 0], t[:, 1]),
-            ("cylinder, axial", t[:, 0], t[:, 2]),
-            ("cylinder, radial min", t[:, 0], t[:, 3]),
-            ("cylinder, radial max", t[:, 0], t[:, 4]),
-        ],
-        "distance from magnet centre [mm]",
-        "|B| [mT]",
-        "field of the spinning magnet vs distance",
-        logy=True,
+            ("dipole, weakest over the cycle c(r)", "-"),
+            ("cylinder, on the spin axis", "--"),
+            ("cylinder, in the spin plane, weakest", "-."),
+            ("cylinder, in the spin plane, strongest", ":"),
+        ]
+    ):
+        ax.plot(t[:, 0], t[:, k + 1], ls, marker="o", ms=3, color=COLORS[k], label=label)
+    log_axes(ax, x=True, y=True)
+    style(ax, "distance from the magnet's centre, mm", "|B|, mT")
+    save(
+        fig,
+        OUT / "field_distance.png",
+        f"Field of the spinning magnet ({m.diameter_mm:g} x {m.length_mm:g} mm) vs distance",
     )
     print(f"wrote {OUT / 'field_distance.png'}")
 

@@ -14,7 +14,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from plotting import line_plot
+from plotting import COLORS, figure, save, style
 
 from autonav.control.magnetics import magnet_axis_for_field_axis
 from autonav.messages import MagnetCommand
@@ -55,13 +55,11 @@ def main() -> None:
         print("  f [Hz]   " + " ".join(f"{f:6.0f}" for f in freqs))
         print("  v [mm/s] " + " ".join(f"{x:6.2f}" for x in v))
         series.append((name, freqs, np.array(v)))
-    line_plot(
-        OUT / "swimmer_speed.png",
-        series,
-        "spin frequency [Hz]",
-        "speed [mm/s]",
-        "helix speed vs frequency (straight-v1)",
-    )
+    fig, ax = figure()
+    for k, (name, f, v) in enumerate(series):
+        ax.plot(f, v, marker="o", ms=3, color=COLORS[k], label=name)
+    style(ax, "spin frequency, Hz", "speed, mm/s")
+    save(fig, OUT / "swimmer_speed.png", "Helix speed vs spin frequency (straight-v1, magnet 120 mm below)")
     print(f"wrote {OUT / 'swimmer_speed.png'}")
 
 

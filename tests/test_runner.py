@@ -85,6 +85,7 @@ def test_cli_run_json_contract(tmp_path):
             "2",
             "--record",
             str(rec),
+            "--follow",
             "--video",
             str(vid),
             "--faults",
@@ -102,6 +103,11 @@ def test_cli_run_json_contract(tmp_path):
     assert s["latency_ms"]["total"]["p50"] > 0
     html = rec.read_text()
     assert "<html" in html.lower() and len(html) > 10_000
+    from autonav.viz.replay import replay_frames
+
+    kept = replay_frames(html)  # the replay's X-ray panel: a frame every 0.25 s or more of the 2 s run
+    assert 4 <= len(kept) <= 9 and kept[0][0] < 0.2 and kept[-1][0] <= 2.0
+    assert all(j is not None and "mm from the robot" in text for _t, j, text in kept)
     assert vid.stat().st_size > 1000
     import cv2
 

@@ -51,6 +51,7 @@ def cmd_centerline(a: argparse.Namespace) -> int:
             sys.stderr.write(f"autonav centerline: meshcat server (for --html) listening on {view.url}\n")
             for i, (_u, _v, d) in enumerate(cl.graph.edges(data=True)):
                 view.polyline(f"centerline/{i}", d["points_mm"], 0x000000)
+            view.label_ends(cl)
             write_text_atomic(a.html, view.static_html(), "--html")
     if a.json:
         emit(out)
