@@ -6,6 +6,7 @@ Each step runs its experiment script; what the script prints is written, unedite
 step's ``.log`` beside its figures (so a log always agrees with its ``.json``: both come from
 the same run). Steps, in order (``--only`` picks some):
 
+- ``worlds``: experiments/out/worlds/<id>.png, render.log (top views, mm)
 - ``field``: experiments/out/physics/field_distance.png, .log
 - ``swimmer``: experiments/out/physics/swimmer_speed.png, .log
 - ``fig2c``: experiments/out/figures/fig2c_position.png, fig2c_velocity.png, fig2c.json, .log
@@ -32,6 +33,7 @@ OUT = HERE / "out"
 def steps(seeds: int, jobs: int) -> dict[str, tuple[list[str], Path]]:
     s, j = str(seeds), str(jobs)
     return {
+        "worlds": (["render_worlds.py"], OUT / "worlds" / "render.log"),
         "field": (["physics_field_distance.py"], OUT / "physics" / "field_distance.log"),
         "swimmer": (["physics_swimmer_speed.py"], OUT / "physics" / "swimmer_speed.log"),
         "fig2c": (["fig2c_straight.py", "--seeds", s, "--jobs", j], OUT / "figures" / "fig2c.log"),

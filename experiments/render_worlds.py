@@ -1,4 +1,4 @@
-"""Render a top-view PNG of every built-in world (lumen, true centerline, start, goals, fiducials).
+"""Draw a top view of every built-in world: lumen, true centerline, start, goals, fiducials, in mm.
 
 Run: ``python experiments/render_worlds.py`` -> ``experiments/out/worlds/<id>.png``
 """
@@ -6,62 +6,60 @@ Run: ``python experiments/render_worlds.py`` -> ``experiments/out/worlds/<id>.pn
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
+from matplotlib.collections import PolyCollection
 
 from autonav.world import World, list_world_ids, resolve_world
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plotting import COLORS, figure, save, style  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out" / "worlds"
 
 
-def render_top(world: World, px_per_mm: float = 6.0, margin_mm: float = 12.0) -> np.ndarray:
-    """Top view (looking down -z), BGR uint8 image."""
+def draw_top(world: World, path: Path) -> Path:
+    """The world seen from above (looking down -z), axes in mm of the twin frame, equal scale."""
     mesh = world.lumen.mesh
-    pts = [mesh.bounds[0][:2], mesh.bounds[1][:2]] + [np.array(f.position_mm[:2]) for f in world.fiducials]
-    lo = np.min(pts, axis=0) - margin_mm
-    hi = np.max(pts, axis=0) + margin_mm
-    scale = min(px_per_mm, 1600.0 / float(np.max(hi - lo)))
-    w, h = (np.ceil((hi - lo) * scale)).astype(int)
-
-    def to_px(p: np.ndarray) -> np.ndarray:
-        q = (np.atleast_2d(p)[:, :2] - lo) * scale
-        return np.column_stack([q[:, 0], h - q[:, 1]])
-
-    img = np.full((h, w, 3), 255, np.uint8)
-    tri = to_px(mesh.triangles.reshape(-1, 3)).reshape(-1, 3, 2)
-    for t in tri:  # one call per triangle: fillPoly's even-odd rule would cancel overlapping faces
-        cv2.fillConvexPoly(img, np.round(t * 16).astype(np.int32), (235, 190, 150), lineType=cv2.LINE_AA, shift=4)
-    for p in world.truth_centerline:
-        a, b = to_px(np.array([p.start_mm, p.end_mm]))
-        cv2.line(img, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)), (60, 60, 60), 1, cv2.LINE_AA)
-    for f in world.fiducials:
-        c = to_px(np.array(f.position_mm))[0]
-        cv2.circle(img, tuple(np.round(c).astype(int)), max(3, int(f.diameter_mm * scale / 2)), (0, 140, 255), -1)
-        cv2.putText(
-            img, f.name, tuple(np.round(c + [6, -6]).astype(int)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 100, 200), 1
-        )
-    for name, pos, col in [(world.start.name, world.start.position_mm, (0, 160, 0))] + [
-        (g.name, g.position_mm, (0, 0, 220)) for g in world.goals
-    ]:
-        c = to_px(np.array(pos))[0]
-        cv2.circle(img, tuple(np.round(c).astype(int)), 5, col, -1)
-        cv2.putText(img, name, tuple(np.round(c + [7, 14]).astype(int)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, col, 1)
-    cv2.putText(img, f"{world.id}  ({1 / scale:.3f} mm/px)", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-    return img
+    lo, hi = mesh.bounds
+    ext = hi - lo
+    fig, ax = figure(size=(min(14.0, 3.0 + 8.0 * ext[0] / max(ext[1], 1e-9)), 7.0))
+    # Every face projected and filled: the union is the lumen's footprint at any depth (a 3-D
+    # vessel's mid-depth section would miss the parts above and below it).
+    tri = mesh.triangles[:, :, :2]
+    ax.add_collection(
+        PolyCollection(tri, facecolors="#9cc3e6", edgecolors="#9cc3e6", linewidths=0.3, label="lumen (projected)")
+    )
+    for i, p in enumerate(world.truth_centerline):
+        ax.plot([p.start_mm[0], p.end_mm[0]], [p.start_mm[1], p.end_mm[1]], color="0.25", lw=0.9,
+                label="true centerline" if i == 0 else None)  # fmt: skip
+    for i, f in enumerate(world.fiducials):
+        ax.plot(*f.position_mm[:2], "o", ms=6, color=COLORS[4], label="fiducial" if i == 0 else None)
+        ax.annotate(f.name, f.position_mm[:2], xytext=(5, 5), textcoords="offset points", color=COLORS[4], fontsize=9)
+    ax.plot(*world.start.position_mm[:2], "o", ms=7, color=COLORS[2], label="start")
+    ax.annotate(world.start.name, world.start.position_mm[:2], xytext=(6, -12), textcoords="offset points",
+                color=COLORS[2], fontsize=9)  # fmt: skip
+    for i, g in enumerate(world.goals):
+        ax.plot(*g.position_mm[:2], "s", ms=6, color=COLORS[1], label="goal" if i == 0 else None)
+        ax.annotate(g.name, g.position_mm[:2], xytext=(6, -12), textcoords="offset points", color=COLORS[1], fontsize=9)
+    pts = np.vstack([lo[:2], hi[:2]] + [np.asarray(f.position_mm[:2]) for f in world.fiducials])
+    pad = 0.06 * float(np.max(np.ptp(pts, axis=0)))
+    ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
+    ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    style(ax, "x, mm (twin frame)", "y, mm (twin frame)")
+    return save(fig, path, f"{world.id}: {world.robot.kind}, radius {world.robot.radius_mm:g} mm (top view)")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args()
-    a.out.mkdir(parents=True, exist_ok=True)
     for wid in list_world_ids():
-        img = render_top(resolve_world(wid))
-        path = a.out / f"{wid}.png"
-        cv2.imwrite(str(path), img)
-        print(f"wrote {path} ({img.shape[1]}x{img.shape[0]})")
+        path = draw_top(resolve_world(wid), a.out / f"{wid}.png")
+        print(f"wrote {path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path}")
 
 
 if __name__ == "__main__":
