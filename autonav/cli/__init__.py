@@ -17,7 +17,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from autonav.cli import bench, perception, planning, run, sim, worlds
+from autonav.cli import assist, bench, perception, planning, run, sim, worlds
 from autonav.cli.common import (
     EXIT_BAD_INPUT,
     EXIT_GOAL_NOT_REACHED,
@@ -44,6 +44,7 @@ COMMAND_GROUPS: tuple[tuple[str, Callable[[Any], None]], ...] = (
     ("planning", planning.register),  # centerline, plan
     ("sim", sim.register),  # sim
     ("run", run.register),  # run
+    ("assist", assist.register),  # assist
     ("perception", perception.register),  # detect, track
     ("bench", bench.register),  # bench list | generate | run | report | compare
 )

@@ -1,0 +1,24 @@
+"""The assist's map of branch-v1 (trunk along +x to a junction at x = 60 mm, three branches)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autonav.assist.field import AssistMap, build_assist_map
+from autonav.episode.assets import WorldAssets
+from autonav.world import World
+
+
+def goals_of(world: World) -> list[tuple[str, np.ndarray]]:
+    return [(g.name, np.asarray(g.position_mm, float)) for g in world.goals]
+
+
+@pytest.fixture(scope="session")
+def branch(worlds: dict[str, World]) -> World:
+    return worlds["branch-v1"]
+
+
+@pytest.fixture(scope="session")
+def branch_map(branch: World) -> AssistMap:
+    return build_assist_map(WorldAssets.of(branch).centerline, goals_of(branch), branch.robot.radius_mm)

@@ -1,0 +1,158 @@
+"""The arbiter stage on branch-v1's map: inference, blending, fixtures, deadman, modes, live requests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autonav.assist.arbiter import AssistArbiter, AssistSettings, GoalPosterior
+from autonav.errors import SettingsError
+from autonav.messages import ControlStatus, DesiredMotion, Estimate, OperatorInput
+
+B3_DIR = np.array([np.cos(np.radians(-30.0)), np.sin(np.radians(-30.0)), 0.0])
+DT = 1.0 / 15.0
+
+
+def est(p, valid=True):
+    return Estimate(0.0, np.asarray(p, float), np.zeros(3), np.eye(3) * 0.01, valid)
+
+
+def policy(v=(6.0, 0.0, 0.0)):
+    return DesiredMotion(0.0, np.asarray(v, float))
+
+
+def op(v, dead=True):
+    return OperatorInput(0.0, np.asarray(v, float), dead)
+
+
+def drive(arb, p, u, n, a=(6.0, 0.0, 0.0), t0=0.0):
+    out = None
+    for i in range(n):
+        out = arb(policy(a), est(p), op(u), t0 + i * DT)
+    return out
+
+
+def test_posterior_rises_for_the_goal_the_operator_heads_for_and_is_capped(branch_map):
+    s = AssistSettings(p_max=0.9)
+    post = GoalPosterior(branch_map, s)
+    names = post.names
+    p = np.array([60.0, 0.0, 0.0]) + 8.0 * B3_DIR
+    for _ in range(150):
+        post.update(p, 6.0 * B3_DIR, DT)
+    k, pk, _gap = post.best()
+    assert names[k] == "END_B3"
+    assert pk == pytest.approx(0.9, abs=1e-9)  # capped, never certain
+    assert post.p.sum() == pytest.approx(1.0)
+    # Forgetting: with no commands it drifts back toward uniform.
+    for _ in range(600):
+        post.update(p, np.zeros(3), DT)
+    assert post.p.max() < 0.6
+
+
+def test_on_the_shared_trunk_the_two_forward_goals_stay_tied(branch_map):
+    post = GoalPosterior(branch_map, AssistSettings())
+    for _ in range(60):
+        post.update(np.array([30.0, 0.0, 0.0]), np.array([6.0, 0.0, 0.0]), DT)
+    p = dict(zip(post.names, post.p, strict=True))
+    assert p["END_B2"] == pytest.approx(p["END_B3"], rel=0.02)
+    assert p["END_B2"] > 5 * p[post.names[2]]  # the start end, behind the operator
+
+
+def test_released_deadman_holds_in_the_same_frame(branch_map):
+    arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    m = drive(arb, [30.0, 0, 0], [6.0, 0, 0], 5)
+    assert m.status is ControlStatus.OK and np.linalg.norm(m.velocity_mm_s) > 1
+    m = arb(policy(), est([30.0, 0, 0]), op([6.0, 0, 0], dead=False), 5 * DT)
+    assert m.status is ControlStatus.HOLD and not np.any(m.velocity_mm_s)
+    assert arb(policy(), est([30.0, 0, 0]), None, 6 * DT).status is ControlStatus.HOLD  # no operator at all
+
+
+def test_teleop_passes_the_operator_capped_at_the_speed_limit(branch_map):
+    arb = AssistArbiter(branch_map, AssistSettings(mode="teleop", speed_limit_mm_s=5.0), 0.75)
+    m = arb(policy(), est([30.0, 0, 0]), op([0.0, 20.0, 0.0]), 0.0)
+    assert np.allclose(m.velocity_mm_s, [0.0, 5.0, 0.0])  # straight into the wall: teleop has no fixtures
+
+
+def test_assist_blends_toward_the_policy_when_the_operator_agrees(branch_map):
+    arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    u = 6.0 * np.array([np.cos(0.3), np.sin(0.3), 0.0])  # forward, 17 degrees off the trunk's axis
+    m = drive(arb, [30.0, 0, 0], u, 30)
+    v = m.velocity_mm_s
+    assert arb.state.authority > 0.3
+    assert np.linalg.norm(v) == pytest.approx(6.0, rel=1e-6)  # the operator sets the pace
+    assert abs(v[1]) < 0.5 * abs(u[1])  # the sideways part mostly removed
+    # An operator who turns back gets no assist: authority follows agreement.
+    m = drive(arb, [30.0, 0, 0], [-6.0, 0, 0], 1, t0=3.0)
+    assert arb.state.authority == 0.0 and m.velocity_mm_s[0] < -5.0
+
+
+def test_gate_stops_motion_into_a_closed_branch(branch_map):
+    arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    (gate,) = branch_map.gates
+    p = gate.point_mm - 0.3 * gate.normal  # just in front of the gate
+    v, why = arb.constrain(p, 6.0 * gate.normal, DT)
+    assert why == "gate END_B1"
+    assert float(v @ gate.normal) <= 1e-9
+    v, why = arb.constrain(p, -6.0 * gate.normal, DT)  # backing out is free
+    assert why == "" and float(v @ gate.normal) == pytest.approx(-6.0)
+
+
+def test_wall_fixture_keeps_the_margin(branch_map):
+    s = AssistSettings(wall_margin_mm=0.2)
+    arb = AssistArbiter(branch_map, s, 0.75)
+    room = 3.0 - 0.75 - 0.2  # trunk radius 3 mm
+    p = np.array([30.0, room - 0.05, 0.0])
+    v, why = arb.constrain(p, np.array([0.0, 6.0, 0.0]), DT)
+    assert why == "wall"
+    assert p[1] + 2 * DT * v[1] <= room + 0.05  # it may close the last 0.05 mm, no more
+    v, why = arb.constrain(np.array([30.0, 0.0, 0.0]), np.array([0.0, 6.0, 0.0]), DT)
+    assert why == "" and v[1] == pytest.approx(6.0)  # far from the wall: untouched
+
+
+def test_auto_needs_a_goal_and_the_deadman_and_yields_to_input(branch_map):
+    arb = AssistArbiter(branch_map, AssistSettings(mode="auto", takeover_s=1.0), 0.75, auto_goal="END_B3")
+    m = arb(policy(), est([30.0, 0, 0]), op([0, 0, 0], dead=False), 0.0)
+    assert m.status is ControlStatus.HOLD
+    m = arb(policy((6.0, 0, 0)), est([30.0, 0, 0]), op([0, 0, 0]), DT)
+    assert m.status is ControlStatus.OK and np.allclose(m.velocity_mm_s, [6.0, 0, 0])  # the policy drives
+    m = arb(policy((6.0, 0, 0)), est([30.0, 0, 0]), op([0, -4.0, 0]), 2 * DT)
+    assert arb.state.in_charge == "operator (took over)" and m.velocity_mm_s[0] == 0.0
+    m = arb(policy((6.0, 0, 0)), est([30.0, 0, 0]), op([0, 0, 0]), 2 * DT + 1.01)
+    assert arb.state.in_charge == "autonomous"
+    with pytest.raises(SettingsError, match="'END_B1' is not an open goal"):
+        AssistArbiter(branch_map, AssistSettings(mode="auto"), 0.75, auto_goal="END_B1")
+
+
+def test_live_requests_apply_at_the_next_frame_and_are_validated(branch_map):
+    targets = []
+    arb = AssistArbiter(branch_map, AssistSettings(), 0.75, set_goal=targets.append)
+    arb.request(mode="teleop", speed_limit_mm_s=3.0)
+    assert arb.mode == "assist"  # not yet
+    m = arb(policy(), est([30.0, 0, 0]), op([6.0, 0, 0]), 0.0)
+    assert arb.mode == "teleop" and np.allclose(m.velocity_mm_s, [3.0, 0, 0])
+    arb.request(mode="auto", goal="END_B2")
+    arb(policy(), est([30.0, 0, 0]), op([0, 0, 0]), DT)
+    assert arb.mode == "auto" and arb.auto_goal == "END_B2"
+    assert np.allclose(targets[-1], branch_map.candidates[0].position_mm)  # the policy now heads there
+    with pytest.raises(SettingsError, match="unknown assist mode 'fly'"):
+        arb.request(mode="fly")
+    with pytest.raises(SettingsError, match="speed_limit_mm_s"):
+        arb.request(speed_limit_mm_s=-1.0)
+    with pytest.raises(SettingsError, match="not an open goal"):
+        arb.request(goal="END_B1")
+    assert arb.mode == "auto" and arb.s.speed_limit_mm_s == 3.0
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("p_max", 1.0),
+        ("authority_max", 1.5),
+        ("speed_limit_mm_s", 0.0),
+        ("on_input", "ignore"),
+        ("beta_per_s", float("nan")),
+    ],
+)
+def test_settings_refuse_bad_values(field, value):
+    with pytest.raises(SettingsError, match=field):
+        AssistSettings(**{field: value})

@@ -1,0 +1,73 @@
+"""The assist map on branch-v1: candidates, gates, directions along the centerline, lumen widths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autonav.assist.field import build_assist_map
+from autonav.episode.assets import WorldAssets
+from autonav.errors import SettingsError
+from tests.assist.conftest import goals_of
+
+B3_DIR = np.array([np.cos(np.radians(-30.0)), np.sin(np.radians(-30.0)), 0.0])  # the lower branch
+
+
+def test_candidates_are_the_open_goals_and_the_start_end(branch_map):
+    names = [c.name for c in branch_map.candidates]
+    assert names[:2] == ["END_B2", "END_B3"]
+    assert len(names) == 3 and names[2].startswith("end ")  # the trunk's open start
+    start_end = branch_map.candidates[2].position_mm
+    assert 0.0 <= start_end[0] <= 3.5 and abs(start_end[1]) < 0.5  # within a radius of the open end at x = 0
+
+
+def test_too_narrow_branch_is_gated_past_the_junction(branch_map, branch):
+    (gate,) = branch_map.gates
+    assert gate.name == "END_B1" and gate.why.startswith("too narrow")
+    # The upper branch leaves the junction (60, 0) at +30 degrees; the gate is on it, just past
+    # the junction's inscribed sphere, its normal pointing up the branch.
+    d = gate.point_mm[:2] - np.array([60.0, 0.0])
+    assert np.degrees(np.arctan2(d[1], d[0])) == pytest.approx(30.0, abs=6.0)
+    assert 2.0 < np.linalg.norm(d) < 10.0
+    assert gate.normal @ np.array([np.cos(np.radians(30)), np.sin(np.radians(30)), 0.0]) > 0.95
+    behind = branch_map.points_mm[branch_map.forbidden]
+    assert np.all(behind[:, 1] > 0.5) and behind[:, 0].max() > 100.0
+
+
+def test_direction_follows_the_centerline_to_each_goal(branch_map):
+    names = [c.name for c in branch_map.candidates]
+    k3, k2 = names.index("END_B3"), names.index("END_B2")
+    on_trunk = np.array([30.0, 0.0, 0.0])
+    assert branch_map.direction(k3, on_trunk, 6.0) @ np.array([1.0, 0, 0]) > 0.99
+    in_b3 = np.array([60.0, 0.0, 0.0]) + 20.0 * B3_DIR
+    assert branch_map.direction(k3, in_b3, 6.0) @ B3_DIR > 0.99
+    # From inside branch 3, END_B2 lies back through the junction.
+    assert branch_map.direction(k2, in_b3, 6.0) @ B3_DIR < -0.9
+    assert branch_map.cost_mm[k3, branch_map.nearest(in_b3)] == pytest.approx(
+        np.linalg.norm(branch_map.candidates[k3].position_mm - in_b3), rel=0.05
+    )
+
+
+def test_half_widths_are_the_lumen_radius_on_the_trunk(branch_map):
+    trunk = (branch_map.points_mm[:, 0] > 10) & (branch_map.points_mm[:, 0] < 50)
+    hw = branch_map.half_width_mm[trunk]
+    r = branch_map.radius_mm[trunk]
+    assert np.allclose(hw[:, 0], r, atol=0.3) and np.allclose(hw[:, 1], r, atol=0.3)
+    assert np.allclose(np.abs(branch_map.lateral[trunk] @ np.array([0.0, 1.0, 0.0])), 1.0, atol=1e-6)
+
+
+def test_forbid_adds_a_gate_and_unknown_names_are_refused(branch):
+    cl = WorldAssets.of(branch).centerline
+    m = build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("END_B2",))
+    assert {g.name: g.why for g in m.gates} == {"END_B1": "too narrow (r = 0.46 mm)", "END_B2": "forbidden"}
+    assert [c.name for c in m.candidates][0] == "END_B3"
+    with pytest.raises(SettingsError, match="no goal or branch end named 'NOPE'.*END_B1"):
+        build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("NOPE",))
+    with pytest.raises(SettingsError, match="every goal and branch end is forbidden"):
+        build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("END_B2", "END_B3", m.candidates[-1].name))
+
+
+def test_anatomy_map_keeps_narrow_branches_open(branch):
+    m = build_assist_map(WorldAssets.of(branch).centerline, goals_of(branch), branch.robot.radius_mm, gate_narrow=False)
+    assert "END_B1" in [c.name for c in m.candidates] and not m.gates
+    assert m.points_mm.flags.writeable is False
