@@ -97,7 +97,7 @@ def units(problems: Sequence[Problem]) -> list[Unit]:
     loops: list[tuple[int, int, Unit]] = []
     for i, p in enumerate(problems):
         d = p.to_json()
-        if p.task.kind == "loop":
+        if p.task.kind in ("loop", "assist"):
             loops.append((p.task.seed, i, [d]))
         else:
             by_world.setdefault(p.world.key, []).append(d)

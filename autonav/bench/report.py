@@ -73,6 +73,18 @@ def rates(rows: Sequence[Row], by: str = "family") -> list[dict[str, Any]]:
                 v = [float(r[k]) for r in c if r.get(k) is not None]
                 d[f"{k}_mean"] = round(float(np.mean(v)), 4) if v else None
                 d[f"{k}_iqm"] = round(iqm(v), 4) if v else None
+        if task == "assist":
+            done = [r for r in rs if r["status"] == "done" and "success" in r]
+            for k in ("time_to_goal_s", "lateral_error_rms_mm", "side_wall_contact_s", "authority_share"):
+                v = [float(r[k]) for r in done if r.get(k) is not None]
+                d[f"{k}_mean"] = round(float(np.mean(v)), 4) if v else None
+            d["forbidden_entries"] = int(sum(int(r.get("forbidden_entries") or 0) for r in done))
+            ib = [
+                bool(r["inferred_before_last_junction"])
+                for r in done
+                if r.get("inferred_before_last_junction") is not None
+            ]
+            d["inferred_before_last_junction"] = round(float(np.mean(ib)), 4) if ib else None
         out.append(d)
     return out
 
@@ -112,6 +124,14 @@ def reproduce(r: Row, out: str | Path) -> str:
         return f"autonav centerline {w}"
     if r["task"] == "plan":
         return f"autonav plan {w} --start START --goal {r['goal']}"
+    if r["task"] == "assist":
+        mode, kind = str(r["controller"]).split("/")
+        return (
+            f"autonav assist {w} --operator sim --mode {mode} --operator-kind {kind} --goal {r['goal']}"
+            f" --perception {r['perception']} --seed {r['seed']}"
+            f" --operator-noise {float(r.get('operator_noise') or 0.6):g}"
+            f" --operator-lag-s {float(r.get('operator_lag_s') or 0.2):g} --max-time {float(r.get('max_time_s') or 60):g}"
+        )
     cmd = (
         f"autonav run {w} --goal {r['goal']} --controller {r['controller']} --perception {r['perception']}"
         f" --seed {r['seed']}"
@@ -140,7 +160,9 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
     import matplotlib.pyplot as plt
 
     figs: list[tuple[str, str]] = []
-    tasks = [t for t in ("centerline", "plan", "loop") if any(d["task"] == t for d in table)]
+    tasks = [t for t in ("centerline", "plan", "loop", "assist") if any(d["task"] == t for d in table)]
+    if not tasks:
+        return figs
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         ds = [d for d in table if d["task"] == task and d["counted"]]
@@ -152,8 +174,8 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
             range(len(ds)),
             labels,
             fontsize=8,
-            rotation=45 if task == "loop" else 0,
-            ha="right" if task == "loop" else "center",
+            rotation=45 if task in ("loop", "assist") else 0,
+            ha="right" if task in ("loop", "assist") else "center",
         )
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("right / success rate (share of runs)")
@@ -168,6 +190,8 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
         ("loop", "time_to_goal_s", "time to goal (s, simulated)"),
         ("loop", "path_ratio", "path length / true route"),
         ("loop", "lateral_error_rms_mm", "lateral error RMS (mm)"),
+        ("assist", "time_to_goal_s", "assist: time to goal (s, simulated)"),
+        ("assist", "lateral_error_rms_mm", "assist: lateral error RMS (mm)"),
     ]
     boxes = [b for b in boxes if any(r["task"] == b[0] and r.get(b[1]) is not None for r in rows)]
     if boxes:
@@ -180,11 +204,11 @@ def _figures(rows: Sequence[Row], table: Sequence[Mapping[str, Any]]) -> list[tu
             groups: dict[str, list[float]] = defaultdict(list)
             for r in rows:
                 if r["task"] == task and r.get(key) is not None and r["status"] == "done":
-                    name = r["family"] + ("" if task != "loop" else f" {r['controller']}")
+                    name = r["family"] + ("" if task not in ("loop", "assist") else f" {r['controller']}")
                     groups[name].append(float(r[key]))
             names = sorted(groups)
             ax.boxplot([groups[n] for n in names], tick_labels=names)
-            ax.tick_params(axis="x", labelsize=8, labelrotation=45 if task == "loop" else 0)
+            ax.tick_params(axis="x", labelsize=8, labelrotation=45 if task in ("loop", "assist") else 0)
             ax.set_ylabel(label)
             ax.set_title(task, fontsize=10)
             ax.grid(axis="y", alpha=0.3)

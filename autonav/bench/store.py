@@ -205,7 +205,7 @@ class ResultStore:
                     t.controller,
                     t.perception,
                     t.faults if t.kind == "loop" else None,
-                    t.seed if t.kind == "loop" else None,
+                    t.seed if t.kind in ("loop", "assist") else None,
                     json.dumps(p.to_json(), sort_keys=True),
                 )
             )

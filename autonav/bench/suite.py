@@ -22,6 +22,14 @@ A suite is a TOML file::
     kind = "centerline"      # centerline | plan | loop
 
     [[tasks]]
+    kind = "assist"          # a simulated operator at the controls (``autonav assist --operator sim``)
+    modes = ["teleop", "assist"]
+    operators = ["goal", "wrong-branch"]   # goal | wrong-branch | pusher | hands-off
+    operator_noise = 0.6
+    operator_lag_s = 0.2
+    seeds = [0, 1]           # also perception, max_time_s, goals, share, strata as for loop
+
+    [[tasks]]
     kind = "loop"
     controllers = ["mpc", "pursuit"]
     perception = "truth"     # truth | xray
@@ -57,7 +65,10 @@ from autonav.control.stack import CONTROLLERS
 from autonav.errors import SettingsError
 from autonav.sim.faults import FaultSettings
 
-TASKS = ("centerline", "plan", "loop")
+TASKS = ("centerline", "plan", "loop", "assist")
+RUNS = ("loop", "assist")  # closed-loop task kinds: one run per unit, seeds
+ASSIST_MODES = ("teleop", "assist", "auto")
+OPERATOR_KINDS = ("goal", "wrong-branch", "pusher", "hands-off")
 PERCEPTIONS = ("truth", "xray")
 # Bump a family's version when its generator's output (files or truth) changes for the same params
 # and seed: its worlds get new keys, so stored results of the old worlds are never mixed in.
@@ -78,6 +89,10 @@ _TASK_KEYS = {
     "margin_mm",
     "detector",
     "dose_photons_per_px",
+    "modes",
+    "operators",
+    "operator_noise",
+    "operator_lag_s",
 }
 
 
@@ -116,7 +131,11 @@ class WorldDraw:
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One task as run on one world (a suite's task entry expanded: one controller, seed, fault set)."""
+    """One task as run on one world (a suite's task entry expanded: one controller, seed, fault set).
+
+    An ``assist`` task's ``controller`` is ``MODE/OPERATOR`` (``assist/goal``): the column the
+    reports group runs by.
+    """
 
     kind: str
     goal: str | None = None
@@ -128,9 +147,31 @@ class TaskSpec:
     margin_mm: float = 0.1
     detector: str = "learned"
     dose_photons_per_px: float = 2000.0
+    operator_noise: float = 0.6
+    operator_lag_s: float = 0.2
+
+    @property
+    def mode(self) -> str | None:
+        return self.controller.split("/")[0] if self.kind == "assist" and self.controller else None
+
+    @property
+    def operator(self) -> str | None:
+        return self.controller.split("/")[1] if self.kind == "assist" and self.controller else None
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {"kind": self.kind, "goal": self.goal}
+        if self.kind == "assist":
+            d.update(
+                controller=self.controller,
+                mode=self.mode,
+                operator=self.operator,
+                operator_noise=self.operator_noise,
+                operator_lag_s=self.operator_lag_s,
+                perception=self.perception,
+                seed=self.seed,
+                max_time_s=self.max_time_s,
+            )
+            return d
         if self.kind == "plan":
             d["margin_mm"] = self.margin_mm
         if self.kind == "loop":
@@ -290,7 +331,7 @@ def _tasks(entries: Any, strata: set[str]) -> list[dict[str, Any]]:
         if kind not in TASKS:
             raise SettingsError(f"{where}: unknown task kind {kind!r} (known: {', '.join(TASKS)})")
         t = dict(t)
-        t.setdefault("goals", "first" if kind == "loop" else "all")
+        t.setdefault("goals", "first" if kind in RUNS else "all")
         if t["goals"] not in ("first", "all"):
             raise SettingsError(f"{where}: goals must be 'first' or 'all', got {t['goals']!r}")
         share = _number(f"{where} share", t.get("share", 1.0))
@@ -301,10 +342,24 @@ def _tasks(entries: Any, strata: set[str]) -> list[dict[str, Any]]:
         if not isinstance(only, list) or not only or set(only) - strata:
             raise SettingsError(f"{where}: strata {only!r}: unknown or empty (known: {', '.join(sorted(strata))})")
         t["strata"] = only
-        if kind == "loop":
-            ctrl = t.setdefault("controllers", ["mpc"])
-            if not isinstance(ctrl, list) or not ctrl or set(ctrl) - set(CONTROLLERS):
-                raise SettingsError(f"{where}: controllers {ctrl!r} (known: {', '.join(CONTROLLERS)})")
+        if kind == "assist":
+            for key, known, default in (
+                ("modes", ASSIST_MODES, ["teleop", "assist"]),
+                ("operators", OPERATOR_KINDS, ["goal"]),
+            ):
+                v = t.setdefault(key, default)
+                if not isinstance(v, list) or not v or set(v) - set(known):
+                    raise SettingsError(f"{where}: {key} {v!r} (known: {', '.join(known)})")
+            for key, hi in (("operator_noise", 10.0), ("operator_lag_s", 10.0)):
+                v = _number(f"{where} {key}", t.setdefault(key, 0.6 if key == "operator_noise" else 0.2))
+                if not 0 <= v <= hi:
+                    raise SettingsError(f"{where}: {key} must be in [0, {hi:g}], got {v:g}")
+            t.setdefault("faults", [""])
+        if kind in RUNS:
+            if kind == "loop":
+                ctrl = t.setdefault("controllers", ["mpc"])
+                if not isinstance(ctrl, list) or not ctrl or set(ctrl) - set(CONTROLLERS):
+                    raise SettingsError(f"{where}: controllers {ctrl!r} (known: {', '.join(CONTROLLERS)})")
             if t.setdefault("perception", "truth") not in PERCEPTIONS:
                 raise SettingsError(f"{where}: perception {t['perception']!r} (known: {', '.join(PERCEPTIONS)})")
             seeds = t.setdefault("seeds", [0])
@@ -314,6 +369,8 @@ def _tasks(entries: Any, strata: set[str]) -> list[dict[str, Any]]:
             if mt <= 0:
                 raise SettingsError(f"{where}: max_time_s must be positive")
             faults = t.setdefault("faults", [""])
+            if kind == "assist" and faults != [""]:
+                raise SettingsError(f"{where}: faults are for loop tasks")
             if not isinstance(faults, list) or not faults:
                 raise SettingsError(f"{where}: faults must be a non-empty list of strings ('' for none)")
             for f in faults:
@@ -355,6 +412,24 @@ def expand(worlds: list[WorldDraw], tasks: list[dict[str, Any]]) -> list[Problem
         chosen = _subset(worlds, t["share"], t["strata"])
         for w in chosen:
             for goal in _goal_names(w, t["goals"]):
+                if t["kind"] == "assist":
+                    for mode, kind, seed in itertools.product(t["modes"], t["operators"], t["seeds"]):
+                        out.append(
+                            Problem(
+                                w,
+                                TaskSpec(
+                                    "assist",
+                                    goal=goal,
+                                    controller=f"{mode}/{kind}",
+                                    perception=t["perception"],
+                                    seed=seed,
+                                    max_time_s=float(t["max_time_s"]),
+                                    operator_noise=float(t["operator_noise"]),
+                                    operator_lag_s=float(t["operator_lag_s"]),
+                                ),
+                            )
+                        )
+                    continue
                 if t["kind"] != "loop":
                     out.append(
                         Problem(

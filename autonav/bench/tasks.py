@@ -415,6 +415,65 @@ def _loop(
     return ok, s["reason"], m, progress
 
 
+def _assist(
+    world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
+) -> tuple[bool | None, str, dict[str, Any], list]:
+    """A simulated operator at the controls (``autonav assist --operator sim``): right = the intended goal reached."""
+    from autonav.assist.run import AssistRunSettings, run_assist, sim_operator
+
+    goal = task["goal"]
+    gt = _goal_truth(truth, goal)
+    assets = WorldAssets.of(world)
+    exp = _expected(
+        world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]), assets.geometry.pitch_mm
+    )
+    refused_ok = None if exp == "borderline" else exp == "infeasible"
+    seed = int(task["seed"])
+    op = sim_operator(world, goal, task["operator"], float(task["operator_noise"]), float(task["operator_lag_s"]), seed)
+    rs = RunSettings(seed=seed, perception=task["perception"], max_time_s=float(task["max_time_s"]))
+    s, log = run_assist(
+        world,
+        AssistRunSettings(mode=task["mode"], goal=goal, run=rs),
+        op,
+        on_frame=dl.check if dl is not None else None,
+    )
+    if str(s["reason"]).startswith("no feasible route"):
+        return refused_ok, f"refused: {s['reason']}", {"success": False, "reason": s["reason"]}, []
+    l_opt = float(gt.get("route_length_mm") or s["route_length_mm"] or 0.0)
+    ok = bool(s["success"])
+    keys = (
+        "time_to_goal_s",
+        "lateral_error_rms_mm",
+        "lateral_error_max_mm",
+        "twin_error_rms_mm",
+        "wall_contact_s",
+        "side_wall_contact_s",
+        "wall_penetrations",
+        "commands_beyond_limits",
+        "goal_inferred",
+        "goal_inferred_at_s",
+        "last_junction_at_s",
+        "inferred_before_last_junction",
+        "forbidden_entries",
+        "operator_effort_mm",
+        "interventions",
+        "authority_share",
+        "frames",
+    )
+    m: dict[str, Any] = {"success": ok, "reason": s["reason"], **{k: s.get(k) for k in keys}}
+    m["goal_inferred_right"] = (s.get("goal_inferred") == goal) if task["mode"] == "assist" else None
+    m["spl"] = round(l_opt / max(s["path_length_mm"], l_opt), 5) if ok and l_opt > 0 else 0.0
+    m["sim_time_s"] = round(float(log.t_s[-1]), 4) if log.t_s else 0.0
+    m["final_distance_mm"] = s["final_distance_to_goal_mm"]
+    for k in ("operator_noise", "operator_lag_s", "max_time_s"):  # for the report's command that reruns it
+        m[k] = float(task[k])
+    if exp == "infeasible":
+        return False, "reached a goal the robot does not fit" if ok else s["reason"], m, []
+    if exp == "borderline":
+        return None, s["reason"], m, []
+    return ok, s["reason"], m, []
+
+
 # ----------------------------------------------------------------------------- one unit
 
 
@@ -486,7 +545,7 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
         mem0 = _reset_peak()
         try:
             # Loops check the limit every frame; the asynchronous backstop waits 30 s more for them.
-            with deadline(timeout_s, grace_s=30.0 if kind == "loop" else 0.0) as dl:
+            with deadline(timeout_s, grace_s=30.0 if kind in ("loop", "assist") else 0.0) as dl:
                 if world is None and load_error is None:
                     w = p["world"]
                     try:
@@ -520,6 +579,9 @@ def run_unit(problems: Sequence[Mapping[str, Any]], worlds_dir: str, timeout_s: 
                 elif kind == "plan":
                     ok2, why, m = _plan(world, truth, p["task"]["goal"], float(p["task"].get("margin_mm", 0.1)))
                     out.append(_finish(rec, "done", ok2, why, m, t0, mem0))
+                elif kind == "assist":
+                    ok2, why, m, prog = _assist(world, truth, p["task"], dl)
+                    out.append(_finish(rec, "done", ok2, why, m, t0, mem0, progress=prog))
                 else:
                     ok2, why, m, prog = _loop(world, truth, p["task"], dl)
                     out.append(_finish(rec, "done", ok2, why, m, t0, mem0, progress=prog))

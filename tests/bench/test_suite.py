@@ -143,3 +143,14 @@ def test_builtin_suites_keep_their_promises():
     assert all(p.task.perception == "xray" for p in faults.problems)
     # 840 runs: even at 15 simulated seconds each (a quick success) that is over 10,000 s.
     assert len(faults.problems) * 15.0 >= 10_000
+    assist = load_suite("assist")
+    assert assist.task_kinds == ["assist"]
+    assert {p.task.controller for p in assist.problems} == {
+        "teleop/goal",
+        "assist/goal",
+        "teleop/wrong-branch",
+        "assist/wrong-branch",
+    }
+    assert {w.family for w in assist.worlds} == {"maze", "cones", "murray", "tube"}
+    # Its worlds are its own: none is a standard-suite world the assist could have been tuned on.
+    assert not {w.key for w in assist.worlds} & {w.key for w in std.worlds}

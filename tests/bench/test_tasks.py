@@ -185,3 +185,52 @@ def test_a_crashed_worker_becomes_error_records():
     recs = worker_failed(unit, RuntimeError("process died"))
     assert [r["problem_id"] for r in recs] == [p.id for p in s.problems[:2]]
     assert all(r["status"] == "error" and "process died" in r["error"] for r in recs)
+
+
+ASSIST = """
+name = "assist-tiny"
+timeout_s = 120
+[[worlds]]
+name = "murray"
+family = "murray"
+params = { depth = 1, root_diameter_mm = 4.0, length_per_radius = 6.0 }
+[[tasks]]
+kind = "assist"
+modes = ["teleop", "assist"]
+operators = ["goal"]
+seeds = [0]
+perception = "truth"
+max_time_s = 40.0
+"""
+
+
+def test_assist_task_runs_simulated_operators_and_reports_them(tmp_path):
+    from autonav.bench.report import rates, reproduce
+
+    s = parse_suite(ASSIST)
+    assert [p.task.controller for p in s.problems] == ["teleop/goal", "assist/goal"]
+    recs = [r for u in units(s.problems) for r in run_unit(u, str(tmp_path / "worlds"), 120)]
+    by = {r["controller"]: r for r in recs}
+    for r in recs:
+        assert r["status"] == "done" and r["ok"], r["outcome"]
+        assert r["metrics"]["wall_penetrations"] == 0 and r["metrics"]["forbidden_entries"] == 0
+    a = by["assist/goal"]["metrics"]
+    # One split: the operator's goal END_1 is inferred, and before the robot passes the split.
+    assert a["goal_inferred"] == "END_1" and a["goal_inferred_right"] is True
+    assert a["inferred_before_last_junction"] is True and 0 < a["authority_share"] <= 0.8
+    assert by["teleop/goal"]["metrics"]["authority_share"] == 0.0
+    rows = [{**r, **r["metrics"]} for r in recs]
+    table = {d["controller"]: d for d in rates(rows)}
+    assert table["assist/goal"]["rate"] == 1.0 and table["assist/goal"]["inferred_before_last_junction"] == 1.0
+    cmd = reproduce(rows[1], tmp_path)
+    assert cmd.startswith("autonav assist ") and "--operator sim --mode assist --operator-kind goal --goal END_1" in cmd
+
+
+def test_assist_task_settings_are_validated():
+    bad = ASSIST.replace('operators = ["goal"]', 'operators = ["sleepy"]')
+    with pytest.raises(SettingsError, match="operators"):
+        parse_suite(bad)
+    with pytest.raises(SettingsError, match="operator_noise"):
+        parse_suite(ASSIST + "operator_noise = -1.0\n")
+    with pytest.raises(SettingsError, match="faults are for loop tasks"):
+        parse_suite(ASSIST + 'faults = ["drop=0.3"]\n')
