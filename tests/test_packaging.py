@@ -28,6 +28,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("autonav.perception", "autonav.planning", "autonav.control", "autonav.sim"),
     ("autonav.loop",),
     ("autonav.episode", "autonav.runner"),
+    ("autonav.assist",),
     ("autonav.bench",),
     ("autonav.viz",),
     ("autonav.cli", "autonav.__main__"),
