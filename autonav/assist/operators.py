@@ -283,9 +283,13 @@ def parse_command(line: str | bytes) -> tuple[FloatArray, bool]:
 class ZmqOperator(ApiOperator):
     """JSON lines over a ZeroMQ PULL socket bound on loopback (``tcp://127.0.0.1:PORT``).
 
-    Each message is one command (:func:`parse_command`); a bad one is counted in ``rejected``
-    with its reason kept in ``last_error``, and never stops the run.
+    Each message is one command (:func:`parse_command`), or a request to the arbiter:
+    ``{"mode": "auto"}``, ``{"goal": "END_B2"}``, ``{"speed_limit_mm_s": 4}`` (applied at the
+    next frame, once an arbiter is attached). A bad message is counted in ``rejected`` with its
+    reason kept in ``last_error``, and never stops the run.
     """
+
+    REQUESTS = ("mode", "goal", "speed_limit_mm_s")
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, timeout_s: float = 0.5) -> None:
         import zmq
@@ -296,12 +300,40 @@ class ZmqOperator(ApiOperator):
         self._sock.setsockopt(zmq.LINGER, 0)
         if port:
             self._sock.bind(f"tcp://{host}:{int(port)}")
+            self.port = int(port)
         else:
-            self.port = self._sock.bind_to_random_port(f"tcp://{host}")
-        self.port = int(port) if port else self.port
+            self.port = int(self._sock.bind_to_random_port(f"tcp://{host}"))
         self.url = f"tcp://{host}:{self.port}"
         self.rejected = 0
         self.last_error: str | None = None
+        self.arbiter: Any = None
+
+    def attach(self, arbiter: Any) -> None:
+        """The arbiter that mode, goal and speed requests go to."""
+        self.arbiter = arbiter
+
+    def _request(self, raw: bytes) -> bool:
+        """Handle ``raw`` if it is an arbiter request (True), else leave it to :func:`parse_command`."""
+        try:
+            msg = json.loads(raw)
+        except (ValueError, UnicodeDecodeError):
+            return False
+        if not isinstance(msg, dict) or "velocity_mm_s" in msg or not set(msg) & set(self.REQUESTS):
+            return False
+        unknown = sorted(set(msg) - set(self.REQUESTS))
+        if unknown:
+            raise SettingsError(f"operator request: unknown key(s) {', '.join(unknown)} ({', '.join(self.REQUESTS)})")
+        if self.arbiter is None:
+            raise SettingsError("operator request before the run started")
+        speed = msg.get("speed_limit_mm_s")
+        if speed is not None and (isinstance(speed, bool) or not isinstance(speed, (int, float))):
+            raise SettingsError(f'"speed_limit_mm_s" must be a number (mm/s), got {speed!r}')
+        self.arbiter.request(
+            mode=None if msg.get("mode") is None else str(msg["mode"]),
+            goal=None if msg.get("goal") is None else str(msg["goal"]),
+            speed_limit_mm_s=None if speed is None else float(speed),
+        )
+        return True
 
     def poll(self, t_s: float) -> OperatorInput | None:
         import zmq
@@ -312,6 +344,8 @@ class ZmqOperator(ApiOperator):
             except zmq.Again:
                 break
             try:
+                if self._request(raw):
+                    continue
                 v, dead = parse_command(raw)
             except SettingsError as exc:
                 self.rejected += 1

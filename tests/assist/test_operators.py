@@ -93,7 +93,7 @@ def test_api_operator_times_out_to_a_released_deadman():
     assert not stale.deadman and not np.any(stale.velocity_mm_s)
 
 
-def test_zmq_operator_on_loopback_takes_json_lines_and_counts_bad_ones():
+def test_zmq_operator_on_loopback_takes_json_lines_and_counts_bad_ones(branch_map):
     zmq = pytest.importorskip("zmq")
     op = ZmqOperator()
     try:
@@ -110,6 +110,17 @@ def test_zmq_operator_on_loopback_takes_json_lines_and_counts_bad_ones():
             time.sleep(0.01)  # the messages cross the loopback asynchronously
         assert cmd is not None and np.allclose(cmd.velocity_mm_s, [0.0, 2.5, 0.0])
         assert op.rejected == 1 and "not JSON" in op.last_error
+        # Requests to the arbiter on the same socket: applied at its next frame, bad ones counted.
+        arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
+        op.attach(arb)
+        push.send(json.dumps({"mode": "teleop", "speed_limit_mm_s": 3.0}).encode())
+        push.send(json.dumps({"mode": "fly"}).encode())
+        t_end = time.monotonic() + 10.0
+        while op.rejected < 2 and time.monotonic() < t_end:
+            op.poll(0.0)
+            time.sleep(0.01)
+        assert op.rejected == 2 and "unknown assist mode 'fly'" in op.last_error
+        assert arb._pending == {"mode": "teleop", "speed_limit_mm_s": 3.0}
         push.close()
     finally:
         op.close()
