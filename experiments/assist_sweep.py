@@ -1,6 +1,7 @@
 """Shared autonomy against teleoperation, simulated operators, many seeds (the shared-autonomy issue's figures).
 
-Run: ``python experiments/assist_sweep.py [--seeds 20] [--jobs 2] [--perception xray|truth]``
+Run: ``python experiments/assist_sweep.py [--seeds 20] [--jobs 2] [--perception xray|truth] [--parts forbidden]``
+(``--parts`` reruns only those parts and keeps the stored runs of the others, same settings).
 
 Three parts, every run the same as ``autonav assist WORLD --operator sim ...`` (X-ray perception
 by default, the operator's noise 0.6 of its command and 0.2 s lag unless given):
@@ -90,7 +91,9 @@ def main() -> None:
     ap.add_argument("--perception", choices=["xray", "truth"], default="xray")
     ap.add_argument("--noise", type=float, default=0.6)
     ap.add_argument("--lag", type=float, default=0.2)
+    ap.add_argument("--parts", default="compare,forbidden,wrong-branch")
     a = ap.parse_args()
+    parts = [x.strip() for x in a.parts.split(",") if x.strip()]
     jobs = []
     for wid, goal in TARGETS:
         for mode in ("teleop", "assist"):
@@ -107,11 +110,19 @@ def main() -> None:
         ("wrong-branch", "branch-v1", "END_B3", "assist", s, "wrong-branch", a.perception, a.noise, a.lag, 120.0)
         for s in range(a.seeds)
     ]
+    jobs = [j for j in jobs if j[0] in parts]
+    kept: list[dict] = []
+    if set(parts) != {"compare", "forbidden", "wrong-branch"} and (OUT / "sweep.json").is_file():
+        old = json.loads((OUT / "sweep.json").read_text())
+        same = {k: old["settings"].get(k) for k in ("seeds", "perception", "noise", "lag")}
+        if same != {"seeds": a.seeds, "perception": a.perception, "noise": a.noise, "lag": a.lag}:
+            sys.exit(f"stored runs have other settings ({same}): rerun every part")
+        kept = [r for r in old["runs"] if r["part"] not in parts]
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
-            rows = list(ex.map(_one, jobs))
+            rows = kept + list(ex.map(_one, jobs))
     else:
-        rows = [_one(j) for j in jobs]
+        rows = kept + [_one(j) for j in jobs]
 
     table = []
     print(f"operator noise {a.noise}, lag {a.lag} s, perception {a.perception}, {a.seeds} seeds; mean +- sd over seeds")
@@ -169,8 +180,9 @@ def main() -> None:
             r_t = pair["assist"]["time_to_goal_s"]["mean"] / pair["teleop"]["time_to_goal_s"]["mean"]
             print(f"  ratio assist/teleop {wid} -> {goal}: lateral error {r_lat:.2f}, time {r_t:.2f}")
     OUT.mkdir(parents=True, exist_ok=True)
+    settings = {k: v for k, v in vars(a).items() if k != "parts"}
     (OUT / "sweep.json").write_text(
-        json.dumps({"settings": vars(a), "table": table, "runs": rows}, indent=1, default=str) + "\n"
+        json.dumps({"settings": settings, "table": table, "runs": rows}, indent=1, default=str) + "\n"
     )
     _plot(compare, a)
 

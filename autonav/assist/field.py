@@ -140,6 +140,18 @@ class AssistMap:
         n = float(np.linalg.norm(d))
         return d / n if n > 1e-9 else np.zeros(3)
 
+    def behind_gate(self, p_mm: FloatArray) -> Gate | None:
+        """The gate ``p_mm`` has passed (its centre beyond the gate's plane, in that branch), or None.
+
+        The nearest sample alone is not enough: on the floor in front of a gate, a sample
+        behind it can be nearer in 3-D than any in front.
+        """
+        p = np.asarray(p_mm, float)
+        g = self.gate_of(self.nearest(p))
+        if g is None or float((p - g.point_mm) @ g.normal) <= 0.0:
+            return None
+        return g
+
     def gate_of(self, i: int) -> Gate | None:
         """The gate whose forbidden region holds sample ``i`` (None outside every one)."""
         k = int(self.gate_index[i])

@@ -83,7 +83,7 @@ class _AssistLog:
         self.deadman.append(bool(st.deadman))
         self.fixture.append(st.fixture)
         self.truth.append(p)
-        self.forbidden.append(bool(self.map.forbidden[self.map.nearest(p)]))
+        self.forbidden.append(self.map.behind_gate(p) is not None)
 
     def close(self, summary: object) -> None:
         return None

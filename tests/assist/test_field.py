@@ -71,3 +71,13 @@ def test_anatomy_map_keeps_narrow_branches_open(branch):
     m = build_assist_map(WorldAssets.of(branch).centerline, goals_of(branch), branch.robot.radius_mm, gate_narrow=False)
     assert "END_B1" in [c.name for c in m.candidates] and not m.gates
     assert m.points_mm.flags.writeable is False
+
+
+def test_behind_gate_means_past_its_plane_not_only_nearest_to_a_sample_behind_it(branch_map):
+    (gate,) = branch_map.gates
+    assert branch_map.behind_gate(gate.point_mm + 0.3 * gate.normal) is gate
+    # In front of the plane on the floor (z = -1.8 mm), where a sample behind the gate can be the
+    # nearest one in 3-D: not entered.
+    floor = gate.point_mm - 0.4 * gate.normal + np.array([0.0, 0.0, -1.8])
+    assert branch_map.behind_gate(floor) is None
+    assert branch_map.behind_gate(np.array([30.0, 0.0, 0.0])) is None
