@@ -33,8 +33,9 @@ class AssistRunSettings:
     mode : str
         "teleop" | "assist" | "auto".
     goal : str or None
-        With a simulated operator: its intention (the assist is not told). In ``auto``: the
-        goal the operator picked. A world goal name; the world's first when None.
+        The goal the run ends at. With a simulated operator: its intention (the assist is not
+        told). In ``auto``: the goal the operator picked. A world goal name; when None the
+        world's first goal the robot can reach (:func:`default_goal`).
     forbid : tuple of str
         Goals or branch ends (``end N``) whose branches are closed.
     run : RunSettings
@@ -112,6 +113,24 @@ def check_names(world: World, names: Sequence[str], what: str) -> None:
         )
 
 
+def default_goal(world: World, forbid: Sequence[str] = ()) -> str:
+    """The goal a run ends at when none is named: the world's first goal the robot can reach (open, fits)."""
+    from autonav.episode.assets import WorldAssets
+
+    amap = build_assist_map(
+        WorldAssets.of(world).centerline,
+        [(g.name, np.asarray(g.position_mm, float)) for g in world.goals],
+        world.robot.radius_mm,
+        tuple(forbid),
+    )
+    open_names = {c.name for c in amap.candidates}
+    for g in world.goals:
+        if g.name in open_names:
+            return g.name
+    closed = ", ".join(f"{g.name} ({g.why})" for g in amap.gates)
+    raise SettingsError(f"no goal of {world.id} is open to the robot (closed: {closed}); name one with --goal")
+
+
 def sim_operator(
     world: World, goal: str | None, kind: str = "goal", noise: float = 0.6, lag_s: float = 0.2, seed: int = 0
 ) -> Any:
@@ -161,9 +180,9 @@ def run_assist(
     from autonav.episode.loop import run_loop
     from autonav.planning.route import plan_route
 
-    goal = settings.goal or world.goals[0].name
-    world.goal(goal)  # a named error for an unknown goal, before anything runs
     check_names(world, settings.forbid, "--forbid")
+    goal = settings.goal or default_goal(world, settings.forbid)
+    world.goal(goal)  # a named error for an unknown goal, before anything runs
     wa = WorldAssets.of(world)
     amap = build_assist_map(
         wa.centerline,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from typing import Any
 
 from autonav.cli.common import EXIT_GOAL_NOT_REACHED, EXIT_INTERRUPTED, EXIT_OK, SEED, arg_number, check_stop, emit
@@ -23,7 +24,7 @@ def cmd_assist(a: argparse.Namespace) -> int:
 
 def _assist(a: argparse.Namespace, made: dict[str, Any]) -> int:
     from autonav.assist.arbiter import AssistSettings
-    from autonav.assist.run import AssistRunSettings, check_names, run_assist, sim_operator
+    from autonav.assist.run import AssistRunSettings, check_names, default_goal, run_assist, sim_operator
     from autonav.episode.loop import RealTimeClock
     from autonav.episode.spec import SinksSpec
     from autonav.errors import SettingsError
@@ -58,6 +59,9 @@ def _assist(a: argparse.Namespace, made: dict[str, Any]) -> int:
     if a.goal:
         w.goal(a.goal)  # named errors before any geometry is built
     check_names(w, forbid, "--forbid")
+    if not a.goal:
+        a.goal = default_goal(w, forbid)
+        settings = replace(settings, goal=a.goal)
     if a.record:
         check_writable(a.record, "--record")
     if not person and (a.operator_kind is None) and a.mode == "auto":
@@ -101,6 +105,11 @@ def _assist(a: argparse.Namespace, made: dict[str, Any]) -> int:
         _print(summary)
     if summary["reason"] == "interrupted":
         return EXIT_INTERRUPTED
+    if a.view:  # as for `autonav run --view`: the twin (and the page's last state) stay up
+        from autonav.cli.run import _serve_until_interrupted
+
+        sys.stderr.write("autonav assist: run ended; the twin and the page stay up (Ctrl-C to quit)\n")
+        _serve_until_interrupted(twin)
     return EXIT_OK if summary["success"] else EXIT_GOAL_NOT_REACHED
 
 
@@ -148,7 +157,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--goal",
         default=None,
-        help="the goal the run ends at (default: the world's first); with --operator sim the operator's "
+        help="the goal the run ends at (default: the world's first the robot can reach); with --operator sim the operator's "
         "intention, which the assist is not told; in auto the goal picked",
     )
     p.add_argument("--forbid", default=None, help="goals or branch ends (end N) closed to the robot: NAME[,NAME]")

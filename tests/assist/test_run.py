@@ -78,3 +78,14 @@ def test_two_runs_with_one_seed_match(branch, mode):
     a = _run(branch, "END_B2", mode, max_time_s=4.0, seed=3)
     b = _run(branch, "END_B2", mode, max_time_s=4.0, seed=3)
     assert a["final_position_mm"] == b["final_position_mm"] and a["operator_effort"] == b["operator_effort"]
+
+
+def test_default_goal_is_the_first_the_robot_can_reach(branch):
+    from autonav.assist.run import default_goal
+    from autonav.errors import SettingsError
+
+    assert branch.goals[0].name == "END_B1"  # too narrow for the 1.5 mm helix
+    assert default_goal(branch) == "END_B2"
+    assert default_goal(branch, ("END_B2",)) == "END_B3"
+    with pytest.raises(SettingsError, match=r"no goal of branch-v1 is open.*END_B1 \(too narrow"):
+        default_goal(branch, ("END_B2", "END_B3"))
