@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autonav.assist.run import AssistRunSettings, run_assist, sim_operator
+from autonav.assist.run import ASSIST_METRICS, AssistRunSettings, run_assist, sim_operator
 from autonav.runner import RunSettings
 from autonav.world import World, resolve_world
 
@@ -39,23 +39,6 @@ from plotting import figure, save, style  # noqa: E402
 
 OUT = Path("experiments/out/assist")
 TARGETS = [("branch-v1", "END_B2"), ("branch-v1", "END_B3"), ("maze-v1", "END")]
-KEYS = (
-    "success",
-    "reason",
-    "time_to_goal_s",
-    "lateral_error_rms_mm",
-    "side_wall_contact_s",
-    "wall_contact_s",
-    "wall_penetrations",
-    "goal_inferred",
-    "goal_inferred_at_s",
-    "last_junction_at_s",
-    "inferred_before_last_junction",
-    "forbidden_entries",
-    "operator_effort_mm",
-    "interventions",
-    "authority_share",
-)
 _WORLDS: dict[str, World] = {}
 
 
@@ -75,7 +58,7 @@ def _one(job: tuple[str, str, str, str, int, str, str, float, float, float]) -> 
         op,
     )
     row = {"part": part, "world": wid, "goal": goal, "mode": mode, "kind": kind, "seed": seed}
-    row.update({k: s.get(k) for k in KEYS})
+    row.update({k: s.get(k) for k in ASSIST_METRICS})
     return row
 
 

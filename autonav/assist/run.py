@@ -23,6 +23,29 @@ from autonav.errors import SettingsError
 from autonav.runner import RunSettings
 from autonav.world import World
 
+# The shared-control figures of a run, beside the run's own (the benchmark and the sweep keep these).
+ASSIST_METRICS = (
+    "success",
+    "reason",
+    "time_to_goal_s",
+    "lateral_error_rms_mm",
+    "lateral_error_max_mm",
+    "twin_error_rms_mm",
+    "wall_contact_s",
+    "side_wall_contact_s",
+    "wall_penetrations",
+    "commands_beyond_limits",
+    "goal_inferred",
+    "goal_inferred_at_s",
+    "last_junction_at_s",
+    "inferred_before_last_junction",
+    "forbidden_entries",
+    "operator_effort_mm",
+    "interventions",
+    "authority_share",
+    "frames",
+)
+
 
 @dataclass(frozen=True)
 class AssistRunSettings:

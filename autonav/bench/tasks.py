@@ -419,7 +419,7 @@ def _assist(
     world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
 ) -> tuple[bool | None, str, dict[str, Any], list]:
     """A simulated operator at the controls (``autonav assist --operator sim``): right = the intended goal reached."""
-    from autonav.assist.run import AssistRunSettings, run_assist, sim_operator
+    from autonav.assist.run import ASSIST_METRICS, AssistRunSettings, run_assist, sim_operator
 
     goal = task["goal"]
     gt = _goal_truth(truth, goal)
@@ -441,26 +441,8 @@ def _assist(
         return refused_ok, f"refused: {s['reason']}", {"success": False, "reason": s["reason"]}, []
     l_opt = float(gt.get("route_length_mm") or s["route_length_mm"] or 0.0)
     ok = bool(s["success"])
-    keys = (
-        "time_to_goal_s",
-        "lateral_error_rms_mm",
-        "lateral_error_max_mm",
-        "twin_error_rms_mm",
-        "wall_contact_s",
-        "side_wall_contact_s",
-        "wall_penetrations",
-        "commands_beyond_limits",
-        "goal_inferred",
-        "goal_inferred_at_s",
-        "last_junction_at_s",
-        "inferred_before_last_junction",
-        "forbidden_entries",
-        "operator_effort_mm",
-        "interventions",
-        "authority_share",
-        "frames",
-    )
-    m: dict[str, Any] = {"success": ok, "reason": s["reason"], **{k: s.get(k) for k in keys}}
+    m: dict[str, Any] = {k: s.get(k) for k in ASSIST_METRICS}
+    m["success"] = ok
     m["goal_inferred_right"] = (s.get("goal_inferred") == goal) if task["mode"] == "assist" else None
     m["spl"] = round(l_opt / max(s["path_length_mm"], l_opt), 5) if ok and l_opt > 0 else 0.0
     m["sim_time_s"] = round(float(log.t_s[-1]), 4) if log.t_s else 0.0

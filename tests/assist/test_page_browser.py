@@ -22,6 +22,7 @@ import pytest
 from autonav.assist.arbiter import AssistArbiter, AssistSettings
 from autonav.assist.web import WebOperator
 from autonav.messages import DesiredMotion, Estimate
+from tests.helpers import CHROMIUM_FLAGS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(
@@ -37,14 +38,7 @@ class Browser:
         r_ev, w_ev = os.pipe()  # Chromium writes fd 4; we read
         args = [
             CHROMIUM or "chromium",
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--no-first-run",
-            "--disable-quic",
+            *CHROMIUM_FLAGS,
             f"--user-data-dir={profile}",
             "--remote-debugging-pipe",
             "about:blank",
@@ -88,6 +82,9 @@ class Browser:
         ]
         self.call("Page.enable")
         self.call("Page.bringToFront")
+        # A headless page may lose focus, and the page releases the deadman on blur (as it
+        # should for a person): keep it focused as a page in front of its user is.
+        self.call("Emulation.setFocusEmulationEnabled", {"enabled": True})
 
     def js(self, expr: str) -> Any:
         return self.call("Runtime.evaluate", {"expression": expr, "returnByValue": True})["result"].get("value")
@@ -120,7 +117,12 @@ def page(branch_map, tmp_path):
     b = Browser(tmp_path / "profile")
     try:
         b.open(op.url)
-        _until(lambda: b.js("document.readyState") == "complete")
+        # Not the blank page the tab opens with: the operator page, loaded, its script running.
+        _until(
+            lambda: b.js(
+                f"location.href === {json.dumps(op.url)} && document.readyState === 'complete' && typeof keys === 'object'"
+            )
+        )
         yield op, arb, b
     finally:
         b.close()

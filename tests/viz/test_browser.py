@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from autonav.runner import RunSettings, run_episode
+from tests.helpers import CHROMIUM_FLAGS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -23,16 +24,9 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 def _screenshot(url: str, out: Path, profile: Path) -> np.ndarray:
     cmd = [
         CHROMIUM or "chromium",
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
+        *CHROMIUM_FLAGS,
         "--use-angle=swiftshader",
         "--enable-unsafe-swiftshader",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-        "--disable-quic",
         f"--user-data-dir={profile}",
         "--window-size=800,600",
         "--virtual-time-budget=10000",
