@@ -335,6 +335,14 @@ def max_speed_mm_s(world: World) -> float:
     return float(min(act.max_speed_mm_s(), limits.max_speed_mm_s))
 
 
+def _feasibility(world: World, gt: Mapping[str, Any], assets: WorldAssets) -> tuple[str, bool | None]:
+    """What the truth expects of a run to this goal, and whether a refusal is right (None: borderline)."""
+    exp = _expected(
+        world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]), assets.geometry.pitch_mm
+    )
+    return exp, (None if exp == "borderline" else exp == "infeasible")  # a refusal is right when it cannot fit
+
+
 def _loop(
     world: World, truth: Mapping[str, Any], task: Mapping[str, Any], dl: Deadline | None = None
 ) -> tuple[bool | None, str, dict[str, Any], list]:
@@ -351,10 +359,7 @@ def _loop(
         dose_photons_per_px=float(task.get("dose_photons_per_px", 2000.0)),
         faults=FaultSettings.parse(task.get("faults") or None),
     )
-    exp = _expected(
-        world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]), assets.geometry.pitch_mm
-    )
-    refused_ok = None if exp == "borderline" else exp == "infeasible"  # a refusal is right when it cannot fit
+    exp, refused_ok = _feasibility(world, gt, assets)
     try:
         s, log = run_episode(world, rs, assets=assets, on_frame=dl.check if dl is not None else None)
     except InfeasibleRouteError as exc:
@@ -424,10 +429,7 @@ def _assist(
     goal = task["goal"]
     gt = _goal_truth(truth, goal)
     assets = WorldAssets.of(world)
-    exp = _expected(
-        world.robot.diameter_mm, RouteSettings().margin_mm, float(gt["max_robot_diameter_mm"]), assets.geometry.pitch_mm
-    )
-    refused_ok = None if exp == "borderline" else exp == "infeasible"
+    exp, refused_ok = _feasibility(world, gt, assets)
     seed = int(task["seed"])
     op = sim_operator(world, goal, task["operator"], float(task["operator_noise"]), float(task["operator_lag_s"]), seed)
     rs = RunSettings(seed=seed, perception=task["perception"], max_time_s=float(task["max_time_s"]))
