@@ -59,6 +59,9 @@ class AssistSettings:
         guidance fixture (at full confidence), in [0, 1].
     wall_margin_mm : float
         Clearance from the side walls the fixtures keep (beyond the robot's radius), mm.
+    gate_margin_mm : float
+        How far before a gate's plane the forbidden-region fixture holds the robot, mm: the
+        robot coasts on after a command stops (the magnet's lag), so the fixture stops short.
     lookahead_mm : float
         How far ahead along the centerline the direction to a goal is taken, mm.
     on_input : str
@@ -80,6 +83,7 @@ class AssistSettings:
     authority_max: float = 0.8
     guidance: float = 0.8
     wall_margin_mm: float = 0.2
+    gate_margin_mm: float = 2.0
     lookahead_mm: float = 6.0
     on_input: str = "takeover"
     takeover_s: float = 1.0
@@ -96,6 +100,7 @@ class AssistSettings:
             "beta_per_s": (0.0, 1000.0, False),
             "forget_per_s": (0.0, 100.0, True),
             "wall_margin_mm": (0.0, 50.0, True),
+            "gate_margin_mm": (0.0, 50.0, True),
             "lookahead_mm": (0.0, 1000.0, False),
             "takeover_s": (0.0, 3600.0, True),
         }
@@ -304,16 +309,24 @@ class AssistArbiter:
         """Forbidden-region fixtures: no motion through a gate, none into a side wall."""
         m = self.map
         why = ""
-        ahead = p + v * max(dt_s, 1e-3) * 3.0  # where the command would take the robot in a few frames
-        j = m.nearest(ahead)
-        gate = m.gate_of(j)
-        here = m.gate_of(m.nearest(p))
-        for g in (gate, here):
-            if g is None:
+        for g in m.gates:
+            # In the branch's doorway (within its lumen radius of the axis through the gate) and
+            # closer to the plane than the margin: no motion on toward it, and back out if past.
+            d = float((p - g.point_mm) @ g.normal)  # > 0: past the plane
+            off = p - g.point_mm - d * g.normal
+            inside = m.gate_of(m.nearest(p)) is g and d > 0
+            if not inside and (d <= -self.s.gate_margin_mm or float(np.linalg.norm(off)) > g.radius_mm):
                 continue
+            # Before the plane: no motion on toward it (backing out is free); past it (the robot
+            # coasted): back out. Reversing the helix at every frame makes it roll on, so
+            # inside the margin it is held rather than pushed.
+            v_max = 0.0 if d <= 0 else -(d + self.s.gate_margin_mm) / 0.25
             into = float(v @ g.normal)
-            if into > 0:
-                v = v - into * g.normal
+            if into > v_max:
+                # Motion along the gate is damped too, the more the nearer the plane: a robot
+                # pushed sideways there rolls on along the floor and creeps through.
+                w = min(1.0, (d + self.s.gate_margin_mm) / self.s.gate_margin_mm) if self.s.gate_margin_mm else 1.0
+                v = (v - into * g.normal) * (1.0 - 0.7 * w) + v_max * g.normal
                 why = f"gate {g.name}"
         i = m.nearest(p)
         lat = m.lateral[i]

@@ -64,6 +64,8 @@ class Gate:
         Unit normal pointing into the forbidden branch.
     samples : (k,) int
         The samples behind the gate (the forbidden region).
+    radius_mm : float
+        The branch's lumen radius at the gate, mm (its doorway).
     """
 
     name: str
@@ -71,6 +73,7 @@ class Gate:
     point_mm: FloatArray
     normal: FloatArray
     samples: IntArray
+    radius_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -312,7 +315,7 @@ def build_assist_map(
         forbidden[behind] = True
         gate_index[behind] = len(gates)
         why = "forbidden" if c.name in forbid else f"too narrow (r = {float(np.min(d['radius_mm'])):.2f} mm)"
-        gates.append(Gate(c.name, why, P[chain[k]].copy(), normal, np.asarray(behind, np.int64)))
+        gates.append(Gate(c.name, why, P[chain[k]].copy(), normal, np.asarray(behind, np.int64), float(R[chain[k]])))
     closed = {gt.name for gt in gates}
     open_cands = [c for c in cands if c.name not in closed]
     if not open_cands:
