@@ -95,10 +95,10 @@ def test_gate_stops_motion_into_a_closed_branch(branch_map):
     assert float(v @ gate.normal) <= 1e-9
     v, why = arb.constrain(gate.point_mm - 2.5 * gate.normal, -6.0 * gate.normal, DT)  # backing out is free
     assert why == "" and float(v @ gate.normal) == pytest.approx(-6.0)
-    # Inside the margin (2 mm) it is held back; past the plane (the robot coasted) pushed out;
+    # Inside the margin (2 mm) it is held; past the plane (the robot coasted) pushed out;
     # farther than the margin it may come on.
-    v, _ = arb.constrain(gate.point_mm - 0.3 * gate.normal, np.zeros(3), DT)
-    assert float(v @ gate.normal) == pytest.approx(-(2.0 - 0.3) / 0.25)
+    v, _ = arb.constrain(gate.point_mm - 0.3 * gate.normal, 6.0 * gate.normal, DT)
+    assert float(v @ gate.normal) == pytest.approx(0.0, abs=1e-9)
     across = np.cross(gate.normal, [0.0, 0.0, 1.0])
     v, _ = arb.constrain(gate.point_mm - 0.3 * gate.normal, 6.0 * gate.normal + 2.0 * across, DT)
     assert float(v @ across) < 2.0 * (1 - 0.7 * 0.85) + 1e-9  # sideways motion damped near the plane
