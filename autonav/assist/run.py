@@ -93,6 +93,7 @@ class _AssistLog:
         self.fixture: list[str] = []
         self.truth: list[np.ndarray] = []
         self.forbidden: list[bool] = []
+        self.rows: list[dict[str, Any]] = []  # the CSV of a run: inputs, commands, estimates
 
     def start(self, world: object, route: object, calibration: object) -> None:
         return None
@@ -108,6 +109,40 @@ class _AssistLog:
         self.fixture.append(st.fixture)
         self.truth.append(p)
         self.forbidden.append(self.map.behind_gate(p) is not None)
+        est = rec.step.estimate
+        row: dict[str, Any] = {"t_s": round(float(rec.step.time_s), 4), "mode": self.arbiter.mode}
+        row["deadman"] = int(st.deadman)
+        for name, vec in (
+            ("operator", st.operator_mm_s),
+            ("command", st.command_mm_s),
+            ("estimate", est.position_mm),
+            ("truth", p),
+        ):
+            unit = "mm_s" if name in ("operator", "command") else "mm"
+            for axis, x in zip("xyz", np.asarray(vec, float), strict=True):
+                row[f"{name}_{axis}_{unit}"] = round(float(x), 4)
+        row["estimate_valid"] = int(bool(est.valid))
+        row["goal_inferred"] = st.goal_inferred or ""
+        row["p_goal_inferred"] = round(self.p_goal[-1], 4)
+        row["authority"] = round(float(st.authority), 4)
+        row["in_charge"] = st.in_charge
+        row["fixture"] = st.fixture
+        row["behind_gate"] = int(self.forbidden[-1])
+        self.rows.append(row)
+
+    def write_csv(self, path: str) -> None:
+        """The run's inputs, commands and estimates, one row per frame (written whole or not at all)."""
+        import csv
+        import io
+
+        from autonav.fileio import write_text_atomic
+
+        buf = io.StringIO()
+        if self.rows:
+            w = csv.DictWriter(buf, fieldnames=list(self.rows[0]))
+            w.writeheader()
+            w.writerows(self.rows)
+        write_text_atomic(path, buf.getvalue(), "--log-csv")
 
     def close(self, summary: object) -> None:
         return None
@@ -187,12 +222,14 @@ def run_assist(
     *,
     clock: Any = None,
     on_frame: Any = None,
-    operator_map: AssistMap | None = None,
+    log_csv: str | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Run ``world`` with ``operator`` at the controls; the summary (``autonav assist --json``) and the log.
 
     ``operator`` is an :class:`~autonav.episode.loop.OperatorSource`; one that is also a run
-    sink (a simulated operator watching the twin) is given the frames too.
+    sink (a simulated operator watching the twin) is given the frames too. ``log_csv``: a CSV
+    of every frame's operator input, arbitrated command, estimate, truth, inferred goal and
+    authority (``autonav assist --log-csv``), written also when the run is interrupted.
     """
     from autonav.control.arm import ArmLimits
     from autonav.control.robots import params_from_spec
@@ -234,8 +271,16 @@ def run_assist(
         arbiter.start()  # the policy's first target: the prior's (the intention is not told)
     log_sink = _AssistLog(arbiter, amap)
     watchers = [operator] if all(hasattr(operator, k) for k in ("start", "frame", "close")) else []
-    result, log = run_loop(ep, clock=clock, operator=operator, sinks=[*watchers, log_sink, *sinks], on_frame=on_frame)
+    try:
+        result, log = run_loop(
+            ep, clock=clock, operator=operator, sinks=[*watchers, log_sink, *sinks], on_frame=on_frame
+        )
+    finally:
+        if log_csv:
+            log_sink.write_csv(log_csv)
     summary = result.to_json()
+    if log_csv:
+        summary["log_csv"] = str(log_csv)
     summary.update(_assist_metrics(world, amap, goal, settings, log_sink, log, wa, ep, operator, plan_route))
     return summary, log
 

@@ -64,6 +64,8 @@ def _assist(a: argparse.Namespace, made: dict[str, Any]) -> int:
         settings = replace(settings, goal=a.goal)
     if a.record:
         check_writable(a.record, "--record")
+    if a.log_csv:
+        check_writable(a.log_csv, "--log-csv")
     if not person and (a.operator_kind is None) and a.mode == "auto":
         a.operator_kind = "hands-off"
     if person and a.operator_kind is not None:
@@ -92,13 +94,14 @@ def _assist(a: argparse.Namespace, made: dict[str, Any]) -> int:
     def on_frame(info: dict[str, Any]) -> None:
         check_stop()
 
-    summary, _ = run_assist(w, settings, operator, sinks, clock=clock, on_frame=on_frame)
+    summary, _ = run_assist(w, settings, operator, sinks, clock=clock, on_frame=on_frame, log_csv=a.log_csv)
     if hasattr(operator, "finished"):
         operator.finished = {"success": summary["success"], "reason": summary["reason"]}
     summary.pop("_control_ms", None)
     summary.pop("_total_ms", None)
     if a.record and twin is not None and twin.html_path:
         summary["record"] = str(a.record)
+    summary["files"] = [summary[k] for k in ("record", "log_csv") if k in summary]
     if a.json:
         emit(summary)
     else:
@@ -135,8 +138,8 @@ def _print(s: dict[str, Any]) -> None:
         f"forbidden entries {s['forbidden_entries']}"
         + (f" (closed: {', '.join(s['forbidden'])})" if s["forbidden"] else "")
     )
-    if "record" in s:
-        print(f"  wrote {s['record']}")
+    for f in s["files"]:
+        print(f"  wrote {f}")
     sys.stdout.flush()
 
 
@@ -199,6 +202,11 @@ def register(sub: Any) -> None:
     p.add_argument("--port", type=int, default=0, help="port of the page or the ZeroMQ socket (0: a free one)")
     p.add_argument("--view", action="store_true", help="the live twin (beside the controls on the operator page)")
     p.add_argument("--record", default=None, help="write an HTML replay of the run")
+    p.add_argument(
+        "--log-csv",
+        default=None,
+        help="write every frame's operator input, command, estimate, truth, inferred goal and authority as CSV",
+    )
     p.add_argument("--follow", action="store_true", help="the twin follows the robot")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_assist)

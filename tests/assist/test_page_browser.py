@@ -168,3 +168,56 @@ def test_page_shows_the_posterior_and_switches_mode(page):
     _frame(op, arb, 3.0)
     assert arb.mode == "teleop"
     _until(lambda: b.js("document.querySelector('button[data-mode=teleop]').className") == "on")
+
+
+def test_a_person_at_the_page_drives_the_robot_and_the_run_is_recorded(branch, tmp_path):
+    """A real-time run with the page as its input: Space + D held for 2 s, then released."""
+    import csv
+    import threading
+
+    from autonav.assist.run import AssistRunSettings, run_assist
+    from autonav.episode.loop import RealTimeClock
+    from autonav.episode.spec import SinksSpec
+    from autonav.runner import RunSettings
+    from autonav.viz.sinks import make_sinks
+
+    html, log_csv = tmp_path / "run.html", tmp_path / "run.csv"
+    op = WebOperator(timeout_s=0.3)
+    sinks, twin = make_sinks(SinksSpec(record=str(html)), branch)
+    b = Browser(tmp_path / "profile")
+    out: dict[str, Any] = {}
+    settings = AssistRunSettings(
+        mode="teleop", goal="END_B2", run=RunSettings(seed=0, perception="truth", max_time_s=4.0)
+    )
+
+    def run() -> None:
+        out["summary"] = run_assist(branch, settings, op, sinks, clock=RealTimeClock(), log_csv=str(log_csv))[0]
+
+    th = threading.Thread(target=run)
+    try:
+        b.open(op.url)
+        _until(lambda: b.js(f"location.href === {json.dumps(op.url)} && typeof keys === 'object'"))
+        th.start()
+        _until(lambda: op.state_json()["mode"] == "teleop", timeout_s=60.0)  # the run has started
+        b.key("keyDown", " ", "Space", 32)
+        b.key("keyDown", "d", "KeyD", 68)
+        time.sleep(2.0)  # a person holding the keys for 2 s of the run's real time
+        b.key("keyUp", " ", "Space", 32)
+        th.join(timeout=60.0)
+    finally:
+        b.close()
+        op.close()
+        if twin is not None:
+            twin.view.close()
+    assert not th.is_alive() and out["summary"]["reason"] == "goal not reached in 4 s"
+    rows = list(csv.DictReader(log_csv.open()))
+    held = [r for r in rows if r["deadman"] == "1"]
+    assert len(held) >= 15  # about 2 s at 15 frames/s
+    assert all(float(r["operator_x_mm_s"]) == pytest.approx(8.0) for r in held)  # D at the page's 8 mm/s
+    moved = float(held[-1]["truth_x_mm"]) - float(held[0]["truth_x_mm"])
+    assert moved > 5.0  # the robot went along +x in the twin
+    # Released: the first frame without the deadman commands nothing (the magnet holds there).
+    k = rows.index(held[-1]) + 1
+    assert k < len(rows) and rows[k]["deadman"] == "0"
+    assert all(float(rows[k][f"command_{a}_mm_s"]) == 0.0 for a in "xyz")
+    assert html.is_file() and b'id="autonav-replay"' in html.read_bytes()
