@@ -171,16 +171,22 @@ def check_names(world: World, names: Sequence[str], what: str) -> None:
         )
 
 
-def default_goal(world: World, forbid: Sequence[str] = ()) -> str:
-    """The goal a run ends at when none is named: the world's first goal the robot can reach (open, fits)."""
+def world_map(world: World, forbid: Sequence[str] = (), gate_narrow: bool = True) -> AssistMap:
+    """The assist map of ``world``'s centerline with its goals (see :func:`build_assist_map`)."""
     from autonav.episode.assets import WorldAssets
 
-    amap = build_assist_map(
+    return build_assist_map(
         WorldAssets.of(world).centerline,
         [(g.name, np.asarray(g.position_mm, float)) for g in world.goals],
         world.robot.radius_mm,
         tuple(forbid),
+        gate_narrow=gate_narrow,
     )
+
+
+def default_goal(world: World, forbid: Sequence[str] = ()) -> str:
+    """The goal a run ends at when none is named: the world's first goal the robot can reach (open, fits)."""
+    amap = world_map(world, forbid)
     open_names = {c.name for c in amap.candidates}
     for g in world.goals:
         if g.name in open_names:
@@ -198,17 +204,9 @@ def sim_operator(
     may want to go where the assist will not let it).
     """
     from autonav.assist.operators import SimOperator, SimOperatorSettings
-    from autonav.episode.assets import WorldAssets
 
     check_names(world, [goal] if goal else [], "operator goal")
-    wa = WorldAssets.of(world)
-    omap = build_assist_map(
-        wa.centerline,
-        [(g.name, np.asarray(g.position_mm, float)) for g in world.goals],
-        world.robot.radius_mm,
-        (),
-        gate_narrow=False,
-    )
+    omap = world_map(world, gate_narrow=False)
     return SimOperator(
         SimOperatorSettings(goal=goal or world.goals[0].name, kind=kind, noise=noise, lag_s=lag_s), omap, seed
     )
@@ -244,12 +242,7 @@ def run_assist(
     goal = settings.goal or default_goal(world, settings.forbid)
     world.goal(goal)  # a named error for an unknown goal, before anything runs
     wa = WorldAssets.of(world)
-    amap = build_assist_map(
-        wa.centerline,
-        [(g.name, np.asarray(g.position_mm, float)) for g in world.goals],
-        world.robot.radius_mm,
-        settings.forbid,
-    )
+    amap = world_map(world, settings.forbid)
     a_set = AssistSettings(**{**settings.assist.__dict__, "mode": settings.mode})
     rs = RunSettings(**{**settings.run.__dict__, "goal": goal})
     spec = rs.spec(world.id)
