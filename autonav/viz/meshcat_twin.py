@@ -11,6 +11,7 @@ import contextlib
 import io
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -427,6 +428,7 @@ class TwinSink:
         self._trail: list[NDArray[np.float64]] = []
         self._trail_t: list[float] = []
         self._k = 0
+        self._last_imaged: Any = None  # the latest record with an X-ray frame (a FrameRecord)
         self._anim: object | None = None
         self._store = FrameStore(replay) if record else None
         self._fps = world.imaging.pulse_rate_pps  # replaced by the measured frame rate once frames arrive
@@ -660,8 +662,15 @@ class TwinSink:
                     af[path].set_property("scale", "vector3", sc)
         keep = self._store is not None and self._store.wants(step.time_s)
         live = self._k % self.image_every == 0
+        if getattr(rec, "frame", None) is not None:
+            self._last_imaged = rec
         if keep or live:
             text, img = self._readout(rec), self._panel_image(rec)
+            held = self._last_imaged
+            if img is None and held is not None:
+                # A dropped frame: the monitor keeps the last image (fluoroscopy's last-image hold).
+                img = self._panel_image(held)
+                text += f"\nframe dropped: last image held (from t = {held.step.time_s:.2f} s)"
             if keep and self._store is not None:
                 self._store.add(step.time_s, img, text)
             if live:
