@@ -16,6 +16,7 @@ the same run). Steps, in order (``--only`` picks some):
   (and those parts of bench_perception.json)
 - ``latency``: experiments/out/seeds/latency_xray.png, xray.json, xray.log (20 seeds, one worker,
   so the latency is that of one core: about half an hour on 2 cores)
+- ``assist``: experiments/out/assist/assist_vs_teleop.png, sweep.json, sweep.log (20 seeds, X-ray perception: about 30 min on 2 cores)
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ def steps(seeds: int, jobs: int) -> dict[str, tuple[list[str], Path]]:
         "dose": (["dose_vs_pps.py", "--seeds", s, "--jobs", j], OUT / "figures" / "dose_vs_pps.log"),
         "perception": (["bench_perception.py", "--parts", "dose,tracking"], OUT / "perception" / "figures.log"),
         "latency": (["run_seeds.py", "--seeds", "20", "--jobs", "1"], OUT / "seeds" / "xray.log"),
+        "assist": (["assist_sweep.py", "--seeds", "20", "--jobs", j], OUT / "assist" / "sweep.log"),
     }
 
 
