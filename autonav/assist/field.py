@@ -301,7 +301,11 @@ def build_assist_map(
             continue
         e, (u, v, _k, d) = inc[0]
         chain = edge_samples[e] if v == c.node else edge_samples[e][::-1]  # from the junction to the end
-        narrow = gate_narrow and float(np.min(d["radius_mm"])) < robot_radius_mm + margin_mm
+        # Too narrow only if it narrows before the candidate: a cone's tip beyond its goal is
+        # no reason to close the way to the goal.
+        upto = int(np.argmin(np.linalg.norm(P[chain] - c.position_mm, axis=1)))
+        r_min = float(np.min(R[chain[: upto + 1]]))
+        narrow = gate_narrow and r_min < robot_radius_mm + margin_mm
         if c.name not in forbid and not narrow:
             continue
         J = chain[0]
@@ -314,7 +318,7 @@ def build_assist_map(
         behind = chain[k:]
         forbidden[behind] = True
         gate_index[behind] = len(gates)
-        why = "forbidden" if c.name in forbid else f"too narrow (r = {float(np.min(d['radius_mm'])):.2f} mm)"
+        why = "forbidden" if c.name in forbid else f"too narrow (r = {r_min:.2f} mm)"
         gates.append(Gate(c.name, why, P[chain[k]].copy(), normal, np.asarray(behind, np.int64), float(R[chain[k]])))
     closed = {gt.name for gt in gates}
     open_cands = [c for c in cands if c.name not in closed]

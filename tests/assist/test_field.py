@@ -59,7 +59,7 @@ def test_half_widths_are_the_lumen_radius_on_the_trunk(branch_map):
 def test_forbid_adds_a_gate_and_unknown_names_are_refused(branch):
     cl = WorldAssets.of(branch).centerline
     m = build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("END_B2",))
-    assert {g.name: g.why for g in m.gates} == {"END_B1": "too narrow (r = 0.46 mm)", "END_B2": "forbidden"}
+    assert {g.name: g.why for g in m.gates} == {"END_B1": "too narrow (r = 0.68 mm)", "END_B2": "forbidden"}
     assert [c.name for c in m.candidates][0] == "END_B3"
     with pytest.raises(SettingsError, match="no goal or branch end named 'NOPE'.*END_B1"):
         build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("NOPE",))
@@ -81,3 +81,12 @@ def test_behind_gate_means_past_its_plane_not_only_nearest_to_a_sample_behind_it
     floor = gate.point_mm - 0.4 * gate.normal + np.array([0.0, 0.0, -1.8])
     assert branch_map.behind_gate(floor) is None
     assert branch_map.behind_gate(np.array([30.0, 0.0, 0.0])) is None
+
+
+def test_a_branch_narrowing_only_beyond_its_goal_stays_open(branch):
+    # END_B1's cone narrows to r = 0.5 mm at its tip and to 0.68 mm at its goal: closed for the
+    # 0.75 mm helix either way. For a robot of r = 0.55 mm the goal fits (the tip does not).
+    cl = WorldAssets.of(branch).centerline
+    assert [g.name for g in build_assist_map(cl, goals_of(branch), 0.75).gates] == ["END_B1"]
+    m = build_assist_map(cl, goals_of(branch), 0.55)
+    assert not m.gates and "END_B1" in [c.name for c in m.candidates]

@@ -156,7 +156,7 @@ def test_operator_page_serves_controls_state_and_commands_on_loopback(branch_map
         state = json.loads(urllib.request.urlopen(page.url + "state", timeout=5).read())
         assert state["mode"] == "assist"  # applied at the next frame, not by the request
         assert state["candidates"] == ["END_B2", "END_B3", state["candidates"][2]]
-        assert state["closed"] == ["END_B1 (too narrow (r = 0.46 mm))"]
+        assert state["closed"] == ["END_B1 (too narrow (r = 0.68 mm))"]
         assert _post(page.url + "input", {"velocity_mm_s": [0.0, 0.0, 0.0], "deadman": False})[0] == 200
         assert not page.poll(0.05).deadman  # released: the next frame holds
     finally:

@@ -45,7 +45,7 @@ def test_assist_infers_the_goal_before_the_junction_and_reaches_it(branch):
     # that in x and y, so E|u| lies between 6 and sqrt(36 + 2 (0.6 * 6)^2) = 7.9 mm/s.
     t = s["time_to_goal_s"]
     assert 6.0 * (t - 0.3) < s["operator_effort"] < 1.1 * 7.9 * t
-    assert s["forbidden"] == ["END_B1 (too narrow (r = 0.46 mm))"]
+    assert s["forbidden"] == ["END_B1 (too narrow (r = 0.68 mm))"]
 
 
 def test_a_forbidden_branch_is_not_entered_even_by_an_operator_pushing_into_it(branch):
