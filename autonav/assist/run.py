@@ -82,7 +82,7 @@ class AssistRunSettings:
 class _AssistLog:
     """A run sink that keeps the arbiter's decisions and the truth per frame."""
 
-    def __init__(self, arbiter: AssistArbiter, amap: AssistMap) -> None:
+    def __init__(self, arbiter: AssistArbiter, amap: AssistMap, keep_rows: bool = False) -> None:
         self.arbiter = arbiter
         self.map = amap
         self.t: list[float] = []
@@ -93,6 +93,7 @@ class _AssistLog:
         self.fixture: list[str] = []
         self.truth: list[np.ndarray] = []
         self.forbidden: list[bool] = []
+        self.keep_rows = keep_rows  # only with --log-csv: no row building on the per-frame path otherwise
         self.rows: list[dict[str, Any]] = []  # the CSV of a run: inputs, commands, estimates
 
     def start(self, world: object, route: object, calibration: object) -> None:
@@ -109,6 +110,8 @@ class _AssistLog:
         self.fixture.append(st.fixture)
         self.truth.append(p)
         self.forbidden.append(self.map.behind_gate(p) is not None)
+        if not self.keep_rows:
+            return
         est = rec.step.estimate
         row: dict[str, Any] = {"t_s": round(float(rec.step.time_s), 4), "mode": self.arbiter.mode}
         row["deadman"] = int(st.deadman)
@@ -262,7 +265,7 @@ def run_assist(
         operator.attach(arbiter)  # the operator page shows and sets the arbiter
     if ep.infeasible is None:
         arbiter.start()  # the policy's first target: the prior's (the intention is not told)
-    log_sink = _AssistLog(arbiter, amap)
+    log_sink = _AssistLog(arbiter, amap, keep_rows=bool(log_csv))
     watchers = [operator] if all(hasattr(operator, k) for k in ("start", "frame", "close")) else []
     try:
         result, log = run_loop(
