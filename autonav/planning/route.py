@@ -8,6 +8,7 @@ decomposition keeps the robot's clearance to the wall.
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 from typing import Protocol
@@ -42,17 +43,21 @@ class RouteSettings:
     check_step_mm : float
         Sampling step when checking that a straight move stays inside the lumen, mm
         (the SDF is trilinear between voxel centres, so about half a voxel suffices).
+    move_tolerance_mm : float
+        How far a straight move may stray from the centerline (outside the corners it
+        replaces), mm: the moves run down the middle of the lumen, not from wall to wall.
     """
 
     margin_mm: float = 0.1
     spacing_mm: float = 0.5
     check_step_mm: float = 0.5
+    move_tolerance_mm: float = 0.25
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0:
             raise SettingsError(f"margin_mm must be >= 0, got {self.margin_mm}")
-        if self.spacing_mm <= 0 or self.check_step_mm <= 0:
-            raise SettingsError("spacing_mm and check_step_mm must be positive")
+        if self.spacing_mm <= 0 or self.check_step_mm <= 0 or self.move_tolerance_mm <= 0:
+            raise SettingsError("spacing_mm, check_step_mm and move_tolerance_mm must be positive")
 
 
 class RouteIndex:
@@ -166,22 +171,96 @@ def _resample(points: FloatArray, values: FloatArray, spacing: float) -> tuple[F
     return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)]), np.interp(t, s, values)
 
 
-def straight_moves(cl: CenterlineGraph, points: FloatArray, clearance_mm: float, step_mm: float) -> FloatArray:
-    """Greedy decomposition of a polyline into straight moves that keep ``clearance_mm`` to the wall.
+def _stray(points: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    """Largest distance of ``points`` (n, 3) from the segment ``a -> b``, mm."""
+    ab = b - a
+    L2 = float(ab @ ab)
+    t = np.clip((points - a) @ ab / L2, 0.0, 1.0) if L2 > 1e-12 else np.zeros(len(points))
+    q = a + t[:, None] * ab
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", points - q, points - q))))
 
-    From each waypoint, the farthest later polyline point that can be reached in a straight
-    line is found by doubling then bisection; every returned move is checked.
+
+def _fit_line(points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Least-squares line through ``points`` (n, 3): (a point on it, unit direction)."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    d = vt[0]
+    if float(d @ (points[-1] - points[0])) < 0:
+        d = -d
+    return c, d
+
+
+def _line_distance(p: FloatArray, c: FloatArray, d: FloatArray) -> float:
+    """Distance of ``p`` from the line through ``c`` along unit ``d``, mm."""
+    e = p - c
+    return float(np.linalg.norm(e - float(e @ d) * d))
+
+
+def _inner(points: FloatArray, i: int, j: int, trim_mm: float) -> FloatArray:
+    """Polyline points ``i..j`` without the first and last ``trim_mm`` (where the neighbouring bends begin)."""
+    run = points[i : j + 1]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(run, axis=0), axis=1))])
+    keep = (s >= trim_mm) & (s <= s[-1] - trim_mm)
+    return run[keep] if int(keep.sum()) >= 3 else run
+
+
+def _line_crossing(c1: FloatArray, d1: FloatArray, c2: FloatArray, d2: FloatArray) -> tuple[FloatArray, float] | None:
+    """Where two lines cross (midpoint of their closest points) and their gap, mm; None if parallel."""
+    w = c1 - c2
+    b = float(d1 @ d2)
+    den = 1.0 - b * b
+    if den < 1e-6:
+        return None
+    t1 = (b * float(d2 @ w) - float(d1 @ w)) / den
+    t2 = (float(d2 @ w) - b * float(d1 @ w)) / den
+    p1, p2 = c1 + t1 * d1, c2 + t2 * d2
+    return 0.5 * (p1 + p2), float(np.linalg.norm(p1 - p2))
+
+
+def straight_moves(
+    cl: CenterlineGraph, points: FloatArray, clearance_mm: float, step_mm: float, tolerance_mm: float = 0.25
+) -> FloatArray:
+    """Decomposition of a route polyline into straight moves down the middle of the lumen.
+
+    Two passes:
+
+    1. Greedy: from each waypoint the farthest later polyline point reached by a straight move
+       that keeps ``clearance_mm`` to the wall *and* strays at most ``tolerance_mm`` from the
+       polyline (doubling, then bisection). A move from wall to wall across a corridor would
+       be shorter in count but puts the robot on the inside of every corner.
+    2. Corners: where a bend of the polyline became short moves between two long ones (a
+       long move is at least two lumen diameters), the short ones are replaced by the point
+       where the two long runs' centre lines cross, when that keeps the clearance. A maze's
+       corridors then meet at the middle of each corner, the way a person steers it.
+
+    Parameters
+    ----------
+    points : (n, 3) float, mm, twin frame
+        The route polyline (centerline points between the ends).
+    clearance_mm : float
+        Robot radius plus margin, mm.
+
+    Returns
+    -------
+    (m, 3) float, mm: the moves' end points, the route's start first and its end last.
     """
     n = len(points)
+    if n < 2:
+        return points.copy()
+
+    def ok(i: int, j: int) -> bool:
+        return _stray(points[i : j + 1], points[i], points[j]) <= tolerance_mm and _segment_clear(
+            cl, points[i], points[j], clearance_mm, step_mm
+        )
+
     out = [0]
     i = 0
     while i < n - 1:
         lo, step = i + 1, 8
-        # Doubling: find an unreachable index beyond the reachable one.
         hi = None
-        while True:
+        while True:  # doubling: find an unreachable index beyond the reachable one
             j = min(i + step, n - 1)
-            if _segment_clear(cl, points[i], points[j], clearance_mm, step_mm):
+            if ok(i, j):
                 lo = j
                 if j == n - 1:
                     break
@@ -192,13 +271,88 @@ def straight_moves(cl: CenterlineGraph, points: FloatArray, clearance_mm: float,
         if hi is not None:
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                if _segment_clear(cl, points[i], points[mid], clearance_mm, step_mm):
+                if ok(i, mid):
                     lo = mid
                 else:
                     hi = mid
         i = lo
         out.append(i)
-    return points[out]
+    return _corners(cl, points, out, clearance_mm, step_mm, tolerance_mm)
+
+
+def _corners(
+    cl: CenterlineGraph, points: FloatArray, idx: list[int], clearance_mm: float, step_mm: float, tol: float
+) -> FloatArray:
+    """Pass 2 of :func:`straight_moves`: the vertices between two long moves, simplified.
+
+    A long move is at least a lumen diameter. Between two long runs that go on in the same
+    direction (within 10 degrees) the vertices are dropped when the runs lie on one line (each
+    run's centre within 2 ``tol`` of the other's centre line) (the centerline's detour toward a side branch at a junction is not a
+    bend); between runs that turn by 30 degrees or more they become the one point where the
+    runs' centre lines cross (the middle of a corner). A short first or last move (an
+    off-centre start or goal) joins its long neighbour. Every new move keeps the clearance.
+    """
+    V = [points[k].copy() for k in idx]
+    radius = cl.geometry.wall_distance(points[idx], rel_tol=0.02)
+    m = len(idx) - 1
+    long_ = []
+    for k in range(m):
+        r = max(float(radius[k]), float(radius[k + 1]), clearance_mm)
+        long_.append(float(np.linalg.norm(points[idx[k + 1]] - points[idx[k]])) >= 2.0 * r)
+    keep = [True] * len(V)
+    cos_straight, cos_corner = math.cos(math.radians(10.0)), math.cos(math.radians(30.0))
+    ka = next((k for k in range(m) if long_[k]), None)
+    while ka is not None:
+        kb = next((k for k in range(ka + 1, m) if long_[k]), None)
+        if kb is None:
+            break
+        a = next(V[k] for k in range(ka, -1, -1) if keep[k])  # where move ka starts now
+        end = V[kb + 1]
+        c1, d1 = _fit_line(_inner(points, idx[ka], idx[ka + 1], float(max(radius[ka], radius[ka + 1]))))
+        c2, d2 = _fit_line(_inner(points, idx[kb], idx[kb + 1], float(max(radius[kb], radius[kb + 1]))))
+        cos = float(d1 @ d2)
+        if cos >= cos_straight:
+            # The runs' own centre lines (their ends may lie in the neighbouring bends) on the new move.
+            # One line through both runs: each run's centre within ``tol`` of the other's line
+            # (the ends may still lie in the next bends, which the next step moves to its corner).
+            gap = max(_line_distance(c2, c1, d1), _line_distance(c1, c2, d2))
+            if gap <= 2.0 * tol and _segment_clear(cl, a, end, clearance_mm, step_mm):
+                for k in range(ka + 1, kb + 1):
+                    keep[k] = False
+        elif cos <= cos_corner:
+            hit = _line_crossing(c1, d1, c2, d2)
+            if hit is not None and hit[1] <= tol:
+                x = hit[0]
+                bend = points[idx[ka + 1] : idx[kb] + 1]
+                near = float(np.min(np.linalg.norm(bend - x, axis=1)))
+                r_bend = float(np.max(radius[ka + 1 : kb + 1]))
+                if (
+                    near <= r_bend
+                    and _segment_clear(cl, a, x, clearance_mm, step_mm)
+                    and _segment_clear(cl, x, end, clearance_mm, step_mm)
+                ):
+                    V[ka + 1] = x
+                    keep[ka + 1] = True
+                    for k in range(ka + 2, kb + 1):
+                        keep[k] = False
+        ka = kb
+    # The route's own ends (an off-centre start or goal joined to the centerline) make a
+    # short first or last move: one straight move from the end to the far end of its long
+    # neighbour, when that passes within ``tol`` of the neighbour's centre line.
+    for short, nb, drop in ((0, 1, 1), (m - 1, m - 2, m - 1)):
+        if m < 2 or long_[short] or not long_[nb] or not keep[drop]:
+            continue
+        run = _inner(points, idx[nb], idx[nb + 1], float(max(radius[nb], radius[nb + 1])))
+        # The far end of the neighbour as it is now (a vertex past a junction may be gone).
+        if short == 0:
+            a, b = V[0], next(V[k] for k in range(drop + 1, len(V)) if keep[k])
+        else:
+            a, b = next(V[k] for k in range(drop - 1, -1, -1) if keep[k]), V[-1]
+        # A move from an off-centre end converges on the centre line: it may stray by the end's own offset.
+        offset = float(np.linalg.norm(V[drop] - (V[0] if short == 0 else V[-1])))
+        if _stray(run, a, b) <= tol + offset and _segment_clear(cl, a, b, clearance_mm, step_mm):
+            keep[drop] = False
+    return np.array([v for v, k in zip(V, keep, strict=True) if k])
 
 
 def best_path(
@@ -328,7 +482,7 @@ def plan_route(
     tan = np.gradient(pts, arc, axis=0) if len(pts) > 2 else np.repeat((pts[-1] - pts[0])[None], len(pts), 0)
     tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
     curv = np.linalg.norm(np.gradient(tan, arc, axis=0), axis=1) if len(pts) > 2 else np.zeros(len(pts))
-    moves = straight_moves(cl, pts, need, s.check_step_mm)
+    moves = straight_moves(cl, pts, need, s.check_step_mm, s.move_tolerance_mm)
     return Route(
         points_mm=pts,
         radius_mm=radius,

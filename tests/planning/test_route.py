@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from autonav.episode.metrics import lateral_errors
 from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError
 from autonav.planning.centerline import extract_centerline
-from autonav.planning.route import plan_route
+from autonav.planning.route import RouteSettings, plan_route
 
 
 @pytest.fixture(scope="module")
@@ -75,10 +76,29 @@ def test_maze_route_is_the_solution_in_seven_straight_moves(maze):
         seg = a + t * (b - a)
         assert cl.geometry.signed_distance(seg).min() >= clearance - 0.05
         assert w.lumen.mesh.contains(seg).all()
-    # Every waypoint is near a corner of the solution (grid pitch 12 mm).
+    # Every waypoint is at a corner of the solution (grid pitch 12 mm): the middle of the
+    # corner, where the two corridors' centre lines cross, not cut across from wall to wall.
     corners = np.array([[0, 0], [3, 0], [3, 2], [1, 2], [1, 4], [5, 4], [5, 1], [7, 1]]) * 12.0
     for m, c in zip(r.moves_mm, corners, strict=True):
-        assert np.linalg.norm(m[:2] - c) < 3.5
+        assert np.linalg.norm(m[:2] - c) < 0.5
+
+
+def test_straight_moves_run_down_the_middle_of_the_corridors(maze):
+    w, cl = maze
+    r = plan_route(cl, w.start.position_mm, w.goals[0].position_mm, w.robot)
+    tol = RouteSettings().move_tolerance_mm
+    corridor_half_width = 3.5
+    off = []
+    for a, b in zip(r.moves_mm[:-1], r.moves_mm[1:], strict=True):
+        L = float(np.linalg.norm(b - a))
+        for t in np.linspace(0.0, 1.0, 60):
+            p = a + t * (b - a)
+            if min(t * L, (1 - t) * L) > 1.5 * corridor_half_width:  # away from the corners
+                off.append(lateral_errors(r, p)[0])
+    assert len(off) > 200
+    # Within the tolerance of the centerline (the centerline's own detours toward the side
+    # branches at junctions, about a millimetre, are passed straight).
+    assert np.median(off) < 0.05 and np.percentile(off, 90) <= tol + 0.05
 
 
 def test_route_fields_are_consistent(maze):
