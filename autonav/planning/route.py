@@ -229,9 +229,12 @@ def straight_moves(
        polyline (doubling, then bisection). A move from wall to wall across a corridor would
        be shorter in count but puts the robot on the inside of every corner.
     2. Corners: where a bend of the polyline became short moves between two long ones (a
-       long move is at least two lumen diameters), the short ones are replaced by the point
+       long move is at least one lumen diameter), the short ones are replaced by the point
        where the two long runs' centre lines cross, when that keeps the clearance. A maze's
        corridors then meet at the middle of each corner, the way a person steers it.
+
+    The centred moves are taken when they are no more than the plain greedy ones (any stray,
+    clearance only: wall to wall); otherwise those.
 
     Parameters
     ----------
@@ -244,14 +247,27 @@ def straight_moves(
     -------
     (m, 3) float, mm: the moves' end points, the route's start first and its end last.
     """
-    n = len(points)
-    if n < 2:
+    if len(points) < 2:
         return points.copy()
+    centred = _corners(
+        cl, points, _greedy(cl, points, clearance_mm, step_mm, tolerance_mm), clearance_mm, step_mm, tolerance_mm
+    )
+    wide = points[_greedy(cl, points, clearance_mm, step_mm, math.inf)]
+    # Down the middle only where that costs no extra move (a curved vessel or a narrow maze's
+    # rippled centerline would be cut into many short moves): else the wall-to-wall moves.
+    return centred if len(centred) <= len(wide) else wide
+
+
+def _greedy(
+    cl: CenterlineGraph, points: FloatArray, clearance_mm: float, step_mm: float, tolerance_mm: float
+) -> list[int]:
+    """Pass 1 of :func:`straight_moves`: indices of the greedy moves' end points (``tolerance_mm`` inf: any stray)."""
+    n = len(points)
 
     def ok(i: int, j: int) -> bool:
-        return _stray(points[i : j + 1], points[i], points[j]) <= tolerance_mm and _segment_clear(
-            cl, points[i], points[j], clearance_mm, step_mm
-        )
+        if math.isfinite(tolerance_mm) and _stray(points[i : j + 1], points[i], points[j]) > tolerance_mm:
+            return False
+        return _segment_clear(cl, points[i], points[j], clearance_mm, step_mm)
 
     out = [0]
     i = 0
@@ -277,7 +293,7 @@ def straight_moves(
                     hi = mid
         i = lo
         out.append(i)
-    return _corners(cl, points, out, clearance_mm, step_mm, tolerance_mm)
+    return out
 
 
 def _corners(
