@@ -45,7 +45,8 @@ class RouteSettings:
         (the SDF is trilinear between voxel centres, so about half a voxel suffices).
     move_tolerance_mm : float
         How far a straight move may stray from the centerline (outside the corners it
-        replaces), mm: the moves run down the middle of the lumen, not from wall to wall.
+        replaces), mm: the moves run down the middle of the lumen, not from wall to wall,
+        wherever that takes no more moves than wall to wall.
     """
 
     margin_mm: float = 0.1
@@ -228,10 +229,12 @@ def straight_moves(
        that keeps ``clearance_mm`` to the wall *and* strays at most ``tolerance_mm`` from the
        polyline (doubling, then bisection). A move from wall to wall across a corridor would
        be shorter in count but puts the robot on the inside of every corner.
-    2. Corners: where a bend of the polyline became short moves between two long ones (a
-       long move is at least one lumen diameter), the short ones are replaced by the point
-       where the two long runs' centre lines cross, when that keeps the clearance. A maze's
-       corridors then meet at the middle of each corner, the way a person steers it.
+    2. Corners (:func:`_corners`): where a bend of the polyline became short moves between two
+       long ones (a long move is at least one lumen diameter), the short ones are replaced by
+       the point where the two long runs' centre lines cross, when that keeps the clearance;
+       runs on one line are joined (a junction's detour), and a short first or last move (an
+       off-centre start or goal) joins its neighbour. A maze's corridors then meet at the
+       middle of each corner, the way a person steers it.
 
     The centred moves are taken when they are no more than the plain greedy ones (any stray,
     clearance only: wall to wall); otherwise those.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -13,7 +14,7 @@ import trimesh
 from autonav.episode.metrics import lateral_errors
 from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError
 from autonav.planning.centerline import extract_centerline
-from autonav.planning.route import RouteSettings, plan_route
+from autonav.planning.route import RouteSettings, plan_route, straight_moves
 
 
 @pytest.fixture(scope="module")
@@ -99,6 +100,16 @@ def test_straight_moves_run_down_the_middle_of_the_corridors(maze):
     # Within the tolerance of the centerline (the centerline's own detours toward the side
     # branches at junctions, about a millimetre, are passed straight).
     assert np.median(off) < 0.05 and np.percentile(off, 90) <= tol + 0.05
+
+
+def test_moves_down_the_middle_never_cost_an_extra_move(branch):
+    w, cl = branch
+    r = plan_route(cl, w.start.position_mm, w.goal("END_B3").position_mm, w.robot)
+    need = w.robot.radius_mm + r.margin_mm
+    wall_to_wall = straight_moves(cl, r.points_mm, need, RouteSettings().check_step_mm, math.inf)
+    # The bend into branch 3 is a curve, not a corner: centred moves would take four; the
+    # route keeps the two wall-to-wall ones.
+    assert r.n_moves == len(wall_to_wall) - 1 == 2
 
 
 def test_route_fields_are_consistent(maze):
