@@ -39,7 +39,16 @@ class WallField:
     concave corners, on the safe side at convex edges. Where a corner lies outside the lumen
     (the wall runs through the voxel, or a neighbouring channel is that close), the nearest
     wall sample from the k-d tree is used instead.
+
+    A stored plane is that of the face nearest to a *corner*; at the point it can belong to a
+    small face that ends before it (the tilted faces at the joints of a tube built from pieces)
+    and read a wall that is not there. Where the nearest plane lies more than
+    ``PHANTOM_SHARE`` of a voxel inside the trilinear field (which reads the real wall to
+    within about a quarter voxel, and never farther in at a convex edge), the distance to the
+    mesh's own faces near the point decides.
     """
+
+    PHANTOM_SHARE = 0.1
 
     def __init__(self, geo: LumenGeometry, near_mm: float) -> None:
         values = np.asarray(geo.sdf.values_mm)
@@ -53,6 +62,9 @@ class WallField:
         self.near_mm = float(near_mm)
         self.tree = geo.wall_tree
         self.wall = np.asarray(geo.wall_points_mm)
+        self._geo = geo
+        self._faces_of: NDArray[np.int64] | None = geo.wall_faces
+        self._phantom_mm = self.PHANTOM_SHARE * self.h
 
     def __call__(self, x: float, y: float, z: float) -> tuple[float, float, float, float]:
         """(d, n_x, n_y, n_z) at the point (x, y, z), mm, twin frame."""
@@ -76,7 +88,13 @@ class WallField:
         d = c0 * gz_ + c1 * fz
         if d < self.near_mm:
             near = self._nearest_plane(i, j, k, x, y, z)
-            return near if near is not None else self._exact(x, y, z, d)
+            if near is None:
+                return self._exact(x, y, z, d)
+            if near[0] < d - self._phantom_mm and d > 0:
+                faces = self._face_distance(x, y, z)
+                if faces is not None and faces[0] > near[0]:
+                    return faces
+            return near
         dx = ((c100 - c000) * gy_ + (c110 - c010) * fy) * gz_ + ((c101 - c001) * gy_ + (c111 - c011) * fy) * fz
         dy = (c10 - c00) * gz_ + (c11 - c01) * fz
         dz = c1 - c0
@@ -115,6 +133,26 @@ class WallField:
                 best, bn = e, (a, b, c)
         n = math.sqrt(bn[0] * bn[0] + bn[1] * bn[1] + bn[2] * bn[2])
         return best, bn[0] / n, bn[1] / n, bn[2] / n
+
+    def _face_distance(self, x: float, y: float, z: float) -> tuple[float, float, float, float] | None:
+        """Distance (mm) from a point inside the lumen to the nearest mesh face around it, and the inward normal.
+
+        The faces are those of the wall samples nearest the point (a sample every half voxel or
+        less, so the nearest face is among them); None when the geometry has no face per sample.
+        """
+        if self._faces_of is None:
+            return None
+        q = np.array([x, y, z])
+        _, js = self.tree.query(q, k=8)
+        faces = np.unique(np.asarray(self._faces_of)[np.ravel(js)])
+        tri = self._geo.lumen.mesh.triangles[faces]
+        cps = trimesh.triangles.closest_point(tri, np.repeat(q[None], len(faces), axis=0))
+        dd = np.linalg.norm(cps - q, axis=1)
+        b = int(np.argmin(dd))
+        if dd[b] <= 1e-9:
+            return None
+        v = (q - cps[b]) / dd[b]
+        return float(dd[b]), float(v[0]), float(v[1]), float(v[2])
 
     def _exact(self, x: float, y: float, z: float, d_trilinear: float) -> tuple[float, float, float, float]:
         dist, (wx, wy, wz) = self.nearest_sample(x, y, z)

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
-from autonav.control.contact import ContactModel, load_direction
+from autonav.control.contact import ContactModel, WallField, load_direction
 from autonav.control.robots import params_from_spec
 from autonav.episode.assets import WorldAssets
 from autonav.geometry import lumen_geometry, prepare_lumen
+from autonav.runner import RunSettings, run_episode
+from autonav.worldgen.tube import TubeParams, generate_tube
 
 
 def test_the_maze_floor_everywhere_even_in_corners(worlds):
@@ -53,3 +56,37 @@ def test_the_load_is_weight_plus_pull(worlds):
     # Magnet above and strong: the pull lifts the bead onto the ceiling.
     up = load_direction(rb, w.fluid.density_kg_m3, w.magnet.moment_A_m2, np.array([0, 0, 60.0]))
     assert up is not None and up[2] > 0.99
+
+
+@pytest.fixture(scope="module")
+def pieced_tube(tmp_path_factory):
+    """A flat tube with two bends, a union of cylinder pieces (tilted faces at every joint)."""
+    gen = generate_tube(TubeParams(bends=2, three_d=False, length_mm=90.0, radius_mm=2.0), 901)
+    return gen.world(tmp_path_factory.mktemp("tube"))
+
+
+def test_the_near_wall_field_reads_no_wall_that_is_not_there(pieced_tube):
+    w = pieced_tube
+    geo = WorldAssets.of(w).geometry
+    r = w.robot.radius_mm
+    wf = WallField(geo, r + 0.5 * geo.pitch_mm)
+    pts, _ = WorldAssets.of(w).centerline.all_points()
+    rng = np.random.default_rng(3)
+    # Where a resting robot's centre is: a radius above the floor, anywhere across the tube.
+    q = pts[rng.choice(len(pts), 400)] + np.c_[rng.normal(0, 0.4, (400, 2)), np.zeros(400)]
+    q[:, 2] = -(2.0 - r) + rng.uniform(0.0, 0.3, 400)
+    q = q[geo.sdf(q) > 0.3]
+    _, exact, _ = trimesh.proximity.closest_point(w.lumen.mesh, q)
+    field = np.array([wf(*p)[0] for p in q])
+    near = exact < r + 0.5 * geo.pitch_mm
+    assert near.sum() > 100
+    # Never a wall nearer than the mesh's by more than a quarter voxel (the planes' margin at
+    # convex edges); a tilted joint face's plane read beyond its end did by 0.26 mm here.
+    assert float(np.max(exact[near] - field[near])) <= 0.25 * geo.pitch_mm
+    assert float(np.median(np.abs(exact[near] - field[near]))) < 0.02
+
+
+def test_the_helix_swims_through_a_tube_of_pieces(pieced_tube):
+    s, _ = run_episode(pieced_tube, RunSettings(perception="truth", max_time_s=30.0))
+    assert s["success"] and s["wall_penetrations"] == 0
+    assert s["time_to_goal_s"] < 20.0  # at cruise speed: 86 mm at 8 mm/s, not trapped at a joint
