@@ -134,6 +134,7 @@ class SimOperator:
             else:
                 self.wrong_k = self._nearest_other_goal()
         self.corrected_at_s: float | None = None
+        self._looked = False
 
     def _nearest_other_goal(self) -> int:
         """The other candidate whose way parts from the goal's last: the likeliest wrong turn."""
@@ -187,9 +188,30 @@ class SimOperator:
         self.effort_mm += float(np.linalg.norm(u)) * dt
         return OperatorInput(t_s, u, True)
 
+    def _first_look(self, p: FloatArray) -> None:
+        """At its first look at the twin: a wrong goal where the robot already is (a tube's own
+        start end) is no wrong turn; another one farther away is, and with none the operator
+        heads for its goal (there is no branch to take by mistake)."""
+        self._looked = True
+        if self.wrong_k is None or self.s.wrong_goal is not None:
+            return
+        m, i = self.map, self.map.nearest(p)
+        away = 2.0 * self.s.correct_after_mm
+        if float(m.cost_mm[self.wrong_k, i]) > away:
+            return
+        g = np.asarray(m.candidates[self.goal_k].position_mm)
+        others = [
+            (float(np.linalg.norm(np.asarray(c.position_mm) - g)), k)
+            for k, c in enumerate(m.candidates)
+            if k != self.goal_k and float(m.cost_mm[k, i]) > away
+        ]
+        self.wrong_k = min(others)[1] if others else None
+
     def _command(self, p: FloatArray, t_s: float) -> FloatArray:
         s, m = self.s, self.map
         k = self.goal_k
+        if not self._looked:
+            self._first_look(p)
         if self.wrong_k is not None and self.corrected_at_s is None:
             # It heads the wrong way until it sees itself getting farther from where it wants
             # to be: past the parting junction, into the wrong branch.

@@ -14,9 +14,11 @@ import pytest
 from autonav.assist.arbiter import AssistArbiter, AssistSettings
 from autonav.assist.field import build_assist_map
 from autonav.assist.operators import ApiOperator, SimOperator, SimOperatorSettings, ZmqOperator, parse_command
+from autonav.assist.run import world_map
 from autonav.assist.web import WebOperator
 from autonav.episode.assets import WorldAssets
 from autonav.errors import SettingsError
+from autonav.worldgen.tube import TubeParams, generate_tube
 from tests.assist.conftest import goals_of
 
 DT = 1.0 / 15.0
@@ -161,3 +163,22 @@ def test_operator_page_serves_controls_state_and_commands_on_loopback(branch_map
         assert not page.poll(0.05).deadman  # released: the next frame holds
     finally:
         page.close()
+
+
+def test_a_wrong_turn_is_never_the_place_the_robot_already_is(anatomy, tmp_path):
+    names = [c.name for c in anatomy.candidates]
+    at_b2 = anatomy.candidates[names.index("END_B2")].position_mm
+    s = SimOperatorSettings(goal="END_B3", kind="wrong-branch", noise=0.0, lag_s=0.0, lapse_per_s=0.0)
+    op = SimOperator(s, anatomy, 0)
+    assert names[op.wrong_k] == "END_B2"  # the end nearest its goal
+    _commands(op, at_b2, n=2)
+    assert op.wrong_k is not None and names[op.wrong_k] not in ("END_B2", "END_B3")
+    # A tube has only its two ends: the operator starts at one, so it has no wrong turn to take
+    # and heads for its goal (it used to push into the start's end wall for the whole run).
+    tube = generate_tube(TubeParams(bends=1, three_d=False, length_mm=60.0, radius_mm=2.0), 11).world(tmp_path / "t")
+    tmap = world_map(tube, gate_narrow=False)
+    op = SimOperator(SimOperatorSettings(goal="END", kind="wrong-branch", noise=0.0, lag_s=0.0), tmap, 0)
+    u = _commands(op, tube.start.position_mm, n=2)
+    assert op.wrong_k is None
+    to_goal = tmap.direction([c.name for c in tmap.candidates].index("END"), np.asarray(tube.start.position_mm), 6.0)
+    assert float(u[-1] @ to_goal) > 5.0
