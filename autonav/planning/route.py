@@ -305,10 +305,10 @@ def _corners(
     """Pass 2 of :func:`straight_moves`: the vertices between two long moves, simplified.
 
     A long move is at least a lumen diameter. Between two long runs that go on in the same
-    direction (within 10 degrees) the vertices are dropped when the runs lie on one line (each
-    run's centre within 2 ``tol`` of the other's centre line) (the centerline's detour toward a side branch at a junction is not a
-    bend); between runs that turn by 30 degrees or more they become the one point where the
-    runs' centre lines cross (the middle of a corner). A short first or last move (an
+    direction (within 10 degrees) the vertices are dropped when the runs lie on one line, each
+    run's centre within 2 ``tol`` of the other's centre line (the centerline's detour toward a
+    side branch at a junction is not a bend); between runs that turn by 30 degrees or more they
+    become the one point where the runs' centre lines cross (the middle of a corner). A short first or last move (an
     off-centre start or goal) joins its long neighbour. Every new move keeps the clearance.
     """
     V = [points[k].copy() for k in idx]
@@ -331,8 +331,7 @@ def _corners(
         c2, d2 = _fit_line(_inner(points, idx[kb], idx[kb + 1], float(max(radius[kb], radius[kb + 1]))))
         cos = float(d1 @ d2)
         if cos >= cos_straight:
-            # The runs' own centre lines (their ends may lie in the neighbouring bends) on the new move.
-            # One line through both runs: each run's centre within ``tol`` of the other's line
+            # One line through both runs: each run's centre within 2 tol of the other's line
             # (the ends may still lie in the next bends, which the next step moves to its corner).
             gap = max(_line_distance(c2, c1, d1), _line_distance(c1, c2, d2))
             if gap <= 2.0 * tol and _segment_clear(cl, a, end, clearance_mm, step_mm):
@@ -357,7 +356,7 @@ def _corners(
         ka = kb
     # The route's own ends (an off-centre start or goal joined to the centerline) make a
     # short first or last move: one straight move from the end to the far end of its long
-    # neighbour, when that passes within ``tol`` of the neighbour's centre line.
+    # neighbour, when that strays from the neighbour's run by no more than tol plus the end's offset.
     for short, nb, drop in ((0, 1, 1), (m - 1, m - 2, m - 1)):
         if m < 2 or long_[short] or not long_[nb] or not keep[drop]:
             continue
