@@ -136,12 +136,17 @@ class SimOperator:
         self.corrected_at_s: float | None = None
         self._looked = False
 
-    def _nearest_other_goal(self) -> int:
-        """The other candidate whose way parts from the goal's last: the likeliest wrong turn."""
+    def _nearest_other_goal(self, p_mm: FloatArray | None = None, away_mm: float = 0.0) -> int | None:
+        """The other candidate whose way parts from the goal's last: the likeliest wrong turn.
+
+        With ``p_mm``: only candidates more than ``away_mm`` along the centerline from it (not
+        where the robot already is); None when there is none.
+        """
         g = self.map.candidates[self.goal_k].position_mm
-        best, k_best = math.inf, self.goal_k
+        i = None if p_mm is None else self.map.nearest(p_mm)
+        best, k_best = math.inf, None
         for k, c in enumerate(self.map.candidates):
-            if k == self.goal_k:
+            if k == self.goal_k or (i is not None and float(self.map.cost_mm[k, i]) <= away_mm):
                 continue
             d = float(np.linalg.norm(np.asarray(c.position_mm) - g))
             if d < best:
@@ -195,17 +200,10 @@ class SimOperator:
         self._looked = True
         if self.wrong_k is None or self.s.wrong_goal is not None:
             return
-        m, i = self.map, self.map.nearest(p)
         away = 2.0 * self.s.correct_after_mm
-        if float(m.cost_mm[self.wrong_k, i]) > away:
+        if float(self.map.cost_mm[self.wrong_k, self.map.nearest(p)]) > away:
             return
-        g = np.asarray(m.candidates[self.goal_k].position_mm)
-        others = [
-            (float(np.linalg.norm(np.asarray(c.position_mm) - g)), k)
-            for k, c in enumerate(m.candidates)
-            if k != self.goal_k and float(m.cost_mm[k, i]) > away
-        ]
-        self.wrong_k = min(others)[1] if others else None
+        self.wrong_k = self._nearest_other_goal(p, away)
 
     def _command(self, p: FloatArray, t_s: float) -> FloatArray:
         s, m = self.s, self.map

@@ -29,6 +29,19 @@ from autonav.messages import NO_CONTACT, Contact
 FloatArray = NDArray[np.float64]
 
 
+def nearby_faces(
+    geo: LumenGeometry, faces_of: NDArray[np.int64], q: FloatArray, probes: FloatArray
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """Mesh faces of the wall samples nearest ``probes`` (m, 3), and the closest point of each to ``q``, mm.
+
+    A wall sample every half voxel or less: the face nearest a probe is among its 8 samples'.
+    """
+    _, js = geo.wall_tree.query(probes, k=8)
+    faces = np.unique(np.asarray(faces_of)[np.ravel(js)])
+    cps = trimesh.triangles.closest_point(geo.lumen.mesh.triangles[faces], np.repeat(q[None], len(faces), axis=0))
+    return faces, cps
+
+
 class WallField:
     """Signed wall distance (mm, positive inside) and unit inward normal at one point.
 
@@ -137,16 +150,13 @@ class WallField:
     def _face_distance(self, x: float, y: float, z: float) -> tuple[float, float, float, float] | None:
         """Distance (mm) from a point inside the lumen to the nearest mesh face around it, and the inward normal.
 
-        The faces are those of the wall samples nearest the point (a sample every half voxel or
-        less, so the nearest face is among them); None when the geometry has no face per sample.
+        The faces are those of the wall samples nearest the point (:func:`nearby_faces`); None
+        when the geometry has no face per sample.
         """
         if self._faces_of is None:
             return None
         q = np.array([x, y, z])
-        _, js = self.tree.query(q, k=8)
-        faces = np.unique(np.asarray(self._faces_of)[np.ravel(js)])
-        tri = self._geo.lumen.mesh.triangles[faces]
-        cps = trimesh.triangles.closest_point(tri, np.repeat(q[None], len(faces), axis=0))
+        _, cps = nearby_faces(self._geo, self._faces_of, q, q[None])
         dd = np.linalg.norm(cps - q, axis=1)
         b = int(np.argmin(dd))
         if dd[b] <= 1e-9:
@@ -350,9 +360,7 @@ class ContactModel:
         # Samples near q and near where the load's line leaves it (in a corner the side walls'
         # samples crowd out the floor's around q itself).
         probe = np.vstack([q, q + u * (1.5 * self._geo.pitch_mm)])
-        _, js = geo.wall_tree.query(probe, k=8)
-        faces = np.unique(np.asarray(self._faces_of)[np.ravel(js)])
-        cps = trimesh.triangles.closest_point(geo.lumen.mesh.triangles[faces], np.repeat(q[None], len(faces), axis=0))
+        faces, cps = nearby_faces(geo, self._faces_of, q, probe)
         # Each face's normal turned to q's side of its plane (q is inside: that is the inward
         # side), so the answer does not depend on the mesh's winding.
         fn = np.asarray(geo.lumen.mesh.face_normals[faces], float)
