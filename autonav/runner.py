@@ -17,7 +17,15 @@ from autonav.episode.assets import WorldAssets, centerline_for
 from autonav.episode.builder import build_episode
 from autonav.episode.loop import Clock, FrameRecord, OperatorSource, RunSink, run_loop
 from autonav.episode.metrics import RunLog, lateral_errors
-from autonav.episode.spec import PERCEPTIONS, EpisodeSpec, PerceptionSpec, PolicySpec, RigSpec, SafetySpec
+from autonav.episode.spec import (
+    PERCEPTIONS,
+    EpisodeSpec,
+    EstimatorSpec,
+    PerceptionSpec,
+    PolicySpec,
+    RigSpec,
+    SafetySpec,
+)
 from autonav.sim.faults import FaultSettings
 from autonav.world import World
 
@@ -62,6 +70,11 @@ class RunSettings:
     auto_calibrate : bool
         Calibrate image <-> twin from the fiducials in the first frame (else: the nominal map).
     faults : FaultSettings
+    depth : {"lumen", "centerline", "start"}
+        Where the estimate's depth comes from under single-plane X-ray
+        (:class:`~autonav.episode.spec.EstimatorSpec`).
+    flow_mean_mm_s, flow_pulse_hz, flow_pulse_amplitude : float
+        Background flow down the lumen from the start's end (:class:`~autonav.episode.spec.RigSpec`).
     """
 
     goal: str | None = None
@@ -79,6 +92,10 @@ class RunSettings:
     lost_timeout_s: float = 0.5
     auto_calibrate: bool = True
     faults: FaultSettings = field(default_factory=FaultSettings)
+    depth: str = "lumen"
+    flow_mean_mm_s: float = 0.0
+    flow_pulse_hz: float = 0.0
+    flow_pulse_amplitude: float = 0.0
 
     def __post_init__(self) -> None:
         self.spec("settings")  # validates every field through the component specs
@@ -94,9 +111,17 @@ class RunSettings:
             perception=PerceptionSpec(
                 self.perception, self.detector, self.mode, self.dose_photons_per_px, self.auto_calibrate
             ),
+            estimator=EstimatorSpec(depth=self.depth),
             policy=PolicySpec(self.controller),
             safety=SafetySpec(self.lost_timeout_s),
-            rig=RigSpec(self.field_model, self.start_jitter_mm, self.noise_mm_per_sqrt_s),
+            rig=RigSpec(
+                self.field_model,
+                self.start_jitter_mm,
+                self.noise_mm_per_sqrt_s,
+                self.flow_mean_mm_s,
+                self.flow_pulse_hz,
+                self.flow_pulse_amplitude,
+            ),
             faults=self.faults,
         )
 

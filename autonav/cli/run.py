@@ -86,6 +86,10 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
         dose_photons_per_px=a.dose,
         lost_timeout_s=a.lost_timeout,
         faults=FaultSettings.parse(a.faults),
+        depth=a.depth,
+        flow_mean_mm_s=a.flow,
+        flow_pulse_hz=a.flow_pulse_hz,
+        flow_pulse_amplitude=a.flow_pulse_amplitude,
     )
     if a.goal:
         for name in a.goal.split(","):
@@ -254,6 +258,13 @@ def register(sub: Any) -> None:
         "--perception", choices=["xray", "truth"], default="xray", help="simulated X-ray frames (default) or the truth"
     )
     p.add_argument("--detector", choices=["learned", "classical"], default="learned")
+    p.add_argument(
+        "--depth",
+        choices=["lumen", "centerline", "start"],
+        default="lumen",
+        help="the X-ray estimate's depth: along the beam in the lumen, on the wall the load presses the robot onto "
+        "(lumen); the centerline's under it; the start's",
+    )
     p.add_argument("--mode", choices=["cine", "ds"], default="cine", help="C-arm display: cine or digital subtraction")
     p.add_argument(
         "--dose",
@@ -262,6 +273,23 @@ def register(sub: Any) -> None:
         help="dose per pulse, photons per pixel",
     )
     p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument(
+        "--flow",
+        type=arg_number(0, 100, unit="mm/s"),
+        default=0.0,
+        metavar="MM_S",
+        help="mean background flow down the lumen from the start's end (Poiseuille), mm/s (default 0: still)",
+    )
+    p.add_argument(
+        "--flow-pulse-hz", type=arg_number(0, 10, unit="Hz"), default=0.0, metavar="HZ", help="pulsatile flow's rate"
+    )
+    p.add_argument(
+        "--flow-pulse-amplitude",
+        type=arg_number(0, 1),
+        default=0.0,
+        metavar="A",
+        help="pulsatile flow: mean x (1 + A sin(2 pi HZ t))",
+    )
     p.add_argument(
         "--pps",
         type=arg_number(0.5, MAX_PULSE_RATE_PPS, unit="pps"),

@@ -17,6 +17,7 @@ from autonav.control.contact import ContactModel, load_direction
 from autonav.control.robots import params_from_spec
 from autonav.geometry import LumenGeometry
 from autonav.perception.depth import CenterlineDepth
+from autonav.perception.raydepth import BranchIndex
 from autonav.planning.centerline import CenterlineGraph, extract_centerline
 from autonav.planning.route import RouteIndex
 from autonav.world import World
@@ -38,6 +39,8 @@ class WorldAssets:
         The centerline's planning index.
     depth : CenterlineDepth
         The lumen's depth under each image point (single-plane fluoroscopy's prior).
+    branch_index : BranchIndex
+        Which centerline branch a point is on.
     """
 
     world: World = field(repr=False)
@@ -45,6 +48,7 @@ class WorldAssets:
     centerline: CenterlineGraph = field(repr=False)
     route_index: RouteIndex = field(repr=False)
     depth: CenterlineDepth = field(repr=False)
+    branch_index: BranchIndex = field(repr=False)
     _contact: dict[tuple[float, ...], ContactModel] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -52,7 +56,7 @@ class WorldAssets:
         """Build the assets of ``world`` (extracts the centerline: seconds for a large lumen)."""
         cl = extract_centerline(world.lumen, geometry=world.geometry)  # one voxelization per world
         pts, rad = cl.all_points()
-        return cls(world, world.geometry, cl, RouteIndex.of(cl), CenterlineDepth(pts, rad))
+        return cls(world, world.geometry, cl, RouteIndex.of(cl), CenterlineDepth(pts, rad), BranchIndex(cl))
 
     @classmethod
     def of(cls, world: World) -> WorldAssets:

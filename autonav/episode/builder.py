@@ -21,6 +21,8 @@ from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
 from autonav.perception.calibrate import Calibration, find_fiducials
 from autonav.perception.localize import Localizer, make_localizer
+from autonav.perception.raydepth import LumenDepth
+from autonav.perception.track import DepthModel
 from autonav.sim.faults import FaultInjector
 from autonav.sim.simulator import SimSettings, SimState, Simulator
 from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
@@ -109,7 +111,11 @@ def build_episode(
             goal_tolerance_mm=cs.goal_tolerance_mm,
             goal_plane_normal=None if gc.support_normal is None else tuple(float(x) for x in gc.support_normal),  # type: ignore[arg-type]
             max_time_s=spec.max_time_s,
+            flow_mean_mm_s=rig.flow_mean_mm_s,
+            flow_pulse_hz=rig.flow_pulse_hz,
+            flow_pulse_amplitude=rig.flow_pulse_amplitude,
         ),
+        centerline=wa.centerline,
     )
     state = sim.reset(seed=spec.seed)
     infeasible = None
@@ -144,7 +150,13 @@ def build_episode(
             cal = _offset_calibration(cal, off)
         if loc is None:
             # "start": make_localizer's own prior, the start's depth (known to a sixth of the lumen's depth).
-            depth = wa.depth if spec.estimator.depth == "centerline" else None
+            depth: DepthModel | None = None
+            if spec.estimator.depth == "centerline":
+                depth = wa.depth
+            elif spec.estimator.depth == "lumen":
+                depth = LumenDepth(
+                    wa.geometry, w.robot.radius_mm, np.asarray(w.start.position_mm, float), contact.load_direction
+                )
             loc = make_localizer(w, cal, per.detector, depth=depth)
     supervisor = Supervisor(limits, SupervisorSettings(spec.safety.lost_timeout_s))
     nav = Navigator(

@@ -149,6 +149,7 @@ def run_loop(
     pulses, leg, k = 0, 0, 0
     bounds = w.lumen.mesh.bounds
     up = -np.asarray(sim.settings.gravity, float)
+    branches = ep.assets.branch_index
     geo, radius = w.geometry, w.robot.radius_mm
     try:
         while True:
@@ -187,9 +188,12 @@ def run_loop(
                 cmd = applied_cmd
             applied_cmd = cmd
             if step.estimate.valid:  # the estimate against the truth the frame showed
-                log.twin_error_mm.append(
-                    float(np.linalg.norm(step.estimate.position_mm[:2] - state.robot_position_mm[:2]))
-                )
+                e_mm = step.estimate.position_mm - state.robot_position_mm
+                log.twin_error_mm.append(float(np.linalg.norm(e_mm[:2])))
+                log.twin_depth_error_mm.append(abs(float(e_mm[2])))
+                b_true = branches.branch_of(state.robot_position_mm)
+                if b_true is not None:  # inside a junction's sphere either branch is right
+                    log.branch_match.append(branches.branch_of(step.estimate.position_mm) == b_true)
             shown = state  # what the frame showed, before the physics advances
             r = sim.step(cmd)
             state = r.state
@@ -336,6 +340,9 @@ def summarize(
         safety_events=[str(e) for e in nav.supervisor.events],
         frames=len(log.t_s),
         twin_error_rms_mm=mt.rms(log.twin_error_mm),
+        twin_error_inplane_rms_mm=mt.rms(log.twin_error_mm),
+        twin_error_depth_rms_mm=mt.rms(log.twin_depth_error_mm),
+        branch_assignment_accuracy=(round(float(np.mean(log.branch_match)), 4) if log.branch_match else None),
         dose=mt.dose(pulses, spec.perception.dose_photons_per_px),
         final_position_mm=[round(float(x), 4) for x in state.robot_position_mm],
         final_distance_to_goal_mm=round(

@@ -32,7 +32,9 @@ class RunLog:
     total_ms: list[float] = field(default_factory=list)
     timings_ms: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in STAGES})
     lateral_mm: list[tuple[float, float]] = field(default_factory=list)  # (image plane, 3-D), frames with a route
-    twin_error_mm: list[float] = field(default_factory=list)  # frames with a valid estimate
+    twin_error_mm: list[float] = field(default_factory=list)  # frames with a valid estimate: in the image plane
+    twin_depth_error_mm: list[float] = field(default_factory=list)  # the same frames: along z (the beam)
+    branch_match: list[bool] = field(default_factory=list)  # frames with a valid estimate off the junctions
     contact_s: list[float] = field(default_factory=list)
     floor_contact: list[bool] = field(default_factory=list)  # the step's contact was with the floor
     clips: list[int] = field(default_factory=list)

@@ -59,6 +59,13 @@ class EpisodeResult:
     lost_stops_missed: int = 0
     lost_stop_delay_max_s: float | None = None
     frame_period_s: float | None = None
+    # The estimate against the truth over the frames with a valid estimate (0 with truth
+    # perception): in the image plane (= twin_error_rms_mm) and along the beam (depth, z), mm; and
+    # the share of those frames, off the junctions' inscribed spheres, whose estimate lies on the
+    # truth's centerline branch.
+    twin_error_inplane_rms_mm: float | None = None
+    twin_error_depth_rms_mm: float | None = None
+    branch_assignment_accuracy: float | None = None
     legs: list[dict[str, Any]] | None = None
     detector: str | None = None
     mode: str | None = None

@@ -49,18 +49,26 @@ class PerceptionSpec:
             raise SettingsError("dose_photons_per_px must be positive")
 
 
+DEPTHS = ("lumen", "centerline", "start")
+
+
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """The Kalman tracker; depth from the centerline under the estimate."""
+    """The Kalman tracker in the image plane, with depth from a prior.
+
+    ``depth``: ``lumen`` (along the beam, the robot's chain of the lumen and the wall its load
+    presses it onto: :class:`~autonav.perception.raydepth.LumenDepth`), ``centerline`` (the
+    centerline's depth under the estimate) or ``start`` (the start's depth).
+    """
 
     kind: str = "kalman"
-    depth: str = "centerline"
+    depth: str = "lumen"
 
     def __post_init__(self) -> None:
         if self.kind != "kalman":
             raise SettingsError(f"unknown estimator {self.kind!r} (kalman)")
-        if self.depth not in ("centerline", "start"):
-            raise SettingsError(f"unknown depth prior {self.depth!r} (centerline, start)")
+        if self.depth not in DEPTHS:
+            raise SettingsError(f"unknown depth prior {self.depth!r} ({', '.join(DEPTHS)})")
 
 
 @dataclass(frozen=True)
@@ -146,17 +154,31 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class RigSpec:
-    """The simulated rig: field model and its randomness."""
+    """The simulated rig: field model, its randomness, and the background flow.
+
+    ``flow_mean_mm_s`` (0: still fluid) is the mean of a Poiseuille flow down the lumen from the
+    start's end, pulsing as mean x (1 + ``flow_pulse_amplitude`` sin(2 pi ``flow_pulse_hz`` t)).
+    """
 
     field_model: str = "cylinder"
     start_jitter_mm: float = 0.3
     noise_mm_per_sqrt_s: float = 0.02
+    flow_mean_mm_s: float = 0.0
+    flow_pulse_hz: float = 0.0
+    flow_pulse_amplitude: float = 0.0
 
     def __post_init__(self) -> None:
         if self.field_model not in FIELD_MODELS:
             raise SettingsError(f"field_model must be 'cylinder' or 'dipole', got {self.field_model!r}")
         if not (self.start_jitter_mm >= 0 and self.noise_mm_per_sqrt_s >= 0):
             raise SettingsError("start_jitter_mm and noise_mm_per_sqrt_s must be >= 0")
+        flow = (self.flow_mean_mm_s, self.flow_pulse_hz, self.flow_pulse_amplitude)
+        if not all(math.isfinite(x) for x in flow) or not (
+            0 <= self.flow_mean_mm_s <= 100 and 0 <= self.flow_pulse_hz <= 10 and 0 <= self.flow_pulse_amplitude <= 1
+        ):
+            raise SettingsError(
+                "flow: flow_mean_mm_s in [0, 100] mm/s, flow_pulse_hz in [0, 10] Hz, flow_pulse_amplitude in [0, 1]"
+            )
 
 
 _COMPONENTS: dict[str, type] = {

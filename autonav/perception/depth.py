@@ -30,6 +30,6 @@ class CenterlineDepth:
         self._sigma = np.maximum(rad, 1e-3) / math.sqrt(3.0)
         self._tree = cKDTree(pts[:, :2])
 
-    def __call__(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+    def __call__(self, x_mm: float, y_mm: float, sigma_xy_mm: float = 0.0) -> tuple[float, float]:
         _, i = self._tree.query((x_mm, y_mm))
         return float(self._z[i]), float(self._sigma[i])

@@ -65,9 +65,14 @@ class TrackerSettings:
 
 
 class DepthModel(Protocol):
-    """Depth (z, mm) of the robot where the image sees it at (x, y), and its standard deviation, mm."""
+    """Depth (z, mm) of the robot where the image sees it at (x, y), and its standard deviation, mm.
 
-    def __call__(self, x_mm: float, y_mm: float) -> tuple[float, float]: ...
+    ``sigma_xy_mm`` is the in-plane estimate's standard deviation, mm (a model may widen its
+    own with it). A model with state (the chain the robot is in) has a ``reset()``, called when
+    the tracker is.
+    """
+
+    def __call__(self, x_mm: float, y_mm: float, sigma_xy_mm: float = 0.0) -> tuple[float, float]: ...
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,7 @@ class ConstantDepth:
     z_mm: float
     sigma_mm: float
 
-    def __call__(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+    def __call__(self, x_mm: float, y_mm: float, sigma_xy_mm: float = 0.0) -> tuple[float, float]:
         return self.z_mm, self.sigma_mm
 
 
@@ -116,6 +121,9 @@ class Tracker:
         self.rejected = 0
 
     def reset(self) -> None:
+        reset_depth = getattr(self.depth, "reset", None)
+        if callable(reset_depth):
+            reset_depth()
         self.__init__(self.s, self.depth)  # type: ignore[misc]
 
     def _start(self, z: FloatArray, t: float) -> None:
@@ -209,7 +217,8 @@ class Tracker:
             return Estimate(t, np.full(3, np.nan), np.zeros(3), np.full((3, 3), np.inf), False, "tracker")
         x = self._kf.x
         P = self._kf.P
-        z, sz = self.depth(float(x[0]), float(x[1]))
+        sxy = math.sqrt(max(float(np.max(np.linalg.eigvalsh(P[:2, :2]))), 0.0))
+        z, sz = self.depth(float(x[0]), float(x[1]), sxy)
         cov = np.zeros((3, 3))
         cov[:2, :2] = P[:2, :2]
         cov[2, 2] = sz * sz  # the depth prior's uncertainty, independent of the image-plane filter

@@ -158,6 +158,43 @@ def snap_to_centerline(cl: CenterlineGraph, name: str, p: FloatArray, ix: RouteI
     return int(ix.edge_of[c]), int(ix.pos_of[c]), ix.tree.data[c]
 
 
+# An end whose join to the centerline leaves the path at more than this angle, by more than
+# this share of the lumen's radius there, joins it farther on instead.
+STEEP_JOIN_DEG = 45.0
+STEEP_JOIN_SHARE = 0.25
+
+
+def _gentle_join(
+    cl: CenterlineGraph, end: FloatArray, cpts: FloatArray, crad: FloatArray, need: float, step: float
+) -> tuple[FloatArray, FloatArray]:
+    """The centerline path ``cpts`` (n, 3) mm from the snap point of ``end`` on, joined gently.
+
+    An end off the centerline (a robot resting on the floor of a wide vessel, several mm below
+    the axis) joins its nearest centerline point across the lumen. A robot on the wall cannot
+    follow that segment: it runs along the wall's normal, the route's progress stands still in
+    the wall's plane, and the policy asks for no motion. Such a steep join (more than
+    ``STEEP_JOIN_DEG`` from the path, longer than ``STEEP_JOIN_SHARE`` of the radius) goes to
+    the path point about twice its length farther on instead (a climb of about 27 degrees), or
+    the nearest one before it that a straight segment reaches with the route's clearance; the
+    points skipped are dropped. Other ends, and ends no segment reaches, are kept as they are.
+    """
+    off = cpts[0] - end
+    d = float(np.linalg.norm(off))
+    seg = np.linalg.norm(np.diff(cpts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if d <= STEEP_JOIN_SHARE * float(crad[0]) or arc[-1] <= 0:
+        return cpts, crad
+    k = int(np.searchsorted(arc, min(0.5 * arc[-1], float(crad[0])), side="right"))
+    tangent = cpts[min(max(k, 1), len(cpts) - 1)] - cpts[0]
+    nt = float(np.linalg.norm(tangent))
+    if nt <= 0 or abs(float(off @ tangent)) / (d * nt) >= np.cos(np.radians(STEEP_JOIN_DEG)):
+        return cpts, crad
+    j = int(np.searchsorted(arc, min(2.0 * d, 0.5 * arc[-1]), side="right")) - 1
+    while j > 0 and not _segment_clear(cl, end, cpts[j], need, step):
+        j -= 1
+    return cpts[j:], crad[j:]
+
+
 def _resample(points: FloatArray, values: FloatArray, spacing: float) -> tuple[FloatArray, FloatArray]:
     """Resample a polyline (n, 3) and a per-point value (n,) at even arc-length spacing."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
@@ -491,7 +528,12 @@ def plan_route(
         err.blocked_at_mm = tuple(float(x) for x in pts[first])  # type: ignore[attr-defined]
         raise err
     cpts, crad = best
-    # The ends: the actual start/goal joined to their snap points (radius: wall clearance there).
+    # The ends: the actual start/goal joined to the centerline (radius: wall clearance there),
+    # gently where they lie off it (see :func:`_gentle_join`).
+    if len(cpts) >= 2:
+        cpts, crad = _gentle_join(cl, start, cpts, crad, need, s.check_step_mm)
+        rp, rr = _gentle_join(cl, goal, cpts[::-1], crad[::-1], need, s.check_step_mm)
+        cpts, crad = rp[::-1], rr[::-1]
     full = np.vstack([start[None], cpts, goal[None]])
     ends_r = cl.geometry.wall_distance(np.array([start, goal]), rel_tol=0.02)
     pts, radius = _resample(full, np.concatenate([[ends_r[0]], crad, [ends_r[1]]]), s.spacing_mm)

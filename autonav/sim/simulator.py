@@ -14,9 +14,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, command_clips
 from autonav.control.contact import WallField
@@ -55,7 +57,9 @@ class SimSettings:
     max_time_s : float
         Episode is truncated after this simulated time, s.
     flow_mean_mm_s : float
-        Mean background flow along the lumen (Poiseuille profile), mm/s; 0 = still fluid.
+        Mean background flow along the lumen (Poiseuille profile), mm/s; 0 = still fluid. It
+        enters at the centerline node nearest the world's start and runs away from it along
+        every branch (downstream from the inlet, as in the aorta towards the iliacs).
     flow_pulse_hz, flow_pulse_amplitude : float
         Pulsatile flow: mean x (1 + amplitude sin(2 pi f t)).
     gravity : (3,) float
@@ -150,7 +154,7 @@ class Simulator:
     settings : SimSettings, optional
     """
 
-    def __init__(self, world: World, settings: SimSettings | None = None) -> None:
+    def __init__(self, world: World, settings: SimSettings | None = None, *, centerline: Any = None) -> None:
         self.world = world
         self.settings = settings or SimSettings()
         self.limits = ArmLimits.from_world(world)
@@ -172,15 +176,9 @@ class Simulator:
         self._locomotion = Locomotion.of(self.robot)
         self._gravity_t = tuple(float(c) for c in self.settings.gravity)
         self._free_drag = 6 * math.pi * world.fluid.viscosity_Pa_s * self.robot.radius_m * 3.0
-        self._flow: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._flow: tuple[cKDTree, FloatArray, FloatArray, FloatArray] | None = None
         if self.settings.flow_mean_mm_s:
-            from autonav.planning.centerline import extract_centerline
-
-            cl = extract_centerline(world.lumen)
-            pts, rad = cl.all_points()
-            tang = np.vstack([np.gradient(d["points_mm"], axis=0) for _, _, d in cl.graph.edges(data=True)])
-            tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
-            self._flow = (pts, rad, tang)
+            self._flow = _flow_field(world, centerline)
         self._rng = np.random.default_rng(0)
         self._state: SimState | None = None
         self._sliding = False
@@ -291,8 +289,8 @@ class Simulator:
     def _flow_velocity(self, p: FloatArray, t: float) -> FloatArray:
         if self._flow is None:
             return np.zeros(3)
-        pts, rad, tang = self._flow
-        i = int(np.argmin(np.einsum("ij,ij->i", pts - p, pts - p)))
+        tree, pts, rad, tang = self._flow
+        _, i = tree.query(p)
         r = float(rad[i])
         off = float(np.linalg.norm(p - pts[i]))
         s = self.settings
@@ -424,3 +422,44 @@ class Simulator:
         self._last_sdf = ((qx, qy, qz), dq)
         heading = fa.n_h
         return q, heading, contact, events
+
+
+def _flow_field(world: World, centerline: Any = None) -> tuple[cKDTree, FloatArray, FloatArray, FloatArray]:
+    """Centerline points (n, 3) mm, lumen radii (n,) mm and unit downstream tangents (n, 3) for the flow.
+
+    Each branch is oriented away from the node nearest the world's start (graph distance along
+    the branches), so the flow is continuous through the junctions; ``centerline`` is the
+    world's graph when the caller has it (extracted here otherwise).
+    """
+    import networkx as nx
+
+    from autonav.planning.centerline import extract_centerline
+
+    cl = centerline if centerline is not None else extract_centerline(world.lumen, geometry=world.geometry)
+    g = cl.graph
+    if g.number_of_edges() == 0:
+        raise SettingsError("flow needs a lumen with branches (its medial axis is a point)")
+    nodes = list(g.nodes)
+    pos = np.array([g.nodes[n]["position_mm"] for n in nodes], float)
+    source = nodes[int(np.argmin(np.linalg.norm(pos - np.asarray(world.start.position_mm, float), axis=1)))]
+
+    def length(a: Any, b: Any, keyed: dict[Any, dict[str, Any]]) -> float:  # a multigraph's parallel branches
+        return min(float(np.linalg.norm(np.diff(e["points_mm"], axis=0), axis=1).sum()) for e in keyed.values())
+
+    dist = nx.single_source_dijkstra_path_length(g, source, weight=length)
+    P, R, T = [], [], []
+    for a, b, _, d in g.edges(keys=True, data=True):
+        p = np.asarray(d["points_mm"], float)
+        # The polyline's own order, then turned downstream: from the node nearer the source.
+        first_is_a = np.linalg.norm(p[0] - g.nodes[a]["position_mm"]) <= np.linalg.norm(
+            p[0] - g.nodes[b]["position_mm"]
+        )
+        down_from = a if dist.get(a, np.inf) <= dist.get(b, np.inf) else b
+        sign = 1.0 if (down_from == a) == bool(first_is_a) else -1.0
+        tg = sign * np.gradient(p, axis=0) if len(p) > 1 else np.zeros_like(p)
+        P.append(p)
+        R.append(np.asarray(d["radius_mm"], float))
+        T.append(tg)
+    pts, rad, tang = np.vstack(P), np.concatenate(R), np.vstack(T)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+    return cKDTree(pts), pts, rad, tang

@@ -192,3 +192,34 @@ def test_cli_centerline_json_shape(tmp_path):
     bad.write_bytes(b"not a mesh at all")
     r = run("centerline", str(bad))
     assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+@pytest.fixture(scope="module")
+def wide_tube():
+    """A horizontal tube along x (0..40 mm), axis at z = 0, radius 4 mm: wide beside a 1 mm robot."""
+    from tests.planning.conftest import to_mesh, tube
+
+    return extract_centerline(to_mesh(tube((0, 0, 0), (40, 0, 0), 4.0)))
+
+
+def test_a_start_on_the_floor_joins_the_centerline_ahead_not_straight_up(wide_tube):
+    floor = np.array([8.0, 0.0, -2.9])  # a robot of radius 1 mm resting on the floor, 2.9 mm below the axis
+    r = plan_route(wide_tube, floor, np.array([32.0, 0.0, 0.0]), 1.0)
+    # The first stretch climbs to the axis at about 27 degrees, never along the wall's normal.
+    k = int(np.searchsorted(r.arc_length_mm, 2.0))
+    rise = r.points_mm[k] - floor
+    assert math.degrees(math.atan2(rise[2], rise[0])) == pytest.approx(26.6, abs=4.0)
+    assert r.points_mm[:, 0].min() >= floor[0] - 1e-6  # no step back to the point straight above
+    # and it reaches the axis 2 x 2.9 mm farther on, then follows it.
+    ahead = r.points_mm[r.points_mm[:, 0] > floor[0] + 2 * 2.9 + 0.5]
+    assert np.abs(ahead[:-1, 1:]).max() < 0.15
+    # The goal end, off the axis too, is left gently the same way.
+    r2 = plan_route(wide_tube, np.array([8.0, 0.0, 0.0]), np.array([32.0, 0.0, -2.9]), 1.0)
+    fall = r2.points_mm[-1] - r2.points_mm[int(np.searchsorted(r2.arc_length_mm, r2.length_mm - 2.0))]
+    assert math.degrees(math.atan2(-fall[2], fall[0])) == pytest.approx(26.6, abs=4.0)
+
+
+def test_a_start_on_the_centerline_keeps_its_join(wide_tube):
+    r = plan_route(wide_tube, np.array([8.0, 0.0, 0.0]), np.array([32.0, 0.0, 0.0]), 1.0)
+    assert np.abs(r.points_mm[:, 1:]).max() < 0.15
+    assert r.length_mm == pytest.approx(24.0, abs=0.3)
