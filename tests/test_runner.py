@@ -199,3 +199,18 @@ def test_progress_line_by_distance_along_the_route_and_legs():
     )
     assert " 75 %" in line and "leg 2 of 2" in line and "about 10 s left" in line
     assert "no route yet" in Progress.line({"t_s": 1.0, "max_time_s": 120.0, "along_mm": None, "route_length_mm": None})
+
+
+@pytest.mark.parametrize("goal", ["ILIAC_A", "ILIAC_B"])
+def test_aorta_to_both_iliacs_from_one_plane(worlds, goal):
+    """The aorta in 3-D from single-plane X-ray: depth from the lumen along the beam, the robot
+    climbing the inlet's slope (seed 1 stalled there before the slide compensation)."""
+    s, _ = run_episode(worlds["aorta-v1"], RunSettings(goal=goal, seed=1))
+    assert s["success"], s["reason"]
+    assert s["wall_penetrations"] == 0 and s["commands_beyond_limits"] == 0
+    assert s["twin_error_inplane_rms_mm"] <= 0.3
+    assert s["twin_error_depth_rms_mm"] <= 1.0
+    assert s["branch_assignment_accuracy"] >= 0.99
+    # The centerline prior puts a robot on the aorta's floor 5 mm too high.
+    c, _ = run_episode(worlds["aorta-v1"], RunSettings(goal=goal, seed=1, depth="centerline", max_time_s=3.0))
+    assert c["twin_error_depth_rms_mm"] > 3.0

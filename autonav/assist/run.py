@@ -256,7 +256,13 @@ def run_assist(
     arbiter = AssistArbiter(amap, a_set, world.robot.radius_mm, auto_goal=goal if settings.mode == "auto" else None)
     robot = params_from_spec(world.robot, world.fluid.viscosity_Pa_s)
     stack = make_control(
-        spec.policy.controller, robot, ArmLimits.from_world(world), world.magnet.moment_A_m2, cs, arbiter=arbiter
+        spec.policy.controller,
+        robot,
+        ArmLimits.from_world(world),
+        world.magnet.moment_A_m2,
+        cs,
+        arbiter=arbiter,
+        fluid_density_kg_m3=world.fluid.density_kg_m3,
     )
     stack.name = f"{settings.mode}+{stack.policy.name}"
     ep = build_episode(spec, world=world, assets=wa, control=stack, control_settings=cs)

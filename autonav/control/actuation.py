@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from autonav.control import magnetics as mg
 from autonav.control.arm import ArmLimits, ArmState
-from autonav.control.locomotion import Locomotion, field_for_velocity
+from autonav.control.locomotion import Locomotion, field_for_velocity, slide_velocity_mm_s
 from autonav.control.reference import unit
 from autonav.control.robots import RobotParams
 from autonav.control.settings import ControlSettings
@@ -69,6 +69,10 @@ class ActuationMap:
     magnet_moment_A_m2: float
     locomotion: Locomotion = field(init=False)
     name: str = "map"
+    # The load's sliding on a sloped wall is subtracted from the velocity asked of the field
+    # (:meth:`slide_mm_s`); water and gravity along -z unless the world says otherwise.
+    fluid_density_kg_m3: float = 1000.0
+    gravity: tuple[float, float, float] = (0.0, 0.0, -1.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "locomotion", Locomotion.of(self.robot))
@@ -135,6 +139,33 @@ class ActuationMap:
             "axis_alignment": align,
         }
 
+    def slide_mm_s(self, robot_mm: FloatArray, arm: ArmState, contact: Contact) -> FloatArray:
+        """How the load would slide the robot along the wall it rests on, mm/s, twin frame.
+
+        The load is the submerged weight and the spinning magnet's cycle-averaged pull from the
+        arm's present pose, the simulator's; the friction is static (no slide where it holds).
+        On a slope that friction cannot hold, rolling must outrun the slide: the actuation asks
+        the field for the desired velocity minus this one.
+        """
+        if contact.normal is None:
+            return np.zeros(3)
+        w = self.robot.submerged_weight_N(self.fluid_density_kg_m3) * np.asarray(self.gravity, float)
+        pull = np.asarray(
+            mg.mean_attractive_force(
+                self.magnet_moment_A_m2, self.robot.moment_A_m2, (robot_mm - arm.position_mm) * 1e-3, arm.axis
+            ),
+            dtype=float,
+        ).ravel()
+        load = w + pull
+        n = tuple(float(c) for c in contact.normal)
+        vx, vy, vz, _ = slide_velocity_mm_s(
+            (float(load[0]), float(load[1]), float(load[2])),
+            (n[0], n[1], n[2]),
+            self.robot.mu_static,
+            self.robot.slide_drag_N_s_m,
+        )
+        return np.array([vx, vy, vz])
+
     def reset(self) -> None:
         return None
 
@@ -144,8 +175,9 @@ class ActuationMap:
         if motion.status is not ControlStatus.OK:
             return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
         p = est.position_mm
-        n_h, f = self.field_for_velocity(
-            np.asarray(motion.velocity_mm_s), current_field_axis(p, arm), contact.support_normal
-        )
+        v = np.asarray(motion.velocity_mm_s, float)
+        if float(np.linalg.norm(v)) > 0:
+            v = v - self.slide_mm_s(p, arm, contact)
+        n_h, f = self.field_for_velocity(v, current_field_axis(p, arm), contact.support_normal)
         cmd, info = self.command(p, arm, n_h, f, t_s)
         return Actuation(cmd, ControlStatus.OK, "", 1e3 * (time.perf_counter() - t0), info)

@@ -128,3 +128,44 @@ def field_for_velocity(
     if float(n_h @ current_n_h) < 0:
         n_h, f = -n_h, -f  # reverse with a negative frequency instead of flipping the axis
     return n_h, f
+
+
+def slide_velocity_mm_s(
+    load_N: tuple[float, float, float],
+    normal: tuple[float, float, float],
+    mu: float,
+    slide_drag_N_s_m: float,
+) -> tuple[float, float, float, bool]:
+    """Sliding of a robot pressed on a wall: Coulomb friction, then linear drag on the excess.
+
+    Written once for the simulator (its hot loop: plain floats) and the actuation map (which
+    subtracts it from the velocity it asks of the field, so the robot climbs where the route
+    climbs).
+
+    Parameters
+    ----------
+    load_N : (3,) float, N, twin frame
+        Submerged weight plus the magnet's pull on the robot.
+    normal : (3,) float
+        Unit inward normal of the supporting wall.
+    mu : float
+        Friction coefficient (static when at rest, kinetic when sliding).
+    slide_drag_N_s_m : float
+        Drag of the sliding contact, N s / m.
+
+    Returns
+    -------
+    vx, vy, vz : float, mm/s
+        Velocity along the wall (zero while friction holds).
+    sliding : bool
+    """
+    lx, ly, lz = load_N
+    nx, ny, nz = normal
+    f_n = lx * nx + ly * ny + lz * nz
+    tx, ty, tz = lx - f_n * nx, ly - f_n * ny, lz - f_n * nz
+    ft = math.sqrt(tx * tx + ty * ty + tz * tz)
+    excess = ft - mu * max(0.0, -f_n)
+    if excess <= 0 or ft <= 0:
+        return 0.0, 0.0, 0.0, False
+    c = 1e3 * excess / (ft * slide_drag_N_s_m)
+    return c * tx, c * ty, c * tz, True

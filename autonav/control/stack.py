@@ -78,6 +78,7 @@ def make_control(
     mpc: MPCSettings | None = None,
     arbiter: Arbiter | None = None,
     actuation: str = "auto",
+    fluid_density_kg_m3: float = 1000.0,
 ) -> ControlStack:
     """The stack by name: "mpc" (default), "nmpc", "pursuit"; beads get stepwise moves.
 
@@ -85,7 +86,7 @@ def make_control(
     "map" or "nmpc" puts that actuator behind any policy.
     """
     cs = settings or ControlSettings()
-    act = ActuationMap(robot, limits, cs, magnet_moment_A_m2)
+    act = ActuationMap(robot, limits, cs, magnet_moment_A_m2, fluid_density_kg_m3=fluid_density_kg_m3)
     policy: Policy
     actuator: Actuator = act
     if actuation not in ACTUATIONS:

@@ -92,7 +92,14 @@ def build_episode(
     robot = params_from_spec(w.robot, w.fluid.viscosity_Pa_s)
     limits = ArmLimits.from_world(w)
     stack = control or make_control(
-        spec.policy.controller, robot, limits, w.magnet.moment_A_m2, cs, mpc, actuation=spec.actuation.kind
+        spec.policy.controller,
+        robot,
+        limits,
+        w.magnet.moment_A_m2,
+        cs,
+        mpc,
+        actuation=spec.actuation.kind,
+        fluid_density_kg_m3=w.fluid.density_kg_m3,
     )
     contact = wa.contact_model(cs.magnet_offset_mm)
     goal = goals[-1]

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from autonav.control.arm import ArmLimits, ArmState, Clip, arm_step, command_clips
 from autonav.control.contact import WallField
-from autonav.control.locomotion import Locomotion, velocity_mm_s
+from autonav.control.locomotion import Locomotion, slide_velocity_mm_s, velocity_mm_s
 from autonav.control.magnetics import mean_spin_frequency
 from autonav.control.robots import RobotParams, params_from_spec
 from autonav.errors import SettingsError
@@ -374,14 +374,9 @@ class Simulator:
                                 nx, ny, nz = ex / en, ey / en, ez / en
             f_n = lx * nx + ly * ny + lz * nz
             normal = max(0.0, -f_n)
-            tx, ty, tz = lx - f_n * nx, ly - f_n * ny, lz - f_n * nz
-            ft = math.sqrt(tx * tx + ty * ty + tz * tz)
             mu = rb.mu_kinetic if self._sliding else rb.mu_static
-            excess = ft - mu * normal
-            self._sliding = excess > 0
-            if excess > 0 and ft > 0:
-                c = excess / (ft * rb.slide_drag_N_s_m)
-                vx, vy, vz = vx + c * tx, vy + c * ty, vz + c * tz
+            svx, svy, svz, self._sliding = slide_velocity_mm_s((lx, ly, lz), (nx, ny, nz), mu, rb.slide_drag_N_s_m)
+            vx, vy, vz = vx + 1e-3 * svx, vy + 1e-3 * svy, vz + 1e-3 * svz  # m/s here
             if f_n > 0:
                 c = f_n / self._free_drag
                 sx, sy, sz = c * nx, c * ny, c * nz
