@@ -269,6 +269,10 @@ class BranchIndex:
         self._ids = np.concatenate(ids) if ids else np.zeros(0, int)
         self._tree = cKDTree(np.vstack(pts)) if pts else None
         g = centerline.graph
+        self._nodes = {
+            int(n): (np.asarray(d["position_mm"], float), float(d.get("radius_mm", 0.0)), str(d.get("kind", "")))
+            for n, d in g.nodes(data=True)
+        }
         junctions = [n for n in g.nodes if g.degree(n) >= 3]
         self._jc = np.array([g.nodes[n]["position_mm"] for n in junctions], float).reshape(-1, 3)
         self._jr = np.array([g.nodes[n]["radius_mm"] for n in junctions], float)
@@ -282,3 +286,20 @@ class BranchIndex:
             return None
         _, i = self._tree.query(p)
         return int(self._ids[i])
+
+    def label(self, index: int, named: dict[str, FloatArray] | None = None) -> str:
+        """A branch in words: its two ends, named where a named point (start, goal) lies at one.
+
+        ``named`` : name -> (3,) mm; a name is used for a node within four of its radii (goals
+        sit a little inside their branch's end).
+        """
+        a, b, _ = self.edges[index]
+
+        def name(n: int) -> str:
+            p, r, kind = self._nodes[n]
+            for k, q in (named or {}).items():
+                if float(np.linalg.norm(np.asarray(q, float) - p)) <= max(4.0 * r, 1.0):
+                    return k
+            return f"{'junction' if kind == 'junction' else 'end'} {n}"
+
+        return f"{name(a)} - {name(b)}"

@@ -435,6 +435,8 @@ class TwinSink:
         self._t_last: float | None = None
         self._panel_pose: NDArray[np.float64] | None = None
         self._two_sigma_mm = np.zeros(3)
+        self._branches: Any = None  # the world's BranchIndex, from start()
+        self._named: dict[str, NDArray[np.float64]] = {}
         self._min_sd_mm = 0.5 * world.robot.radius_mm
         self._centre_mm: NDArray[np.float64] | None = None
         # The trail over the route it follows (thicker), so progress along the route shows.
@@ -450,9 +452,13 @@ class TwinSink:
         import meshcat.geometry as g
         import meshcat.transformations as tf
 
-        from autonav.episode.assets import centerline_for
+        from autonav.episode.assets import WorldAssets, centerline_for
 
         cl = centerline_for(world)
+        self._branches = WorldAssets.of(world).branch_index
+        self._named = {world.start.name: np.asarray(world.start.position_mm, float)} | {
+            g_.name: np.asarray(g_.position_mm, float) for g_ in world.goals
+        }
         for i, (_, _, d) in enumerate(cl.graph.edges(data=True)):
             self.view.polyline(f"plan/centerline/{i}", d["points_mm"], CENTERLINE)
         self.view.label_ends(cl)
@@ -557,8 +563,15 @@ class TwinSink:
         v = rec.velocities_mm_s  # type: ignore[attr-defined]
         s2 = self._two_sigma_mm
         d_mm = float(np.linalg.norm(truth.arm.position_mm - truth.robot_position_mm))
+        est = step.estimate
+        where = ""
+        if est.valid and self._branches is not None:
+            # Single-plane X-ray sees x and y; the depth comes from the lumen (its 2-sigma here).
+            b = self._branches.branch_of(est.position_mm)
+            on = "a junction" if b is None else f"branch {self._branches.label(b, self._named)}"
+            where = f"depth z {est.position_mm[2]:.1f} +- {s2[2]:.1f} mm, on {on}\n"
         return (
-            f"speed {v.get('instant_mm_s', 0):.2f} mm/s (1 s {v.get('avg_1s_mm_s', 0):.2f}, "
+            where + f"speed {v.get('instant_mm_s', 0):.2f} mm/s (1 s {v.get('avg_1s_mm_s', 0):.2f}, "
             f"10 s {v.get('avg_10s_mm_s', 0):.2f})\n"
             f"2-sigma {s2[0]:.2f} x {s2[1]:.2f} x {s2[2]:.2f} mm   {self._fps:.1f} fps   "
             f"{step.timings_ms['total']:.1f} ms\n"
