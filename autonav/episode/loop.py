@@ -193,7 +193,7 @@ def run_loop(
                 log.twin_depth_error_mm.append(abs(float(e_mm[2])))
                 b_true = branches.branch_of(state.robot_position_mm)
                 if b_true is not None:  # inside a junction's sphere either branch is right
-                    log.branch_match.append(branches.branch_of(step.estimate.position_mm) == b_true)
+                    log.branch_match.append(branches.agrees(step.estimate.position_mm, b_true))
             shown = state  # what the frame showed, before the physics advances
             r = sim.step(cmd)
             state = r.state

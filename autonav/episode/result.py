@@ -61,8 +61,8 @@ class EpisodeResult:
     frame_period_s: float | None = None
     # The estimate against the truth over the frames with a valid estimate (0 with truth
     # perception): in the image plane (= twin_error_rms_mm) and along the beam (depth, z), mm; and
-    # the share of those frames, off the junctions' inscribed spheres, whose estimate lies on the
-    # truth's centerline branch.
+    # the share of those frames, the truth off the junctions' inscribed spheres, whose estimate lies
+    # on the truth's centerline branch or inside a junction at one of its ends.
     twin_error_inplane_rms_mm: float | None = None
     twin_error_depth_rms_mm: float | None = None
     branch_assignment_accuracy: float | None = None

@@ -274,6 +274,7 @@ class BranchIndex:
             for n, d in g.nodes(data=True)
         }
         junctions = [n for n in g.nodes if g.degree(n) >= 3]
+        self._jn = [int(n) for n in junctions]
         self._jc = np.array([g.nodes[n]["position_mm"] for n in junctions], float).reshape(-1, 3)
         self._jr = np.array([g.nodes[n]["radius_mm"] for n in junctions], float)
 
@@ -286,6 +287,23 @@ class BranchIndex:
             return None
         _, i = self._tree.query(p)
         return int(self._ids[i])
+
+    def junction_of(self, p_mm: FloatArray) -> int | None:
+        """The junction node whose inscribed sphere holds ``p_mm`` (the nearest such), or None."""
+        p = np.asarray(p_mm, float)
+        if not len(self._jr) or not np.all(np.isfinite(p)):
+            return None
+        d = np.linalg.norm(self._jc - p[None], axis=1)
+        inside = np.flatnonzero(d < self._jr)
+        return None if not len(inside) else self._jn[int(inside[np.argmin(d[inside])])]
+
+    def agrees(self, estimate_mm: FloatArray, truth_branch: int) -> bool:
+        """Whether an estimate is on the truth's branch, or inside a junction at one of its ends."""
+        b = self.branch_of(estimate_mm)
+        if b is not None:
+            return b == truth_branch
+        j = self.junction_of(estimate_mm)
+        return j is not None and j in self.edges[truth_branch][:2]
 
     def label(self, index: int, named: dict[str, FloatArray] | None = None) -> str:
         """A branch in words: its two ends, named where a named point (start, goal) lies at one.

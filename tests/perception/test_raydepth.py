@@ -117,4 +117,9 @@ def test_branch_index_on_a_y(y_junction) -> None:  # noqa: F811 - the fixture
     down = bi.branch_of(j + 20 * np.array([math.cos(math.radians(40)), -math.sin(math.radians(40)), 0]))
     assert len({trunk, up, down}) == 3 and None not in (trunk, up, down)
     assert bi.branch_of(j) is None  # inside the junction's sphere either answer is right
+    jn = bi.junction_of(j)
+    assert jn is not None and all(jn in bi.edges[b][:2] for b in (trunk, up, down))
+    assert bi.agrees(j, up) and bi.agrees(j + [0.1, 0, 0], trunk)  # at the branch's own junction
+    assert not bi.agrees(np.array([10.0, 0.0, 0.0]), up)
+    assert bi.junction_of(np.array([10.0, 0.0, 0.0])) is None
     assert bi.branch_of(np.array([np.nan, 0, 0])) is None
