@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from autonav.bench.execute import local_cluster
+from autonav.errors import AutonavError
 from autonav.runner import RunSettings, run_episode
 from autonav.world import load_world
 from autonav.worldgen.tree import MurrayParams, generate_murray
@@ -73,7 +74,10 @@ def _draw(family: str, i: int, out: Path) -> tuple[Path, list[str]]:
 def _run(job: tuple[str, str, int, str, str]) -> dict[str, Any]:
     path, family, i, goal, depth = job
     w = load_world(path)
-    s, log = run_episode(w, RunSettings(goal=goal, depth=depth, max_time_s=90.0))
+    try:
+        s, _ = run_episode(w, RunSettings(goal=goal, depth=depth, max_time_s=90.0))
+    except AutonavError as exc:  # a run that cannot start (the fiducials not found) is a failure, kept
+        s = {"success": False, "reason": f"error: {exc}".splitlines()[0]}
     route_r = None
     if s.get("route_length_mm"):
         from autonav.episode.assets import WorldAssets
@@ -161,6 +165,7 @@ def main() -> None:
                 "branch_assignment_accuracy_mean": mean("branch_assignment_accuracy"),
                 "wall_penetrations": sum(int(r["wall_penetrations"] or 0) for r in rs),
                 "commands_beyond_limits": sum(int(r["commands_beyond_limits"] or 0) for r in rs),
+                "errors": sum(1 for r in rs if str(r["reason"]).startswith("error:")),
                 "not_reached": sorted({str(r["reason"])[:100] for r in rs if not r["success"]})[:3],
             }
             table.append(row)

@@ -144,8 +144,8 @@ class ActuationMap:
 
         The load is the submerged weight and the spinning magnet's cycle-averaged pull from the
         arm's present pose, the simulator's; the friction is static (no slide where it holds).
-        On a slope that friction cannot hold, rolling must outrun the slide: the actuation asks
-        the field for the desired velocity minus this one.
+        On a slope that friction cannot hold, rolling must outrun the slide: the actuation adds
+        the part of it that opposes the desired velocity to the speed it asks of the field.
         """
         if contact.normal is None:
             return np.zeros(3)
@@ -176,8 +176,13 @@ class ActuationMap:
             return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
         p = est.position_mm
         v = np.asarray(motion.velocity_mm_s, float)
-        if float(np.linalg.norm(v)) > 0:
-            v = v - self.slide_mm_s(p, arm, contact)
+        speed = float(np.linalg.norm(v))
+        if speed > 0:
+            # Only the slide against the wanted direction is made up for, along that direction:
+            # the robot climbs where it is asked to go, and no motion is added across it (a
+            # fixture's held direction, a curved wall's side the robot would settle from).
+            u = v / speed
+            v = v + max(0.0, -float(self.slide_mm_s(p, arm, contact) @ u)) * u
         n_h, f = self.field_for_velocity(v, current_field_axis(p, arm), contact.support_normal)
         cmd, info = self.command(p, arm, n_h, f, t_s)
         return Actuation(cmd, ControlStatus.OK, "", 1e3 * (time.perf_counter() - t0), info)

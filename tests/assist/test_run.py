@@ -49,12 +49,14 @@ def test_assist_infers_the_goal_before_the_junction_and_reaches_it(branch):
 
 
 def test_a_forbidden_branch_is_not_entered_even_by_an_operator_pushing_into_it(branch):
-    # The pusher's intention is the forbidden branch itself: teleop (no fixtures) lets it in.
-    teleop = _run(branch, "END_B2", "teleop", "pusher", ("END_B2",), max_time_s=22.0)
+    # The pusher's intention is the forbidden branch itself: teleop (no fixtures) lets it in. (Its
+    # push into the side wall is carried out as asked, the slide back down made up for: it takes
+    # the pusher longer than 22 s to get there.)
+    teleop = _run(branch, "END_B2", "teleop", "pusher", ("END_B2",), max_time_s=45.0)
     assert teleop["forbidden_entries"] >= 1
-    held = _run(branch, "END_B2", "assist", "pusher", ("END_B2",), max_time_s=22.0)
+    held = _run(branch, "END_B2", "assist", "pusher", ("END_B2",), max_time_s=45.0)
     assert held["forbidden_entries"] == 0 and not held["success"]
-    assert held["reason"] == "goal not reached in 22 s"
+    assert held["reason"] == "goal not reached in 45 s"
     assert held["interventions"] >= 1 and held["wall_penetrations"] == 0
 
 

@@ -123,3 +123,43 @@ def test_branch_index_on_a_y(y_junction) -> None:  # noqa: F811 - the fixture
     assert not bi.agrees(np.array([10.0, 0.0, 0.0]), up)
     assert bi.junction_of(np.array([10.0, 0.0, 0.0])) is None
     assert bi.branch_of(np.array([np.nan, 0, 0])) is None
+
+
+THETA_DEG = 20.0  # the climbing tube's rise
+
+
+@pytest.fixture(scope="module")
+def climbing() -> LumenGeometry:
+    """A tube rising at 20 degrees along +x from (0, 0, 0) for 40 mm, radius 3 mm."""
+    t = math.radians(THETA_DEG)
+    return _geometry(tube((0, 0, 0), (40 * math.cos(t), 0, 40 * math.sin(t)), R_TUBE))
+
+
+def test_depth_on_a_climbing_tube_is_its_floor(climbing: LumenGeometry) -> None:
+    t = math.radians(THETA_DEG)
+    d = LumenDepth(climbing, R_ROBOT, np.array([5.0, 0.0, 5.0 * math.tan(t)]))
+    rho = R_TUBE - R_ROBOT  # the centres' cylinder about the axis
+    for x in (8.0, 15.0, 22.0, 30.0):  # moving up the tube
+        z, s = d(x, 0.0, 0.05)
+        # A vertical line meets the tilted cylinder of feasible centres rho / cos(theta) below the axis.
+        assert z == pytest.approx(x * math.tan(t) - rho / math.cos(t), abs=0.06)
+        assert s < 0.1  # the floor runs level across the tube: in-plane errors hardly move z
+
+
+def test_the_contact_model_on_a_tilted_tube_finds_its_sloped_floor(climbing: LumenGeometry) -> None:
+    from autonav.control.contact import ContactModel
+
+    t = math.radians(THETA_DEG)
+    cm = ContactModel(climbing, R_ROBOT, np.array([0.0, 0.0, -1.0]))
+    rho = R_TUBE - R_ROBOT
+    for x in (10.0, 20.0, 28.0):
+        p = np.array([x, 0.0, x * math.tan(t) - rho / math.cos(t) + 0.02])  # resting on the floor
+        c = cm.at(p)
+        assert c.normal is not None
+        # The bottom line's inward normal: perpendicular to the axis, tilted back by the rise (the
+        # 48-sided tube's facets and edges near the bottom turn it up to 7.5 degrees sideways).
+        expected = np.array([-math.sin(t), 0.0, math.cos(t)])
+        assert math.degrees(math.acos(min(1.0, float(c.normal @ expected)))) < 7.6
+        assert float(c.normal @ [math.cos(t), 0.0, math.sin(t)]) == pytest.approx(0.0, abs=0.01)
+        assert c.support_normal == pytest.approx([0.0, 0.0, 1.0])
+        assert c.gap_mm < 0.1
