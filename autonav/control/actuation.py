@@ -69,8 +69,8 @@ class ActuationMap:
     magnet_moment_A_m2: float
     locomotion: Locomotion = field(init=False)
     name: str = "map"
-    # The load's sliding on a sloped wall is subtracted from the velocity asked of the field
-    # (:meth:`slide_mm_s`); water and gravity along -z unless the world says otherwise.
+    # The load's slide on a sloped wall, where it opposes the wanted velocity, is made up for in
+    # the speed asked of the field (:meth:`slide_mm_s`); water and gravity along -z by default.
     fluid_density_kg_m3: float = 1000.0
     gravity: tuple[float, float, float] = (0.0, 0.0, -1.0)
 
@@ -156,13 +156,10 @@ class ActuationMap:
             ),
             dtype=float,
         ).ravel()
-        load = w + pull
-        n = tuple(float(c) for c in contact.normal)
+        lx, ly, lz = (float(c) for c in w + pull)
+        nx, ny, nz = (float(c) for c in contact.normal)
         vx, vy, vz, _ = slide_velocity_mm_s(
-            (float(load[0]), float(load[1]), float(load[2])),
-            (n[0], n[1], n[2]),
-            self.robot.mu_static,
-            self.robot.slide_drag_N_s_m,
+            (lx, ly, lz), (nx, ny, nz), self.robot.mu_static, self.robot.slide_drag_N_s_m
         )
         return np.array([vx, vy, vz])
 
