@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from autonav.control import magnetics as mg
 from autonav.control.arm import ArmLimits, ArmState
+from autonav.control.contact import load_N
 from autonav.control.locomotion import Locomotion, field_for_velocity, slide_velocity_mm_s
 from autonav.control.reference import unit
 from autonav.control.robots import RobotParams
@@ -149,14 +150,15 @@ class ActuationMap:
         """
         if contact.normal is None:
             return np.zeros(3)
-        w = self.robot.submerged_weight_N(self.fluid_density_kg_m3) * np.asarray(self.gravity, float)
-        pull = np.asarray(
-            mg.mean_attractive_force(
-                self.magnet_moment_A_m2, self.robot.moment_A_m2, (robot_mm - arm.position_mm) * 1e-3, arm.axis
-            ),
-            dtype=float,
-        ).ravel()
-        lx, ly, lz = (float(c) for c in w + pull)
+        load = load_N(
+            self.robot,
+            self.fluid_density_kg_m3,
+            self.magnet_moment_A_m2,
+            np.asarray(arm.position_mm, float) - robot_mm,
+            arm.axis,
+            self.gravity,
+        )
+        lx, ly, lz = (float(c) for c in load)
         nx, ny, nz = (float(c) for c in contact.normal)
         vx, vy, vz, _ = slide_velocity_mm_s(
             (lx, ly, lz), (nx, ny, nz), self.robot.mu_static, self.robot.slide_drag_N_s_m

@@ -194,6 +194,30 @@ class WallField:
         return float(dist), (wx, wy, wz)
 
 
+def load_N(
+    robot: RobotParams,
+    fluid_density_kg_m3: float,
+    magnet_moment_A_m2: float,
+    magnet_offset_mm: FloatArray,
+    spin_axis: FloatArray,
+    gravity: tuple[float, float, float] = (0.0, 0.0, -1.0),
+) -> FloatArray:
+    """The load on the robot, N, twin frame: submerged weight plus the spinning magnet's cycle-averaged pull.
+
+    ``magnet_offset_mm`` (3,): the magnet's centre minus the robot's, mm; ``spin_axis`` (3,):
+    the magnet's spin axis (unit). No pull with the magnet at the robot's centre.
+    """
+    off = np.asarray(magnet_offset_mm, float)
+    weight = robot.submerged_weight_N(fluid_density_kg_m3) * np.asarray(gravity, float)
+    if not float(np.linalg.norm(off)) > 0:
+        return np.asarray(weight, float)
+    pull = np.asarray(
+        mg.mean_attractive_force(magnet_moment_A_m2, robot.moment_A_m2, -off * 1e-3, np.asarray(spin_axis, float)),
+        dtype=float,
+    ).ravel()
+    return np.asarray(weight + pull, float)
+
+
 def load_direction(
     robot: RobotParams,
     fluid_density_kg_m3: float,
@@ -203,20 +227,13 @@ def load_direction(
 ) -> FloatArray | None:
     """Unit direction of the load on the robot with the magnet at ``magnet_offset_mm`` from it.
 
-    The load is the submerged weight plus the cycle-averaged pull of the spinning magnet
-    (its spin axis along the offset, the controllers' nominal placement). None when the two
-    cancel (no load: nothing presses the robot on a wall).
+    The load (:func:`load_N`) with the magnet's spin axis along the offset, the controllers'
+    nominal placement. None when weight and pull cancel (no load: nothing presses the robot on
+    a wall).
     """
     off = np.asarray(magnet_offset_mm, float)
-    weight = robot.submerged_weight_N(fluid_density_kg_m3) * np.asarray(gravity, float)
-    pull = np.zeros(3)
     r = float(np.linalg.norm(off))
-    if r > 0:
-        axis = off / r
-        pull = np.asarray(
-            mg.mean_attractive_force(magnet_moment_A_m2, robot.moment_A_m2, -off * 1e-3, axis), dtype=float
-        )
-    load = weight + pull
+    load = load_N(robot, fluid_density_kg_m3, magnet_moment_A_m2, off, off / r if r > 0 else off, gravity)
     n = float(np.linalg.norm(load))
     if n <= 1e-15:
         return None
