@@ -259,3 +259,23 @@ def test_wall_distance_is_exact_at_walls_and_corners_and_safe_at_edges():
     assert at_edge.max() < 1e-4 and at_edge.min() > -0.5  # convex edge: never farther than truth
     # Within the 0.5 mm sample spacing's error (samples lie on the wall: never nearer than it).
     assert close.max() < 0.15 and close.min() > -0.5
+
+
+def test_flow_runs_downstream_from_the_start_on_every_branch(worlds):
+    """The aorta's flow runs from the inlet (y = 171 mm) down the trunk and both iliacs (towards -y);
+    it followed each polyline's own point order before, upstream on some branches."""
+    from autonav.episode.assets import centerline_for
+    from autonav.sim.simulator import _flow_field
+
+    w = worlds["aorta-v1"]
+    cl = centerline_for(w)
+    _, pts, _, tang = _flow_field(w, cl)
+    start = np.asarray(w.start.position_mm, float)
+    for _, _, d in cl.graph.edges(data=True):
+        p = np.asarray(d["points_mm"], float)
+        near, far = (p[0], p[-1]) if np.linalg.norm(p[-1] - start) > np.linalg.norm(p[0] - start) else (p[-1], p[0])
+        i = [int(np.argmin(np.linalg.norm(pts - q, axis=1))) for q in p[len(p) // 4 : 3 * len(p) // 4]]
+        along = far - near
+        # Every branch of the aorta leads away from the inlet: its flow points from its near end to its far end.
+        assert np.mean(tang[i] @ along > 0) > 0.95
+        assert np.mean(tang[i][:, 1] < 0) > 0.9  # and down the body, towards the iliacs
