@@ -393,11 +393,16 @@ class AssistArbiter:
         # The operator sets the pace (the stick's deflection), the blend the direction: the
         # assist's part at the operator's speed, and the blend keeps that speed (the
         # magnitude-preserving blend of the HOP reference code) unless the operator backs up.
+        # Where the policy is slower (before a turn the arm's axis must make, before the goal)
+        # the pace is blended too, with the same authority: the assist never speeds the
+        # operator up, but a bend taken at the stick's full speed is overshot while the axis
+        # turns (the maze's corners).
         a_scaled = a * (nu / na) if na > 1e-9 else np.zeros(3)
         v = alpha * a_scaled + (1.0 - alpha) * self.guide(u, d, conf)
         nv = float(np.linalg.norm(v))
         if agree > 0 and nv > 1e-9:
-            v = v * (nu / nv)
+            pace = nu if motion.status is not ControlStatus.OK else (1.0 - alpha) * nu + alpha * min(nu, na)
+            v = v * (pace / nv)
         v, why = self.constrain(p, self._cap(v), dt or motion_period(motion))
         st.authority, st.command_mm_s, st.fixture = alpha, v, why
         st.in_charge = "shared"

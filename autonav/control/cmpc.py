@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from autonav.control.actuation import ActuationMap
 from autonav.control.arm import ArmState
-from autonav.control.reference import horizon_reference, stop_reason
+from autonav.control.reference import horizon_reference, stop_reason, turn_speed_mm_s
 from autonav.control.settings import MPCSettings
 from autonav.errors import SettingsError
 from autonav.messages import Contact, ControlStatus, DesiredMotion, Estimate, Route
@@ -70,6 +70,8 @@ class CascadedMPC:
     def __init__(self, actuation: ActuationMap, settings: MPCSettings | None = None) -> None:
         self.settings = actuation.settings
         self.v_cap = actuation.max_speed_mm_s()
+        self.turn_rate_rad_s = actuation.settings.turn_share * actuation.limits.max_axis_rate_rad_s
+        self._turn: tuple[Route, Any, FloatArray] | None = None  # the last route, normal and turn speeds
         self.cfg = settings or MPCSettings()
         c = self.cfg
         if c.solver not in ("qrqp", "osqp"):
@@ -155,6 +157,15 @@ class CascadedMPC:
         self._by_normal[nkey] = (qp, H_dm, Pn)
         return self._by_normal[nkey]
 
+    def _turn_speed(self, route: Route, normal: FloatArray | None) -> FloatArray:
+        """The route's turn speeds in the contact plane (:func:`turn_speed_mm_s`), kept for the last route and normal."""
+        key = None if normal is None else tuple(np.round(normal, 3))
+        if self._turn is None or self._turn[0] is not route or self._turn[1] != key:
+            s = self.settings
+            v = turn_speed_mm_s(route, self.turn_rate_rad_s, s.accel_mm_s2, s.turn_window_mm, normal)
+            self._turn = (route, key, v)
+        return self._turn[2]
+
     def __call__(self, est: Estimate, route: Route, arm: ArmState, contact: Contact, t_s: float) -> DesiredMotion:
         t0 = time.perf_counter()
         s = self.settings
@@ -165,7 +176,7 @@ class CascadedMPC:
         p0 = est.position_mm
         N, nv, npos = self.N, self._nv, self._npos
         v_cap = self.v_cap
-        _, R, T, W, _ = horizon_reference(s, v_cap, route, p0, N, n_c)
+        _, R, T, W, _ = horizon_reference(s, v_cap, route, p0, N, n_c, self._turn_speed(route, n_c))
         c = self.cfg
         qp, H, Pn = self._problem(n_c)
         g = np.zeros(self._nz)

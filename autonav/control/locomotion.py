@@ -89,6 +89,9 @@ def _unit(v: FloatArray) -> FloatArray:
     return v / n if n > 1e-12 else v
 
 
+_REVERSE_BELOW = -0.5  # cos 120 degrees: see field_for_velocity
+
+
 def field_for_velocity(
     loc: Locomotion, v_mm_s: FloatArray, current_n_h: FloatArray, n_contact: FloatArray | None
 ) -> tuple[FloatArray, float]:
@@ -97,8 +100,12 @@ def field_for_velocity(
     On a wall a spinning helix also rolls sideways, so its field axis is turned by
     ``atan(b / a)`` for the sum to point where wanted; a bead rolls along ``n_h x n``. The
     sign of ``f`` keeps ``n_h`` near ``current_n_h`` (reversing is a negative frequency, not
-    an axis flip). Without contact a helix swims along ``v``; a bead cannot be moved by
-    rotation (``f = 0``).
+    an axis flip), with hysteresis: it reverses only when the forward axis is more than 120
+    degrees away. At a right-angle turn the forward axis lies near 90 degrees from the present
+    one, and a plain sign test flipped the target with every small wobble of the command: the
+    arm's axis, turning at its rate limit, chased targets on opposite sides and the bead rocked
+    on the spot at the corner (the maze's corners under a noisy operator: 8 s each). Without
+    contact a helix swims along ``v``; a bead cannot be moved by rotation (``f = 0``).
     """
     speed = float(np.linalg.norm(v_mm_s))
     if speed < 1e-9:
@@ -125,7 +132,7 @@ def field_for_velocity(
             return current_n_h, 0.0
         n_h = _unit(np.cross(_unit(np.asarray(n_contact, float)), _unit(v_mm_s)))
         f = speed / b
-    if float(n_h @ current_n_h) < 0:
+    if float(n_h @ current_n_h) < _REVERSE_BELOW:
         n_h, f = -n_h, -f  # reverse with a negative frequency instead of flipping the axis
     return n_h, f
 

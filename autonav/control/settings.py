@@ -27,7 +27,17 @@ class ControlSettings:
     lookahead_mm : float
         Pure pursuit look-ahead, mm.
     accel_mm_s2 : float
-        Deceleration used to slow down before the goal, mm/s^2.
+        Deceleration used to slow down before the goal (and before a turn), mm/s^2.
+    turn_share : float
+        Share of the arm's axis rate the route's turns may use when the speed profile is
+        planned (:func:`~autonav.control.reference.turn_speed_mm_s`), in (0, 1]; the rest is
+        left for correcting errors.
+    turn_window_mm : float
+        Half-length of the stretch of route over which a turn is measured, mm.
+    bead_path : str
+        How a rolling bead follows its route: "route" (the route itself, slowed for its turns,
+        as a helix does) or "stepwise" (one straight move at a time, as the seed's operator
+        solved its maze: each corner is turned on the spot, and overshot at speed).
     """
 
     period_s: float = 1.0 / 15.0
@@ -37,6 +47,9 @@ class ControlSettings:
     goal_tolerance_mm: float = 1.5
     lookahead_mm: float = 4.0
     accel_mm_s2: float = 20.0
+    turn_share: float = 0.6
+    turn_window_mm: float = 2.0
+    bead_path: str = "route"
 
     def __post_init__(self) -> None:
         if not (0 < self.period_s <= 1.0):
@@ -45,6 +58,12 @@ class ControlSettings:
             raise SettingsError("speed_mm_s must be positive and gamma in (0, 1]")
         if self.goal_tolerance_mm <= 0 or self.lookahead_mm <= 0 or self.accel_mm_s2 <= 0:
             raise SettingsError("goal_tolerance_mm, lookahead_mm and accel_mm_s2 must be positive")
+        if self.bead_path not in ("route", "stepwise"):
+            raise SettingsError(f"bead_path must be 'route' or 'stepwise', got {self.bead_path!r}")
+        if not (0 < self.turn_share <= 1) or not (0 < self.turn_window_mm <= 100):
+            raise SettingsError(
+                f"turn_share must be in (0, 1] and turn_window_mm in (0, 100] mm, got {self.turn_share}, {self.turn_window_mm}"
+            )
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 ``"mpc"`` (default): the cascaded MPC policy and the actuation map; ``"pursuit"``: pure
 pursuit and the actuation map; ``"nmpc"``: the cascaded MPC's plan as the reference of the
-full NMPC actuator. A bead makes its route's straight moves one at a time (the seed's maze).
+full NMPC actuator. A bead follows its route as a helix does, or (``ControlSettings.bead_path``
+"stepwise") makes its straight moves one at a time, as the seed's operator did in its maze.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def make_control(
     actuation: str = "auto",
     fluid_density_kg_m3: float = 1000.0,
 ) -> ControlStack:
-    """The stack by name: "mpc" (default), "nmpc", "pursuit"; beads get stepwise moves.
+    """The stack by name: "mpc" (default), "nmpc", "pursuit"; a bead's stepwise moves when asked for.
 
     ``actuation`` "auto" is the controller's own (the NMPC for "nmpc", the map otherwise);
     "map" or "nmpc" puts that actuator behind any policy.
@@ -102,7 +103,8 @@ def make_control(
         from autonav.control.nmpc import NonlinearMPC  # builds an NLP: only when asked for
 
         actuator = NonlinearMPC(act, mpc)
-    if robot.kind == "bead":
+    stepwise = robot.kind == "bead" and cs.bead_path == "stepwise"
+    if stepwise:
         policy = StepwiseMoves(policy, cs.goal_tolerance_mm)
-    label = f"stepwise+{name}" if robot.kind == "bead" else name
+    label = f"stepwise+{name}" if stepwise else name
     return ControlStack(policy, actuator, arbiter or IdentityArbiter(), label)

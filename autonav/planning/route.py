@@ -195,6 +195,49 @@ def _gentle_join(
     return cpts[j:], crad[j:]
 
 
+# Spheres about a junction's node, as multiples of its inscribed radius, tried for the way
+# through it from the widest down (see :func:`_cut_junctions`).
+JUNCTION_CUT_SCALES = (2.0, 1.5, 1.0)
+
+
+def _cut_junctions(
+    cl: CenterlineGraph, cpts: FloatArray, crad: FloatArray, need: float, step: float
+) -> tuple[FloatArray, FloatArray]:
+    """The centerline path ``cpts`` (n, 3) mm with its way through each junction made straight.
+
+    The branches' polylines meet at the junction's node, the centre of its inscribed sphere,
+    which lies off the axis of a branch that leaves at an angle: a path from one branch to
+    another dips to the node and back (branch-v1: 2.6 mm across the trunk, and a turn of more
+    than 90 degrees where the lumen turns by 30), and a path straight on past a side branch
+    bulges toward it. The points within a sphere about the node are replaced by the chord
+    between the last point before it and the first after, where that chord keeps the route's
+    clearance ``need`` (checked every ``step`` mm). Spheres of ``JUNCTION_CUT_SCALES`` times
+    the node's radius are tried from the widest: the wider, the nearer the chord runs to the
+    branches' own axes; at a right-angle turn in a narrow maze every chord would cut the corner
+    and the path is kept. The chord's radius is interpolated from its ends (the junction is wider).
+    """
+    g = cl.graph
+    keep = np.ones(len(cpts), bool)
+    for _, d in g.nodes(data=True):
+        if d.get("kind") != "junction":
+            continue
+        c = np.asarray(d["position_mm"], float)
+        dist = np.linalg.norm(cpts - c, axis=1)
+        for scale in JUNCTION_CUT_SCALES:
+            idx = np.flatnonzero(dist < scale * float(d["radius_mm"]))
+            cut = False
+            for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []:
+                i0, i1 = int(run[0]), int(run[-1])
+                if i0 == 0 or i1 == len(cpts) - 1:
+                    continue  # the path starts or ends in the junction: nothing to pass through
+                if _segment_clear(cl, cpts[i0 - 1], cpts[i1 + 1], need, step):
+                    keep[i0 : i1 + 1] = False
+                    cut = True
+            if cut:
+                break
+    return cpts[keep], crad[keep]
+
+
 def _resample(points: FloatArray, values: FloatArray, spacing: float) -> tuple[FloatArray, FloatArray]:
     """Resample a polyline (n, 3) and a per-point value (n,) at even arc-length spacing."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
@@ -528,6 +571,8 @@ def plan_route(
         err.blocked_at_mm = tuple(float(x) for x in pts[first])  # type: ignore[attr-defined]
         raise err
     cpts, crad = best
+    if len(cpts) >= 3:
+        cpts, crad = _cut_junctions(cl, cpts, crad, need, s.check_step_mm)
     # The ends: the actual start/goal joined to the centerline (radius: wall clearance there),
     # gently where they lie off it (see :func:`_gentle_join`).
     if len(cpts) >= 2:

@@ -114,7 +114,14 @@ def test_helix_reaches_b2_and_bead_solves_the_maze(worlds):
     s, _ = run_episode(worlds["branch-v1"], RunSettings(goal="END_B2", seed=1, perception="truth"))
     assert s["success"] and s["clipped_commands"] == 0 and s["solver_failures"] == 0
     assert s["lateral_error_rms_mm"] <= 0.5
+    # The bead follows its route, slowed for the corners its axis must turn (stepwise moves
+    # overshot each corner by about 1.4 mm: 0.49 mm RMS, X-ray).
     m, _ = run_episode(worlds["maze-v1"], RunSettings(seed=1, perception="truth"))
+    assert m["success"] and m["clipped_commands"] == 0 and m["moves"] is None
+    assert m["lateral_error_rms_mm"] <= 0.35 and m["lateral_error_max_mm"] <= 1.0
+    # As the seed's operator did: one straight move at a time.
+    cs = ControlSettings(period_s=1.0 / worlds["maze-v1"].imaging.pulse_rate_pps, bead_path="stepwise")
+    m, _ = run_episode(worlds["maze-v1"], RunSettings(seed=1, perception="truth"), control=cs)
     assert m["success"] and m["moves"] <= 7 and m["clipped_commands"] == 0
 
 

@@ -22,7 +22,28 @@ def test_the_inverse_gives_the_wanted_velocity_on_the_wall(worlds, wid):
         n_h, f = field_for_velocity(loc, v, cur, floor)
         got = np.array(velocity_mm_s(loc, n_h, floor, f))
         assert np.allclose(got, v, atol=1e-9)
-        assert float(n_h @ cur) >= 0  # reversal is a negative frequency, never an axis flip
+        # Reversal is a negative frequency, never an axis flip: the axis stays within 120
+        # degrees of where it is (the hysteresis that keeps a right-angle turn from chattering).
+        assert float(n_h @ cur) >= -0.5
+
+
+def test_a_right_angle_turn_does_not_chatter(worlds):
+    """A bead rolling along +x turns to +y under a command that wobbles by +-17 degrees about +y."""
+    loc = Locomotion.of(params_from_spec(worlds["maze-v1"].robot))
+    floor = np.array([0.0, 0.0, 1.0])
+    v_x = np.array([4.0, 0.0, 0.0])
+    cur, _ = field_for_velocity(loc, v_x, np.array([0.0, 1.0, 0.0]), floor)
+    targets = []
+    for k in range(6):
+        v = np.array([1.2 * (-1) ** k, 4.0, 0.0])
+        n_h, f = field_for_velocity(loc, v, cur, floor)
+        assert np.allclose(velocity_mm_s(loc, n_h, floor, f), v, atol=1e-9)
+        targets.append(n_h)
+    # One side for every wobble: the arm's axis turns one way instead of chasing both.
+    assert min(float(a @ targets[0]) for a in targets) > 0.8
+    # A command straight back is still a reversal, not a half turn of the axis.
+    n_h, f = field_for_velocity(loc, -v_x, cur, floor)
+    assert f < 0 and float(n_h @ cur) > 0.99
 
 
 def test_without_contact_a_helix_swims_and_a_bead_cannot_move(worlds):

@@ -223,3 +223,41 @@ def test_a_start_on_the_centerline_keeps_its_join(wide_tube):
     r = plan_route(wide_tube, np.array([8.0, 0.0, 0.0]), np.array([32.0, 0.0, 0.0]), 1.0)
     assert np.abs(r.points_mm[:, 1:]).max() < 0.15
     assert r.length_mm == pytest.approx(24.0, abs=0.3)
+
+
+@pytest.fixture(scope="module")
+def side_branch():
+    """A trunk along x (0..80 mm, radius 3) and a branch (radius 2.5) leaving it at x = 40 mm, 30 degrees to -y."""
+    from tests.planning.conftest import tube, union
+
+    j = np.array([40.0, 0.0, 0.0])
+    end = j + 30.0 * np.array([math.cos(math.radians(-30.0)), math.sin(math.radians(-30.0)), 0.0])
+    mesh = union(tube((0, 0, 0), (80, 0, 0), 3.0), tube(j, end, 2.5))
+    return extract_centerline(mesh), j, end
+
+
+def _axis_distance(p, polyline):
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    return float(np.linalg.norm(a + t[:, None] * ab - p, axis=1).min())
+
+
+def test_the_way_through_a_junction_is_straight(side_branch):
+    cl, j, end = side_branch
+    start = np.array([5.0, 0.0, 0.0])
+    into = end - 2.0 * (end - j) / np.linalg.norm(end - j)
+    r = plan_route(cl, start, into, 0.75)
+    # Along the two axes, never down to the junction's node and back: the branches' polylines
+    # meet at the centre of its inscribed sphere, off the axis of a branch leaving at an angle.
+    dev = [_axis_distance(p, np.array([start, j, into])) for p in r.points_mm]
+    assert max(dev) <= 0.6
+    # The heading turns by the lumen's 30 degrees, not by more than 90 at a dip.
+    arc, T = r.arc_length_mm, r.tangent
+    for s in np.arange(2.0, r.length_mm - 2.0, 0.5):
+        a, b = (T[int(np.searchsorted(arc, x))] for x in (s - 2.0, s + 2.0))
+        assert math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))) <= 40.0
+    # Straight on past the side branch, the route does not bulge toward it.
+    on = plan_route(cl, start, np.array([75.0, 0.0, 0.0]), 0.75)
+    assert np.abs(on.points_mm[:, 1]).max() <= 0.2
+    assert r.min_radius_mm >= 0.75 + r.margin_mm and on.min_radius_mm >= 0.75 + on.margin_mm
