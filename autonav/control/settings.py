@@ -38,6 +38,13 @@ class ControlSettings:
         How a rolling bead follows its route: "route" (the route itself, slowed for its turns,
         as a helix does) or "stepwise" (one straight move at a time, as the seed's operator
         solved its maze: each corner is turned on the spot, and overshot at speed).
+    climb_gain_1_s : float
+        Gain of the climb observer (:class:`~autonav.control.observer.ClimbObserver`), 1/s:
+        how fast the speed the robot loses on a sloped wall is made up for (0: off).
+    climb_boost_max_mm_s : float
+        The most speed the climb observer may add, mm/s.
+    climb_slope_deg : float
+        A wall tilted from the support plane by more than this is a slope, degrees.
     """
 
     period_s: float = 1.0 / 15.0
@@ -50,6 +57,9 @@ class ControlSettings:
     turn_share: float = 0.6
     turn_window_mm: float = 2.0
     bead_path: str = "route"
+    climb_gain_1_s: float = 2.0
+    climb_boost_max_mm_s: float = 6.0
+    climb_slope_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if not (0 < self.period_s <= 1.0):
@@ -64,6 +74,13 @@ class ControlSettings:
             raise SettingsError(
                 f"turn_share must be in (0, 1] and turn_window_mm in (0, 100] mm, got {self.turn_share}, {self.turn_window_mm}"
             )
+        if not (0 <= self.climb_gain_1_s <= 50) or not (0 <= self.climb_boost_max_mm_s <= 100):
+            raise SettingsError(
+                "climb_gain_1_s must be in [0, 50] 1/s and climb_boost_max_mm_s in [0, 100] mm/s, "
+                f"got {self.climb_gain_1_s}, {self.climb_boost_max_mm_s}"
+            )
+        if not (0 < self.climb_slope_deg < 90):
+            raise SettingsError(f"climb_slope_deg must be in (0, 90) degrees, got {self.climb_slope_deg}")
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from autonav.control.actuation import ActuationMap
 from autonav.control.arbiter import IdentityArbiter
 from autonav.control.arm import ArmLimits, ArmState
 from autonav.control.cmpc import CascadedMPC
+from autonav.control.observer import ClimbObserver
 from autonav.control.protocols import Actuator, Arbiter, Policy
 from autonav.control.pursuit import PurePursuit
 from autonav.control.robots import RobotParams
@@ -99,6 +100,11 @@ def make_control(
         policy = PurePursuit(act)
     else:
         raise SettingsError(f"unknown controller {name!r} ({', '.join(CONTROLLERS)})")
+    if cs.climb_gain_1_s > 0 and arbiter is None:
+        # Autonomous runs only: behind an operator's arbiter the fixtures' command is final (a
+        # boost along it would carry the robot through a gate it holds), and a person at the
+        # stick makes up a shortfall on a slope by pushing on.
+        actuator = ClimbObserver(act, cs)
     if actuation == "nmpc" or (actuation == "auto" and name == "nmpc"):
         from autonav.control.nmpc import NonlinearMPC  # builds an NLP: only when asked for
 

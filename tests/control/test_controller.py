@@ -169,3 +169,19 @@ def test_cli_run_json_contract():
         timeout=600,
     )
     assert bad.returncode == 2 and "no goal named 'NOPE'" in bad.stderr
+
+
+def test_only_an_autonomous_stack_has_the_climb_observer(branch_setup):
+    # Behind an operator's arbiter the fixtures' command is final: a boost along it would carry
+    # the robot through a gate it holds (found so: 37 entries into a closed branch, one seed).
+    from autonav.control.actuation import ActuationMap
+    from autonav.control.arbiter import IdentityArbiter
+    from autonav.control.observer import ClimbObserver
+
+    w, _, limits, robot = branch_setup
+    auto = make_control("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings())
+    assert isinstance(auto.actuator, ClimbObserver) and isinstance(auto.actuator.inner, ActuationMap)
+    held = make_control("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings(), arbiter=IdentityArbiter())
+    assert isinstance(held.actuator, ActuationMap)
+    off = make_control("mpc", robot, limits, w.magnet.moment_A_m2, ControlSettings(climb_gain_1_s=0.0))
+    assert isinstance(off.actuator, ActuationMap)
