@@ -175,16 +175,56 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class Candidate:
+    """One place that may be the robot, with the evidence for it (px, frame of the image).
+
+    Attributes
+    ----------
+    center_px : (2,) float
+        (x, y) px.
+    radius_px : float
+        The blob's size as found, px.
+    score : float
+        How robot-like, 0..1: presence x (1 - exp(-cnr / 2)).
+    presence : float
+        The learned net's presence probability there, 0..1.
+    cnr : float
+        Contrast-to-noise ratio measured in the image (positive: darker than its ring).
+    accepted : bool
+        Whether the evidence suffices for it to be the robot.
+    """
+
+    center_px: FloatArray
+    radius_px: float
+    score: float
+    presence: float
+    cnr: float
+    accepted: bool
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "center_px": [round(float(v), 3) for v in self.center_px],
+            "radius_px": round(float(self.radius_px), 2),
+            "score": round(float(self.score), 4),
+            "presence": round(float(self.presence), 4),
+            "cnr": round(float(self.cnr), 2),
+            "accepted": bool(self.accepted),
+        }
+
+
+@dataclass(frozen=True)
 class Detection:
     """A detector's answer for one frame (px, x right, y down; pixel centres at integers).
 
-    ``center_px`` and ``bbox_px`` are None when the robot was not found.
+    ``center_px`` and ``bbox_px`` are None when the robot was not found. ``candidates`` lists
+    the places a detector weighed (the cascade: the winner first, then the runners-up).
     """
 
     center_px: FloatArray | None
     bbox_px: tuple[float, float, float, float] | None
     confidence: float
     detector: str
+    candidates: tuple[Candidate, ...] = ()
 
     @property
     def found(self) -> bool:
@@ -196,6 +236,7 @@ class Detection:
             "bbox_px": None if self.bbox_px is None else [round(float(v), 2) for v in self.bbox_px],
             "confidence": round(float(self.confidence), 4),
             "detector": self.detector,
+            "candidates": [c.to_json() for c in self.candidates],
         }
 
 

@@ -12,42 +12,30 @@ from autonav.validate import MAX_FPS
 
 
 def cmd_detect(a: argparse.Namespace) -> int:
-    import numpy as np
-
-    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+    from autonav.perception.cascade import image_detector
     from autonav.perception.sources import _grey, read_image
 
     p = Path(a.image)
     img = _grey(read_image(p), False, str(p))
-    if a.detector == "learned":
-        from autonav.perception.learned import LearnedDetector, LearnedSettings
-        from autonav.perception.localize import BEAD_PX
-
-        # Show a round robot at the net's training size; never upsample.
-        scale = max(0.25, min(1.0, 0.5 * BEAD_PX / a.radius_px))
-        d = LearnedDetector(LearnedSettings(invert=a.invert, extent_px=a.radius_px, scale=scale))(
-            np.asarray(img, dtype=np.uint8)
-        )
-    else:
-        det = ClassicalDetector(
-            ClassicalSettings(
-                robot_radius_px=a.radius_px, background_sigma_px=max(3 * a.radius_px, a.radius_px + 1), invert=a.invert
-            )
-        )
-        d = det(np.asarray(img, dtype=np.uint8))
+    d = image_detector(a.detector, a.radius_px, a.invert)(img)
     if a.json:
         emit(d.to_json())
     else:
         c = d.center_px
         where = f"robot at ({c[0]:.2f}, {c[1]:.2f}) px" if c is not None else "no robot"
-        print(f"{p.name}: {where}, confidence {d.confidence:.1f}")
+        print(f"{p.name}: {where}, confidence {d.confidence:.2f} ({d.detector})")
     return EXIT_OK
 
 
 def _register_detect(sub: Any) -> None:
     p = sub.add_parser("detect", help="find the robot in one image")
     p.add_argument("image")
-    p.add_argument("--detector", choices=["learned", "classical"], default="learned")
+    p.add_argument(
+        "--detector",
+        choices=["cascade", "learned", "classical"],
+        default="cascade",
+        help="cascade: the learned net and a contrast search in agreement, runners-up listed (default)",
+    )
     p.add_argument(
         "--radius-px", type=arg_number(0.5, 200, unit="px"), default=8.0, help="robot radius in the image, px"
     )

@@ -80,7 +80,7 @@ def test_cli_detect_json(tmp_path, worlds):
     )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert set(out) == {"center_px", "bbox_px", "confidence", "detector"}
+    assert set(out) == {"center_px", "bbox_px", "confidence", "detector", "candidates"}
     assert np.linalg.norm(np.array(out["center_px"]) - fr.truth_center_px) < 0.5
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"\x89PNG broken")

@@ -1,0 +1,327 @@
+"""The cascade detector: the learned net and a model-free contrast search, in agreement.
+
+The learned net alone misses robots it was not trained to see (a bead larger than its
+training sizes, a new acquisition chain), and returns *a* robot among several without saying
+which is most robot-like. The cascade, for one image of unknown acquisition:
+
+1. **Candidates from contrast** (model-free): the frame is flat-fielded and match-filtered at
+   several robot sizes around the hint (0.5-2x the radius), each on a copy resampled so that
+   the filter is a few px wide; local maxima of the response in units of the noise are the
+   candidates, with their size.
+2. **Candidates from the net**: the net's presence map on the whole frame (at the scale the
+   hint asks), its few strongest separate peaks.
+3. **Evidence per candidate**: the net's presence on a crop around it resampled to show the
+   candidate at the net's training size, and the candidate's *contrast-to-noise ratio* (CNR)
+   measured on the frame itself: (median of a ring around it - mean of its core) / the local
+   noise (the median absolute deviation of the frame's high-pass in that ring). A bright blob
+   has a negative CNR: with dense objects dark, it is not the robot (``invert`` if they are
+   bright).
+4. **Decision**: a candidate is the robot if the net sees it (presence >= the threshold) and it
+   is darker than its surroundings, or if its CNR is high (>= ``cnr_accept``) and the net does
+   not rule it out (presence >= ``presence_floor``): a plainly visible robot is not missed for
+   want of the net's confidence. Among accepted candidates the most robot-like wins:
+   score = presence x (1 - exp(-CNR / 2)), so of a faint and a dark bead the dark one.
+
+The answer lists every candidate (runners-up included) with its evidence.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from autonav.errors import SettingsError
+from autonav.messages import Candidate, Detection
+from autonav.perception.detect import check_image
+
+FloatArray = NDArray[np.float64]
+NET_BEAD_RADIUS_PX = 10.5  # the net's training bead: 21 px across (localize.BEAD_PX)
+NET_HELIX_RADIUS_PX = 6.0  # helices are seen at full resolution up to 12 px across
+_HP_STD = 0.873  # std of (x - GaussianBlur(x, 1 px)) for unit white noise
+
+
+@dataclass(frozen=True)
+class CascadeSettings:
+    """Settings of :class:`CascadeDetector` (px of the frame).
+
+    Attributes
+    ----------
+    radius_px : float
+        The robot's radius as the user expects it, px; candidates are sought from half to
+        twice this size.
+    invert : bool
+        Dense objects are bright in the source.
+    presence_threshold : float
+        The net alone accepts a candidate at this presence (as :class:`LearnedSettings`).
+    presence_floor : float
+        A high-contrast candidate is accepted unless the net's presence is below this.
+    cnr_accept : float
+        CNR at which a candidate is accepted on contrast (with the floor above).
+    cnr_min : float
+        Least CNR of any candidate (a robot is darker than its ring at all).
+    max_candidates : int
+        Candidates examined and listed.
+    model_path : Path or None
+        ONNX model (None: the packaged one).
+    """
+
+    radius_px: float = 8.0
+    invert: bool = False
+    presence_threshold: float = 0.8
+    presence_floor: float = 0.05
+    cnr_accept: float = 4.0
+    cnr_min: float = 0.5
+    max_candidates: int = 6
+    model_path: Path | None = None
+    scales: tuple[float, ...] = field(default=(0.5, 0.7, 1.0, 1.4, 2.0))
+
+    def __post_init__(self) -> None:
+        if not (0.5 <= self.radius_px <= 200):
+            raise SettingsError(f"radius_px must be in [0.5, 200] px, got {self.radius_px}")
+        if not (0.0 < self.presence_floor <= self.presence_threshold < 1.0):
+            raise SettingsError("0 < presence_floor <= presence_threshold < 1 required")
+        if not (0.0 <= self.cnr_min < self.cnr_accept):
+            raise SettingsError("0 <= cnr_min < cnr_accept required")
+        if self.max_candidates < 1 or not self.scales or min(self.scales) <= 0:
+            raise SettingsError("max_candidates >= 1 and positive scales required")
+
+
+def _peaks(resp: NDArray[np.float32], k: int, nms_px: int, floor: float) -> list[tuple[int, int, float]]:
+    """The k strongest local maxima (x, y, value) above ``floor``, at least ``nms_px`` apart."""
+    size = 2 * max(1, nms_px) + 1
+    dil = cv2.dilate(resp, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)))
+    ys, xs = np.nonzero((resp >= dil) & (resp > floor))
+    if len(xs) == 0:
+        return []
+    v = resp[ys, xs]
+    order = np.argsort(-v)[: 4 * k]
+    out: list[tuple[int, int, float]] = []
+    for i in order:
+        x, y = int(xs[i]), int(ys[i])
+        if all((x - a) ** 2 + (y - b) ** 2 > nms_px**2 for a, b, _ in out):
+            out.append((x, y, float(v[i])))
+        if len(out) == k:
+            break
+    return out
+
+
+def contrast_candidates(
+    img: NDArray[np.uint8], radius_px: float, scales: tuple[float, ...], k: int
+) -> list[tuple[float, float, float, float]]:
+    """Dark blobs at several sizes: [(x px, y px, radius px, response / noise)], strongest first.
+
+    Each size is searched on a copy resampled so that the blob is about 4 px in radius (a
+    broad filter on the full frame would cost tens of ms).
+    """
+    h, w = img.shape
+    f0 = img.astype(np.float32)
+    found: list[tuple[float, float, float, float]] = []
+    for s in scales:
+        r = radius_px * s
+        z = min(1.0, 4.0 / r)
+        f = (
+            f0
+            if z >= 1.0
+            else cv2.resize(f0, (max(8, round(w * z)), max(8, round(h * z))), interpolation=cv2.INTER_AREA)
+        )
+        rz = r * z
+        bg = cv2.GaussianBlur(f, (0, 0), 3.0 * rz)
+        mf = cv2.GaussianBlur(bg - f, (0, 0), max(0.7, rz / 2.0))
+        noise = float(np.median(np.abs(mf - np.median(mf)))) * 1.4826 + 1e-6
+        for x, y, v in _peaks((mf / noise).astype(np.float32), k, max(2, int(round(1.5 * rz))), 3.0):
+            found.append(((x + 0.5) / z - 0.5, (y + 0.5) / z - 0.5, r, v))
+    found.sort(key=lambda t: -t[3])
+    # One candidate per place: the size with the strongest response.
+    out: list[tuple[float, float, float, float]] = []
+    for c in found:
+        if all(math.hypot(c[0] - o[0], c[1] - o[1]) > max(3.0, 0.8 * min(c[2], o[2])) for o in out):
+            out.append(c)
+    return out[:k]
+
+
+def measure_cnr(img: NDArray[np.uint8], x: float, y: float, radius_px: float) -> float:
+    """Contrast-to-noise ratio of a dark blob at (x, y) px of ``radius_px``.
+
+    (median of the ring 1.4-2.4 r - mean of the core 0.6 r) / local noise, the noise being the
+    robust standard deviation of the frame's high-pass in the ring (structure larger than a few
+    px does not count as noise).
+    """
+    h, w = img.shape
+    r = max(1.0, radius_px)
+    R = int(math.ceil(2.4 * r)) + 3
+    x0, x1 = max(0, int(x) - R), min(w, int(x) + R + 1)
+    y0, y1 = max(0, int(y) - R), min(h, int(y) + R + 1)
+    win = img[y0:y1, x0:x1].astype(np.float32)
+    if win.size < 9:
+        return 0.0
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    d = np.hypot(xx - x, yy - y)
+    core = d <= max(0.8, 0.6 * r)
+    ring = (d >= 1.4 * r) & (d <= 2.4 * r)
+    if core.sum() < 1 or ring.sum() < 8:
+        return 0.0
+    hp = win - cv2.GaussianBlur(win, (0, 0), 1.0)
+    ring_hp = hp[ring]
+    noise = float(np.median(np.abs(ring_hp - np.median(ring_hp)))) * 1.4826 / _HP_STD
+    return float((np.median(win[ring]) - win[core].mean()) / max(noise, 0.5))
+
+
+class CascadeDetector:
+    """Learned net + contrast search, most robot-like candidate wins (see the module)."""
+
+    name = "cascade"
+
+    def __init__(self, settings: CascadeSettings | None = None) -> None:
+        from autonav.perception.learned import LearnedDetector, LearnedSettings
+
+        self.s = settings or CascadeSettings()
+        self.net = LearnedDetector(LearnedSettings(model_path=self.s.model_path))
+
+    def _net_at(self, img: NDArray[np.uint8], x: float, y: float, r: float) -> tuple[float, FloatArray]:
+        """The net's presence and centre (px) on a crop around (x, y) showing radius r at its size."""
+        from autonav.perception.learned import decode
+
+        z = min(1.0, max(0.25, NET_BEAD_RADIUS_PX / r)) if r > NET_HELIX_RADIUS_PX else 1.0
+        half = int(math.ceil(32 / z))
+        h, w = img.shape
+        x0, y0 = max(0, int(round(x)) - half), max(0, int(round(y)) - half)
+        x1, y1 = min(w, x0 + 2 * half), min(h, y0 + 2 * half)
+        x0, y0 = max(0, x1 - 2 * half), max(0, y1 - 2 * half)
+        sub: NDArray[np.uint8] = img[y0:y1, x0:x1]
+        if sub.shape[0] < 8 or sub.shape[1] < 8:
+            return 0.0, np.array([x, y])
+        if z < 1.0:
+            sub = np.asarray(
+                cv2.resize(
+                    sub,
+                    (max(8, round(sub.shape[1] * z)), max(8, round(sub.shape[0] * z))),
+                    interpolation=cv2.INTER_AREA,
+                ),
+                np.uint8,
+            )
+        sx, sy = sub.shape[1] / (x1 - x0), sub.shape[0] / (y1 - y0)
+        logits = self.net.logits(np.ascontiguousarray(sub, dtype=np.uint8))
+        # Look for the peak only near the candidate (within its radius, at least 3 cells).
+        hc, wc = logits.shape[1:]
+        cu, cv_ = (x - x0 + 0.5) * sx - 0.5, (y - y0 + 0.5) * sy - 0.5
+        rr = max(3.0, r * z / 2.0)
+        jj, ii = np.meshgrid(np.arange(wc) * 2 + 0.5, np.arange(hc) * 2 + 0.5)
+        allowed = np.hypot(jj - cu, ii - cv_) <= 2 * rr
+        c, p = decode(logits, self.net.s.window_cells, allowed)
+        return p, np.array([(c[0] + 0.5) / sx - 0.5 + x0, (c[1] + 0.5) / sy - 0.5 + y0])
+
+    def __call__(
+        self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
+    ) -> Detection:
+        """Detect in ``image`` (or its ``roi`` = (x0, y0, x1, y1) px); ``scale`` is ignored (sizes come from the hint)."""
+        img = check_image(image)
+        if self.s.invert:
+            img = 255 - img
+        ox, oy = 0, 0
+        if roi is not None:
+            ox, oy, x1, y1 = (int(v) for v in roi)
+            ox, oy = max(0, ox), max(0, oy)
+            img = img[oy : min(img.shape[0], y1), ox : min(img.shape[1], x1)]
+        if img.shape[0] < 8 or img.shape[1] < 8:
+            return Detection(None, None, 0.0, self.name)
+        img = np.ascontiguousarray(img)
+        k = self.s.max_candidates
+        places = contrast_candidates(img, self.s.radius_px, self.s.scales, k)
+        # The net on the whole frame, at the scale the hint asks (as `autonav detect --detector learned`).
+        z = max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px))
+        small = (
+            img
+            if z >= 1.0
+            else cv2.resize(
+                img, (max(8, round(img.shape[1] * z)), max(8, round(img.shape[0] * z))), interpolation=cv2.INTER_AREA
+            )
+        )
+        pres = self.net.logits(np.ascontiguousarray(small, dtype=np.uint8))[1]
+        sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
+        for j, i, _v in _peaks(pres, 3, 4, math.log(0.05 / 0.95)):
+            x, y = (j * 2 + 0.5 + 0.5) / sx - 0.5, (i * 2 + 0.5 + 0.5) / sy - 0.5
+            if all(math.hypot(x - c[0], y - c[1]) > max(3.0, 0.8 * c[2]) for c in places):
+                places.append((x, y, self.s.radius_px, 0.0))
+        cands: list[Candidate] = []
+        for x, y, r, _ in places[: 2 * k]:
+            p, c_net = self._net_at(img, x, y, r)
+            c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
+            cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
+            if cnr < self.s.cnr_min:
+                continue
+            accepted = (p >= self.s.presence_threshold) or (cnr >= self.s.cnr_accept and p >= self.s.presence_floor)
+            score = p * (1.0 - math.exp(-cnr / 2.0))
+            cands.append(Candidate(c + (ox, oy), r, score, p, cnr, accepted))
+        cands.sort(key=lambda c: (not c.accepted, -c.score))
+        cands = cands[:k]
+        if not cands or not cands[0].accepted:
+            best = max((c.score for c in cands), default=0.0)
+            return Detection(None, None, best, self.name, tuple(cands))
+        b = cands[0]
+        cx, cy = float(b.center_px[0]), float(b.center_px[1])
+        bbox = (cx - b.radius_px, cy - b.radius_px, cx + b.radius_px, cy + b.radius_px)
+        return Detection(np.asarray(b.center_px, float), bbox, b.score, self.name, tuple(cands))
+
+
+MIN_FRAME_SIDE_PX = 16
+MAX_FRAME_ASPECT = 16.0
+
+
+def check_frame_shape(img: NDArray[np.uint8], name: str = "frame") -> None:
+    """Refuse a degenerate frame (a side under 16 px, or one side over 16 times the other)."""
+    from autonav.errors import FrameError
+
+    h, w = img.shape[:2]
+    if min(h, w) < MIN_FRAME_SIDE_PX or max(h, w) > MAX_FRAME_ASPECT * min(h, w):
+        raise FrameError(
+            f"{name}: a {w} x {h} px image is not a fluoroscopy frame (sides of at least "
+            f"{MIN_FRAME_SIDE_PX} px and at most {MAX_FRAME_ASPECT:g} times each other)"
+        )
+
+
+def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False):  # type: ignore[no-untyped-def]
+    """A detector for single images of unknown acquisition, as ``autonav detect`` uses it.
+
+    Parameters
+    ----------
+    kind : {"cascade", "learned", "classical"}
+    radius_px : float
+        The robot's expected radius in the image, px.
+    invert : bool
+        Dense objects are bright.
+
+    Returns
+    -------
+    detect : callable (h, w) uint8 -> Detection
+        Refuses degenerate shapes (:func:`check_frame_shape`) before it looks.
+    """
+    from autonav.perception.detect import ClassicalDetector, ClassicalSettings
+
+    if kind == "cascade":
+        det: object = CascadeDetector(CascadeSettings(radius_px=radius_px, invert=invert))
+    elif kind == "learned":
+        from autonav.perception.learned import LearnedDetector, LearnedSettings
+
+        # Show a round robot at the net's training size; never upsample.
+        scale = max(0.25, min(1.0, NET_BEAD_RADIUS_PX / radius_px))
+        det = LearnedDetector(LearnedSettings(invert=invert, extent_px=radius_px, scale=scale))
+    elif kind == "classical":
+        det = ClassicalDetector(
+            ClassicalSettings(
+                robot_radius_px=radius_px, background_sigma_px=max(3 * radius_px, radius_px + 1), invert=invert
+            )
+        )
+    else:
+        raise SettingsError(f"unknown detector {kind!r}: cascade, learned or classical")
+
+    def detect(img: NDArray[np.uint8]) -> Detection:
+        img = check_image(img)
+        check_frame_shape(img)
+        return det(img)  # type: ignore[operator,no-any-return]
+
+    return detect

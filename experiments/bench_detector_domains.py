@@ -1,0 +1,151 @@
+"""The detector on frames from a renderer it never saw: per domain, per robot kind.
+
+Frames come from ``experiments/foreign_xray.py`` (written apart from the simulator's camera
+and the training crops; never used to train or tune), are saved as the files a user would
+bring (8-bit PNG, 12/16-bit PNG, colour JPEG) and read back through ``autonav detect``'s own
+path (:func:`autonav.perception.sources.read_image`, then
+:func:`autonav.perception.cascade.image_detector`), with the radius hint a user who does not
+know the robot's size in px leaves at its default (8 px; ``--hint truth`` gives the true one).
+
+A detection *hits* when it lies within max(3 px, the robot's radius) of the truth. Reported per
+domain and detector: robots with CNR >= 3 (the issue's "plainly visible") and how many of them
+were missed, the centre error (median, p95) of hits on them, detections at a wrong place, and
+false detections on robot-free frames (per 1,000).
+
+    python experiments/bench_detector_domains.py --n 200 --jobs 2     # ~5 min on 2 cores
+    python experiments/bench_detector_domains.py --n 40 --hint truth
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import foreign_xray  # noqa: E402
+
+DETECTORS = ("cascade", "learned", "classical")
+OUT = Path("experiments/out/perception")
+
+
+def _one(job: tuple[str, int, str, int | None]) -> list[dict]:
+    from autonav.errors import AutonavError
+    from autonav.perception.cascade import image_detector
+    from autonav.perception.sources import _grey, read_image
+
+    domain, seed, hint, robot_forced = job
+    data, suffix, truth = foreign_xray.render(domain, seed, robot=None if robot_forced is None else bool(robot_forced))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"frame{suffix}"
+        path.write_bytes(data)
+        img = _grey(read_image(path), False, str(path))
+        radius = truth.radius_px if (hint == "truth" and truth.kind) else 8.0
+        for name in DETECTORS:
+            try:
+                det = image_detector(name, radius)
+                t0 = time.perf_counter()
+                d = det(img)
+                ms = (time.perf_counter() - t0) * 1e3
+            except AutonavError as exc:  # a refusal is a miss, and said
+                rows.append({"domain": domain, "seed": seed, "detector": name, "error": str(exc)})
+                continue
+            err = None
+            if d.center_px is not None and truth.center_px is not None:
+                err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
+            rows.append(
+                {
+                    "domain": domain,
+                    "seed": seed,
+                    "detector": name,
+                    "kind": truth.kind,
+                    "radius_px": truth.radius_px,
+                    "cnr": truth.cnr,
+                    "found": d.center_px is not None,
+                    "error_px": err,
+                    "hit": err is not None and err <= max(3.0, truth.radius_px),
+                    "confidence": d.confidence,
+                    "ms": ms,
+                }
+            )
+    return rows
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    out = []
+    keys = sorted(
+        {(r["domain"], r["detector"]) for r in rows},
+        key=lambda k: (foreign_xray.DOMAINS.index(k[0]), DETECTORS.index(k[1])),
+    )
+    for dom, det in keys + [("all", d) for d in DETECTORS]:
+        rs = [r for r in rows if (dom == "all" or r["domain"] == dom) and r["detector"] == det and "found" in r]
+        rob = [r for r in rs if r["kind"]]
+        vis = [r for r in rob if r["cnr"] >= 3.0]
+        free = [r for r in rs if not r["kind"]]
+        hits = [r for r in vis if r["hit"]]
+        errs = np.array([r["error_px"] for r in hits]) if hits else np.array([np.nan])
+        out.append(
+            {
+                "domain": dom,
+                "detector": det,
+                "robots": len(rob),
+                "visible": len(vis),
+                "visible_missed": len(vis) - len(hits),
+                "visible_missed_bead": sum(1 for r in vis if not r["hit"] and r["kind"] == "bead"),
+                "visible_missed_helix": sum(1 for r in vis if not r["hit"] and r["kind"] == "helix"),
+                "err_median_px": float(np.nanmedian(errs)),
+                "err_p95_px": float(np.nanpercentile(errs, 95)),
+                "wrong_place": sum(1 for r in rob if r["found"] and not r["hit"]),
+                "found_all_robots": sum(1 for r in rob if r["hit"]),
+                "robot_free": len(free),
+                "false_per_1000": 1000.0 * sum(1 for r in free if r["found"]) / max(1, len(free)),
+                "ms_p50": float(np.median([r["ms"] for r in rs])) if rs else float("nan"),
+                "refused": sum(
+                    1 for r in rows if r["detector"] == det and "error" in r and (dom == "all" or r["domain"] == dom)
+                ),
+            }
+        )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=200, help="frames per domain")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--hint", choices=["default", "truth"], default="default")
+    ap.add_argument("--domains", default=",".join(foreign_xray.DOMAINS))
+    ap.add_argument("--out", type=Path, default=OUT / "domains.json")
+    a = ap.parse_args()
+    jobs = [(d, a.seed + i, a.hint, None) for d in a.domains.split(",") for i in range(a.n)]
+    t0 = time.time()
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            rows = [r for rs in ex.map(_one, jobs, chunksize=4) for r in rs]
+    else:
+        rows = [r for j in jobs for r in _one(j)]
+    table = summarize(rows)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps({"hint": a.hint, "n_per_domain": a.n, "summary": table, "rows": rows}, indent=1))
+    print(f"# foreign renderer, {a.n} frames per domain, radius hint {a.hint}; {time.time() - t0:.0f} s")
+    print(
+        f"{'domain':9s} {'detector':9s} {'visible':>7s} {'missed':>6s} {'bead':>4s} {'helix':>5s} "
+        f"{'med px':>6s} {'p95 px':>6s} {'wrong':>5s} {'free':>4s} {'FP/1k':>6s} {'p50 ms':>6s}"
+    )
+    for t in table:
+        print(
+            f"{t['domain']:9s} {t['detector']:9s} {t['visible']:7d} {t['visible_missed']:6d} "
+            f"{t['visible_missed_bead']:4d} {t['visible_missed_helix']:5d} {t['err_median_px']:6.2f} "
+            f"{t['err_p95_px']:6.2f} {t['wrong_place']:5d} {t['robot_free']:4d} {t['false_per_1000']:6.0f} {t['ms_p50']:6.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
