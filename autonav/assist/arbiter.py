@@ -397,7 +397,15 @@ class AssistArbiter:
         # the pace is blended too, with the same authority: the assist never speeds the
         # operator up, but a bend taken at the stick's full speed is overshot while the axis
         # turns (the maze's corners).
-        a_scaled = a * (nu / na) if na > 1e-9 else np.zeros(3)
+        # A policy at a near stop (braking for a sharp turn, creeping back out of a branch the
+        # operator overshot) has no direction worth the operator's speed: scaled up, its
+        # sub-mm/s wander pushed against an operator backing out (branch-v1, 1.0-1.3 mm RMS on
+        # a third of the seeds). Below half the operator's speed its direction gives way to
+        # the way to the inferred goal from here (the posterior's d).
+        w = min(1.0, na / (0.5 * nu)) if nu > 1e-9 else 1.0
+        a_dir = w * (a / na if na > 1e-9 else np.zeros(3)) + (1.0 - w) * d
+        nd = float(np.linalg.norm(a_dir))
+        a_scaled = a_dir * (nu / nd) if nd > 1e-9 else np.zeros(3)
         v = alpha * a_scaled + (1.0 - alpha) * self.guide(u, d, conf)
         nv = float(np.linalg.norm(v))
         if agree > 0 and nv > 1e-9:

@@ -86,6 +86,20 @@ def test_assist_blends_toward_the_policy_when_the_operator_agrees(branch_map):
     assert arb.state.authority == 0.0 and m.velocity_mm_s[0] < -5.0
 
 
+def test_a_policy_at_a_near_stop_gives_way_to_the_way_to_the_goal(branch_map):
+    # The policy creeping at 0.2 mm/s the wrong way (braking for a sharp turn, its direction
+    # noise): scaled up to the operator's speed it used to push against the operator.
+    arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    u = 6.0 * np.array([np.cos(0.1), np.sin(0.1), 0.0])
+    m = drive(arb, [30.0, 0, 0], u, 30, a=(-0.15, 0.15, 0.0))
+    v = m.velocity_mm_s
+    assert arb.state.authority > 0.3
+    assert v[0] > 0 and abs(v[1]) / np.linalg.norm(v) < 0.15  # along the trunk, toward both goals
+    # A policy that moves is followed as before.
+    m = drive(arb, [30.0, 0, 0], u, 5, a=(6.0, 0.0, 0.0), t0=3.0)
+    assert m.velocity_mm_s[0] > 5.0 and abs(m.velocity_mm_s[1]) < 0.5 * abs(u[1])
+
+
 def test_gate_stops_motion_into_a_closed_branch(branch_map):
     arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
     (gate,) = branch_map.gates
