@@ -1,0 +1,179 @@
+"""The cascade's acceptance rule and presence calibration, chosen on the project's own camera.
+
+This is the tuning split of issue 15: full frames from the simulator's camera
+(:class:`autonav.sim.xray.XRayCamera`) on the built-in worlds, with beads and helices of drawn
+size, contrast and dose, the magnet in the beam in a third of them, surgical clips as clutter
+in a third, a quarter robot-free; seeds 9000+ (the training crops used 1000-8999). The foreign
+renderer (``experiments/foreign_xray.py``) is never used here: it is the held-out check.
+
+Every candidate the cascade weighs is recorded with its evidence (the net's presence, the CNR
+measured in the frame) and whether it is the robot (within max(3 px, its radius) of the
+truth). Printed: for each rule "net presence >= 0.8 and CNR >= c_net, or CNR >= 4 and presence
+>= 0.05", the share of robots found (by CNR bin of the robot itself) and false detections per
+1,000 robot-free frames; and the reliability of the winner's score (expected calibration
+error, 10 bins) with the diagram as a figure.
+
+    python experiments/cascade_own.py --n 400 --jobs 2                # radius hint 8 px, as a user
+    python experiments/cascade_own.py --n 400 --jobs 2 --hint truth   # the robot's true radius
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_perception import inside_points, magnet_beside  # noqa: E402
+
+WORLDS = ("branch-v1", "straight-v1", "maze-v1")
+SEED0 = 9000
+OUT = Path("experiments/out/perception")
+C_NET = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0)
+
+
+def _frame(job: tuple[int, str]) -> dict:
+    from autonav.perception.cascade import CascadeDetector, CascadeSettings, measure_cnr
+    from autonav.sim.xray import XRayCamera, XRaySettings
+    from autonav.world import resolve_world
+
+    seed, hint = job
+    rng = np.random.default_rng(seed)
+    base = resolve_world(WORLDS[seed % len(WORLDS)])
+    px_mm = base.imaging.pixel_size_mm
+    kind = "bead" if rng.random() < 0.45 else "helix"
+    d_px = rng.uniform(8.0, 28.0) if kind == "bead" else rng.uniform(4.0, 14.0)
+    for _ in range(8):  # a robot that fits the world's lumen: smaller until it does
+        d_mm = d_px * px_mm
+        if kind == "bead":
+            robot = dataclasses.replace(base.robot, kind="bead", diameter_mm=d_mm, length_mm=d_mm)
+        else:
+            robot = dataclasses.replace(
+                base.robot,
+                kind="helix",
+                diameter_mm=d_mm,
+                length_mm=min(rng.uniform(2.5, 5.5) * d_mm, 45.0 * px_mm),
+                pitch_mm=rng.uniform(0.7, 1.3) * d_mm,
+            )
+        pts = inside_points(dataclasses.replace(base, robot=robot), rng, 3)
+        if len(pts) >= 2:
+            break
+        d_px *= 0.8
+    else:
+        raise RuntimeError(f"seed {seed}: no place for the robot in {base.id}")
+    world = dataclasses.replace(base, robot=robot)
+    settings = XRaySettings(
+        dose_photons_per_px=float(math.exp(rng.uniform(math.log(100), math.log(3000)))),
+        robot_mu_per_mm=None if kind == "bead" else float(rng.uniform(0.2, 0.7)),
+        blur_sigma_px=float(rng.uniform(0.5, 1.0)),
+        vignetting=float(rng.uniform(0.1, 0.35)),
+        display_gamma=float(rng.uniform(0.5, 0.9)),
+        mode="ds" if rng.random() < 0.3 else "cine",
+        pps=30.0,
+    )
+    cam = XRayCamera(world, settings, seed=seed)
+    cam.render(0.0, 0, pts[0], np.array([1.0, 0.0, 0.0]))  # the DS mask, robot elsewhere
+    empty = rng.random() < 0.25
+    th = rng.uniform(0, 2 * math.pi)
+    el = rng.uniform(-math.radians(30), math.radians(30))
+    heading = np.array([math.cos(th) * math.cos(el), math.sin(th) * math.cos(el), math.sin(el)])
+    magnet = magnet_beside(world, pts[1], rng) if rng.random() < 1 / 3 else None
+    clutter = pts[2:, :2] if (len(pts) > 2 and rng.random() < 1 / 3) else None
+    fr = cam.render(1 / 30.0, 1, None if empty else pts[1], heading, magnet, clutter)
+    radius_px = 0.5 * d_px
+    det = CascadeDetector(CascadeSettings(radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0))
+    t0 = time.perf_counter()
+    out = det(fr.image)
+    ms = (time.perf_counter() - t0) * 1e3
+    truth = None if empty else fr.truth_center_px
+    cnr = None if truth is None else measure_cnr(fr.image, float(truth[0]), float(truth[1]), radius_px)
+    cands = []
+    for c in out.candidates:
+        robot_here = truth is not None and float(np.linalg.norm(c.center_px - truth)) <= max(3.0, radius_px)
+        err = None if truth is None else float(np.linalg.norm(c.center_px - truth))
+        cands.append({"presence": c.presence, "cnr": c.cnr, "robot": robot_here, "error_px": err})
+    return {"seed": seed, "kind": None if empty else kind, "radius_px": radius_px, "cnr": cnr, "ms": ms, "cands": cands}
+
+
+def decide(cands: list[dict], c_net: float, p_thr: float = 0.8, floor: float = 0.05, c_acc: float = 4.0) -> dict | None:
+    """The winner under a rule (as CascadeDetector: accepted first, then the score)."""
+    acc = [
+        c
+        for c in cands
+        if (c["presence"] >= p_thr and c["cnr"] >= c_net) or (c["cnr"] >= c_acc and c["presence"] >= floor)
+    ]
+    if not acc:
+        return None
+    return max(acc, key=lambda c: c["presence"] * (1 - math.exp(-max(c["cnr"], 0.0) / 2)))
+
+
+def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[float, list[tuple[float, float, int]]]:
+    """Expected calibration error and the diagram's points (mean confidence, accuracy, count)."""
+    edges = np.linspace(0, 1, bins + 1)
+    pts, e = [], 0.0
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (conf >= lo) & ((conf < hi) | (hi == 1.0))
+        if m.sum():
+            pts.append((float(conf[m].mean()), float(correct[m].mean()), int(m.sum())))
+            e += m.sum() / len(conf) * abs(conf[m].mean() - correct[m].mean())
+    return float(e), pts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=400)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--hint", choices=["default", "truth"], default="default", help="radius hint: 8 px or the truth")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    t0 = time.time()
+    with ProcessPoolExecutor(a.jobs) as ex:
+        rows = list(ex.map(_frame, [(s, a.hint) for s in range(SEED0, SEED0 + a.n)], chunksize=4))
+    out = a.out or OUT / f"cascade_own_{a.hint}.json"
+    free = [r for r in rows if r["kind"] is None]
+    bins = {"cnr>=3": lambda x: x >= 3, "1<=cnr<3": lambda x: 1 <= x < 3, "cnr<1": lambda x: x < 1}
+    print(
+        f"# own camera (tuning split), {a.n} frames, {len(free)} robot-free, radius hint {a.hint}; {time.time() - t0:.0f} s"
+    )
+    print("rule c_net  " + "  ".join(f"{k:>14}" for k in bins) + "   wrong  FP/1k")
+    table = {}
+    for c_net in C_NET:
+        line, entry = f"      {c_net:4.1f}  ", {}
+        for name, f in bins.items():
+            sel = [r for r in rows if r["kind"] and f(r["cnr"])]
+            hit = sum(1 for r in sel if (w := decide(r["cands"], c_net)) is not None and w["robot"])
+            line += f"{hit:>6}/{len(sel):<4} {hit / max(1, len(sel)):4.2f} "
+            entry[name] = [hit, len(sel)]
+        wrong = sum(1 for r in rows if r["kind"] and (w := decide(r["cands"], c_net)) is not None and not w["robot"])
+        fp = sum(1 for r in free if decide(r["cands"], c_net) is not None)
+        line += f"  {wrong:5d}  {1000 * fp / max(1, len(free)):5.0f}"
+        entry.update(wrong=wrong, false_detections=fp, robot_free=len(free))
+        table[str(c_net)] = entry
+        print(line)
+    # Reliability of the winner's score as "this is the robot" (robot-free frames: a winner is wrong).
+    conf, correct = [], []
+    for r in rows:
+        if r["cands"]:
+            w = max(r["cands"], key=lambda c: c["presence"] * (1 - math.exp(-max(c["cnr"], 0.0) / 2)))
+            conf.append(w["presence"] * (1 - math.exp(-max(w["cnr"], 0.0) / 2)))
+            correct.append(bool(w["robot"]))
+    e, pts = ece(np.array(conf), np.array(correct, float))
+    print(
+        f"winner score: ECE {e:.3f} over {len(conf)} frames; diagram (confidence, accuracy, n): "
+        + ", ".join(f"({c:.2f}, {acc:.2f}, {k})" for c, acc, k in pts)
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(
+        json.dumps({"n": a.n, "hint": a.hint, "rules": table, "ece": e, "reliability": pts, "rows": rows}, indent=1)
+    )
+
+
+if __name__ == "__main__":
+    main()
