@@ -28,6 +28,7 @@ The answer lists every candidate (runners-up included) with its evidence.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,7 +36,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from autonav.errors import SettingsError
+from autonav.errors import FrameError, SettingsError
 from autonav.messages import Candidate, Detection
 from autonav.perception.detect import check_image
 
@@ -274,8 +275,6 @@ MAX_FRAME_ASPECT = 16.0
 
 def check_frame_shape(img: NDArray[np.uint8], name: str = "frame") -> None:
     """Refuse a degenerate frame (a side under 16 px, or one side over 16 times the other)."""
-    from autonav.errors import FrameError
-
     h, w = img.shape[:2]
     if min(h, w) < MIN_FRAME_SIDE_PX or max(h, w) > MAX_FRAME_ASPECT * min(h, w):
         raise FrameError(
@@ -284,7 +283,7 @@ def check_frame_shape(img: NDArray[np.uint8], name: str = "frame") -> None:
         )
 
 
-def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False):  # type: ignore[no-untyped-def]
+def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False) -> Callable[[NDArray[np.uint8]], Detection]:
     """A detector for single images of unknown acquisition, as ``autonav detect`` uses it.
 
     Parameters
@@ -303,7 +302,9 @@ def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False):  # 
     from autonav.perception.detect import ClassicalDetector, ClassicalSettings
 
     if kind == "cascade":
-        det: object = CascadeDetector(CascadeSettings(radius_px=radius_px, invert=invert))
+        det: Callable[[NDArray[np.uint8]], Detection] = CascadeDetector(
+            CascadeSettings(radius_px=radius_px, invert=invert)
+        )
     elif kind == "learned":
         from autonav.perception.learned import LearnedDetector, LearnedSettings
 
@@ -322,6 +323,6 @@ def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False):  # 
     def detect(img: NDArray[np.uint8]) -> Detection:
         img = check_image(img)
         check_frame_shape(img)
-        return det(img)  # type: ignore[operator,no-any-return]
+        return det(img)
 
     return detect
