@@ -399,8 +399,8 @@ class AssistArbiter:
         # turns (the maze's corners).
         # A policy at a near stop (braking for a sharp turn, creeping back out of a branch the
         # operator overshot) has no direction worth the operator's speed: scaled up, its
-        # sub-mm/s wander pushed against an operator backing out (branch-v1, 1.0-1.3 mm RMS on
-        # a third of the seeds). Below half the operator's speed its direction gives way to
+        # sub-mm/s wander pushed against an operator backing out (branch-v1: part of the
+        # 1-1.6 mm RMS of several seeds). Below half the operator's speed its direction gives way to
         # the way to the inferred goal from here (the posterior's d).
         w = min(1.0, na / (0.5 * nu)) if nu > 1e-9 else 1.0
         a_dir = w * (a / na if na > 1e-9 else np.zeros(3)) + (1.0 - w) * d
