@@ -19,6 +19,7 @@ false detections on robot-free frames (per 1,000).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import tempfile
@@ -35,9 +36,15 @@ DETECTORS = ("cascade", "learned", "classical")
 OUT = Path("experiments/out/perception")
 
 
+@functools.cache
+def _detector(name: str, radius_px: float):  # one per process, kind and size (an ONNX session each)
+    from autonav.perception.cascade import image_detector
+
+    return image_detector(name, radius_px)
+
+
 def _one(job: tuple[str, int, str, int | None]) -> list[dict]:
     from autonav.errors import AutonavError
-    from autonav.perception.cascade import image_detector
     from autonav.perception.sources import _grey, read_image
 
     domain, seed, hint, robot_forced = job
@@ -50,7 +57,7 @@ def _one(job: tuple[str, int, str, int | None]) -> list[dict]:
         radius = truth.radius_px if (hint == "truth" and truth.kind) else 8.0
         for name in DETECTORS:
             try:
-                det = image_detector(name, radius)
+                det = _detector(name, float(radius))
                 t0 = time.perf_counter()
                 d = det(img)
                 ms = (time.perf_counter() - t0) * 1e3

@@ -103,15 +103,18 @@ def _frame(job: tuple[int, str]) -> dict:
 
 
 def decide(cands: list[dict], c_net: float, p_thr: float = 0.8, floor: float = 0.05, c_acc: float = 4.0) -> dict | None:
-    """The winner under a rule (as CascadeDetector: accepted first, then the score)."""
+    """The winner under a rule (CascadeDetector's own, plus a least CNR ``c_net`` for the net's acceptance)."""
+    from autonav.perception.cascade import CascadeSettings, accepts, robot_score
+
+    s = CascadeSettings(presence_threshold=p_thr, presence_floor=floor, cnr_accept=c_acc, cnr_min=0.0)
     acc = [
         c
         for c in cands
-        if (c["presence"] >= p_thr and c["cnr"] >= c_net) or (c["cnr"] >= c_acc and c["presence"] >= floor)
+        if accepts(c["presence"], c["cnr"], s) and (c["presence"] < p_thr or c["cnr"] >= c_net or c["cnr"] >= c_acc)
     ]
     if not acc:
         return None
-    return max(acc, key=lambda c: c["presence"] * (1 - math.exp(-max(c["cnr"], 0.0) / 2)))
+    return max(acc, key=lambda c: robot_score(c["presence"], c["cnr"]))
 
 
 def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[float, list[tuple[float, float, int]]]:
@@ -127,6 +130,8 @@ def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[float, l
 
 
 def main() -> None:
+    from autonav.perception.cascade import robot_score
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=400)
     ap.add_argument("--jobs", type=int, default=2)
@@ -161,8 +166,8 @@ def main() -> None:
     conf, correct = [], []
     for r in rows:
         if r["cands"]:
-            w = max(r["cands"], key=lambda c: c["presence"] * (1 - math.exp(-max(c["cnr"], 0.0) / 2)))
-            conf.append(w["presence"] * (1 - math.exp(-max(w["cnr"], 0.0) / 2)))
+            w = max(r["cands"], key=lambda c: robot_score(c["presence"], c["cnr"]))
+            conf.append(robot_score(w["presence"], w["cnr"]))
             correct.append(bool(w["robot"]))
     e, pts = ece(np.array(conf), np.array(correct, float))
     print(

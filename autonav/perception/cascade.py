@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from autonav.errors import FrameError, SettingsError
 from autonav.messages import Candidate, Detection
-from autonav.perception.detect import check_image
+from autonav.perception.detect import check_image, crop_roi
 
 FloatArray = NDArray[np.float64]
 NET_BEAD_RADIUS_PX = 10.5  # the net's training bead: 21 px across (localize.BEAD_PX)
@@ -90,6 +90,16 @@ class CascadeSettings:
             raise SettingsError("0 <= cnr_min < cnr_accept required")
         if self.max_candidates < 1 or not self.scales or min(self.scales) <= 0:
             raise SettingsError("max_candidates >= 1 and positive scales required")
+
+
+def robot_score(presence: float, cnr: float) -> float:
+    """How robot-like a candidate is, 0..1: presence x (1 - exp(-CNR / 2)), no credit for a negative CNR."""
+    return presence * (1.0 - math.exp(-max(cnr, 0.0) / 2.0))
+
+
+def accepts(presence: float, cnr: float, s: CascadeSettings) -> bool:
+    """Whether the evidence suffices: the net sees it, or it is plainly visible and the net does not rule it out."""
+    return presence >= s.presence_threshold or (cnr >= s.cnr_accept and presence >= s.presence_floor)
 
 
 def _peaks(resp: NDArray[np.float32], k: int, nms_px: int, floor: float) -> list[tuple[int, int, float]]:
@@ -223,11 +233,7 @@ class CascadeDetector:
         img = check_image(image)
         if self.s.invert:
             img = 255 - img
-        ox, oy = 0, 0
-        if roi is not None:
-            ox, oy, x1, y1 = (int(v) for v in roi)
-            ox, oy = max(0, ox), max(0, oy)
-            img = img[oy : min(img.shape[0], y1), ox : min(img.shape[1], x1)]
+        img, ox, oy = crop_roi(img, roi)
         if img.shape[0] < 8 or img.shape[1] < 8:
             return Detection(None, None, 0.0, self.name)
         img = np.ascontiguousarray(img)
@@ -255,9 +261,7 @@ class CascadeDetector:
             cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
             if cnr < self.s.cnr_min:
                 continue
-            accepted = (p >= self.s.presence_threshold) or (cnr >= self.s.cnr_accept and p >= self.s.presence_floor)
-            score = p * (1.0 - math.exp(-cnr / 2.0))
-            cands.append(Candidate(c + (ox, oy), r, score, p, cnr, accepted))
+            cands.append(Candidate(c + (ox, oy), r, robot_score(p, cnr), p, cnr, accepts(p, cnr, self.s)))
         cands.sort(key=lambda c: (not c.accepted, -c.score))
         cands = cands[:k]
         if not cands or not cands[0].accepted:

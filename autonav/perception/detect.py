@@ -53,6 +53,15 @@ def check_image(image: object) -> NDArray[np.uint8]:
     return image
 
 
+def crop_roi(img: NDArray[np.uint8], roi: tuple[int, int, int, int] | None) -> tuple[NDArray[np.uint8], int, int]:
+    """The part of ``img`` in ``roi`` = (x0, y0, x1, y1) px, clipped to the image, and its offset (x0, y0) px."""
+    if roi is None:
+        return img, 0, 0
+    x0, y0, x1, y1 = (int(v) for v in roi)
+    x0, y0 = max(0, x0), max(0, y0)
+    return img[y0 : min(img.shape[0], y1), x0 : min(img.shape[1], x1)], x0, y0
+
+
 @dataclass(frozen=True)
 class ClassicalSettings:
     """Settings of :class:`ClassicalDetector` (sizes in px)."""

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from autonav.errors import SettingsError
 from autonav.messages import Detection
-from autonav.perception.detect import check_image
+from autonav.perception.detect import check_image, crop_roi
 
 FloatArray = NDArray[np.float64]
 STRIDE = 2
@@ -283,13 +283,9 @@ class LearnedDetector:
         if self.s.invert:
             img = 255 - img
         full = img
-        x0, y0 = 0, 0
-        if roi is not None:
-            x0, y0, x1, y1 = (int(v) for v in roi)
-            x0, y0 = max(0, x0), max(0, y0)
-            img = img[y0 : min(img.shape[0], y1), x0 : min(img.shape[1], x1)]
-            if img.shape[0] < 8 or img.shape[1] < 8:
-                return Detection(None, None, 0.0, self.name)
+        img, x0, y0 = crop_roi(img, roi)
+        if roi is not None and (img.shape[0] < 8 or img.shape[1] < 8):
+            return Detection(None, None, 0.0, self.name)
         s = self.s.scale if scale is None else scale
         if s < 1.0:
             small = cv2.resize(  # type: ignore[assignment]
