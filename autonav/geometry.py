@@ -382,39 +382,48 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
     shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
     tri = np.asarray(mesh.triangles)  # (m, 3, 3)
-    # Split faces with large xy footprints so each triangle only visits the columns it covers.
-    span = np.ptp(tri[:, :, :2], axis=1).prod(axis=1) / pitch_mm**2
-    big = span > 256
-    if big.any():
-        tri = np.vstack([tri[~big], _split_triangles(tri[big], 12 * pitch_mm)])
     xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
     z = (tri[:, :, 2] - origin[2]) / pitch_mm
-    i0 = np.ceil(xy[:, :, 0].min(1)).astype(int)
-    i1 = np.floor(xy[:, :, 0].max(1)).astype(int)
-    j0 = np.ceil(xy[:, :, 1].min(1)).astype(int)
-    j1 = np.floor(xy[:, :, 1].max(1)).astype(int)
-    ni = np.maximum(i1 - i0 + 1, 0)
-    nj = np.maximum(j1 - j0 + 1, 0)
-    cnt = ni * nj
     nz = shape[2] + 1
     parity = np.zeros(shape[0] * shape[1] * nz, dtype=np.uint8)
-    # Triangles in chunks of about 2M (triangle, column) pairs, so memory stays bounded however
-    # many columns the faces' boxes cover (long slivers at a fine pitch cover tens of millions).
-    tris = np.nonzero(cnt > 0)[0]
-    ends = np.searchsorted(np.cumsum(cnt[tris]), np.arange(2_000_000, int(cnt[tris].sum()) + 2_000_000, 2_000_000))
+    # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
+    # columns between its two edges there (a long diagonal sliver's bounding box holds
+    # millions of columns it does not cover). Pairs of (triangle, line) first ...
+    i0 = np.ceil(xy[:, :, 0].min(1)).astype(np.int64)
+    i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
+    ni = np.maximum(i1 - i0 + 1, 0)
+    t_line = np.repeat(np.arange(len(tri)), ni)
+    line = np.arange(len(t_line)) - np.repeat(np.cumsum(ni) - ni, ni) + i0[t_line]
+    x = line.astype(float)
+    y_lo = np.full(len(t_line), np.inf)
+    y_hi = np.full(len(t_line), -np.inf)
+    for e in range(3):
+        xa, ya = xy[t_line, e, 0], xy[t_line, e, 1]
+        xb, yb = xy[t_line, (e + 1) % 3, 0], xy[t_line, (e + 1) % 3, 1]
+        spans = (np.minimum(xa, xb) <= x) & (x <= np.maximum(xa, xb)) & (xa != xb)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            y = ya + (x - xa) * (yb - ya) / (xb - xa)
+        y_lo = np.where(spans, np.minimum(y_lo, y), y_lo)
+        y_hi = np.where(spans, np.maximum(y_hi, y), y_hi)
+    # ... widened by a hair, the barycentric test below is the judge of the boundary.
+    ok_line = np.isfinite(y_lo) & np.isfinite(y_hi)
+    j0 = np.where(ok_line, np.ceil(y_lo - 1e-6), 0).astype(np.int64)
+    j1 = np.where(ok_line, np.floor(y_hi + 1e-6), -1).astype(np.int64)
+    cnt = np.maximum(j1 - j0 + 1, 0)
+    # ... then the (triangle, column) pairs, in chunks of about 2M so memory stays bounded.
+    sel = np.nonzero(cnt > 0)[0]
+    ends = np.searchsorted(np.cumsum(cnt[sel]), np.arange(2_000_000, int(cnt[sel].sum()) + 2_000_000, 2_000_000))
     lo = 0
-    for hi in np.unique(np.concatenate([np.minimum(ends + 1, len(tris)), [len(tris)]])):
-        part = tris[lo:hi]
+    for hi in np.unique(np.concatenate([np.minimum(ends + 1, len(sel)), [len(sel)]])):
+        part = sel[lo:hi]
         lo = int(hi)
         if not len(part):
             continue
         c_part = cnt[part]
-        t_idx = np.repeat(part, c_part)
-        starts = np.cumsum(c_part) - c_part
-        local = np.arange(len(t_idx)) - np.repeat(starts, c_part)
-        njr = nj[t_idx]
-        gi = i0[t_idx] + local // njr
-        gj = j0[t_idx] + local % njr
+        rep = np.repeat(part, c_part)
+        t_idx = t_line[rep]
+        gi = line[rep]
+        gj = j0[rep] + np.arange(len(rep)) - np.repeat(np.cumsum(c_part) - c_part, c_part)
         a, b, c = xy[t_idx, 0], xy[t_idx, 1], xy[t_idx, 2]
         px, py = gi.astype(float), gj.astype(float)
         det = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
@@ -427,6 +436,7 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
             inside = ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0)
             zt = z[t_idx]
             zh = l1 * zt[:, 0] + l2 * zt[:, 1] + l3 * zt[:, 2]
+        inside &= (gj >= 0) & (gj < shape[1]) & (gi >= 0) & (gi < shape[0])
         gi, gj, zh = gi[inside], gj[inside], zh[inside]
         k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
         lin = (gi * shape[1] + gj) * nz + k
@@ -434,23 +444,6 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     toggles = parity.reshape(shape[0], shape[1], nz)
     mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
-
-
-def _split_triangles(tri: FloatArray, max_edge_mm: float) -> FloatArray:
-    """Split triangles (k, 3, 3) at their edge midpoints until no edge exceeds ``max_edge_mm``.
-
-    Each pass halves the edges, so this ends after log2(longest / max_edge) passes at any scale.
-    """
-    done: list[FloatArray] = []
-    while len(tri):
-        e = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
-        small = e <= max_edge_mm
-        done.append(tri[small])
-        t = tri[~small]
-        a, b, c = t[:, 0], t[:, 1], t[:, 2]
-        ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-        tri = np.concatenate([np.stack(q, axis=1) for q in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
-    return np.vstack(done) if done else np.zeros((0, 3, 3))
 
 
 @dataclass(frozen=True)
@@ -733,20 +726,28 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     mask, origin = voxelize(lumen.mesh, pitch, pad=3)
     if not mask.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
-    d_in = ndimage.distance_transform_edt(mask, sampling=pitch)
-    # Inside: voxel-centre EDT (biased by half a voxel), replaced by exact distances near the wall.
-    # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     band_vox = 3
-    sdf = np.where(mask, d_in - 0.5 * pitch, -band_vox * pitch)
     wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
     tree = cKDTree(wall)
-    near_out = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
-    band = near_out | (mask & (sdf < band_vox * pitch))
+    inside = np.argwhere(mask)
+    # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
+    sdf = np.full(mask.shape, -band_vox * pitch)
+    if len(inside) <= 200_000 and len(inside) * 8 <= mask.size:
+        # A sparse tree fills little of its box: the exact distance to the wall samples at its
+        # few inside centres costs less than a Euclidean transform of the whole box (k-d tree
+        # queries cost about 15 us each, a box voxel's transform about 0.1 us).
+        sdf[mask] = tree.query(origin + inside * pitch)[0]
+        band = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
+    else:
+        # Inside: voxel-centre EDT (biased by half a voxel), replaced by exact distances near the wall.
+        d_in = ndimage.distance_transform_edt(mask, sampling=pitch)
+        sdf[mask] = d_in[mask] - 0.5 * pitch
+        band = (ndimage.binary_dilation(mask, iterations=band_vox) & ~mask) | (mask & (sdf < band_vox * pitch))
     idx = np.argwhere(band)
     if len(idx):
         dist, _ = tree.query(origin + idx * pitch)
         sdf[band] = np.where(mask[band], dist, -np.minimum(dist, band_vox * pitch))
-    field = SignedDistanceField(sdf.astype(np.float64), origin, pitch)
+    field = SignedDistanceField(sdf, origin, pitch)
     mask.setflags(write=False)
     wall.setflags(write=False)
     wall_faces.setflags(write=False)

@@ -73,7 +73,7 @@ class CenterlineSettings:
     pitch_mm: float | None = None
     max_voxels: float = 6e6
     significance: float = 2.5
-    junction_merge_factor: float = 1.25
+    junction_merge_factor: float = 1.0
     spacing_mm: float | None = None
     refine_iterations: int = 40
 
@@ -769,6 +769,115 @@ def _contract_junctions(g: nx.MultiGraph, factor: float) -> int:
     return merged
 
 
+def surface_genus(mesh: trimesh.Trimesh) -> int | None:
+    """Number of independent loops (handles) of the solid a closed surface bounds, or None.
+
+    A solid bounded by closed surfaces of genus g_i has sum(g_i) independent loops, and so has
+    any curve skeleton that keeps its topology; each shell's genus follows from its Euler
+    characteristic, V - E + F = 2 - 2 g. None when the surface is not a closed 2-manifold once
+    coincident vertices are merged (an edge not shared by exactly two faces): no count is trusted.
+    """
+    v = np.asarray(mesh.vertices, float)
+    f = np.asarray(mesh.faces, np.int64)
+    if len(f) == 0:
+        return None
+    _, inv = np.unique(v, axis=0, return_inverse=True)
+    f = inv.reshape(-1)[f]
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    if np.any(e[:, 0] == e[:, 1]):
+        return None
+    ue, eid, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    if np.any(cnt != 2):
+        return None
+    n_v = len(np.unique(f))
+    # Shells: faces joined through shared edges.
+    eid = eid.reshape(-1)
+    face = np.tile(np.arange(len(f)), 3)
+    order = np.argsort(eid, kind="stable")
+    pairs = face[order].reshape(-1, 2)
+    adj = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(f), len(f)))
+    shells, _ = sparse.csgraph.connected_components(adj, directed=False)
+    chi = n_v - len(ue) + len(f)
+    twice = 2 * shells - chi
+    if twice < 0 or twice % 2:
+        return None
+    return int(twice // 2)
+
+
+def _cycle_rank(g: nx.MultiGraph) -> int:
+    return int(g.number_of_edges() - g.number_of_nodes() + nx.number_connected_components(g))
+
+
+def _shortest_cycle(g: nx.MultiGraph) -> list[tuple[int, int, int]]:
+    """Edges (u, v, key) of the shortest cycle of a multigraph (by polyline length)."""
+    best: tuple[float, list[tuple[int, int, int]]] = (float("inf"), [])
+    simple = nx.Graph()
+    for u, v, k, d in g.edges(keys=True, data=True):
+        length = _polyline_length(d["points_mm"])
+        if u == v:
+            if length < best[0]:
+                best = (length, [(u, v, k)])
+            continue
+        if simple.has_edge(u, v):
+            other = simple[u][v]
+            # Two branches joining the same pair of nodes are a cycle of their own.
+            if other["length"] + length < best[0]:
+                best = (other["length"] + length, [(u, v, other["key"]), (u, v, k)])
+            if length >= other["length"]:
+                continue
+        simple.add_edge(u, v, length=length, key=k)
+    for cyc in nx.minimum_cycle_basis(simple, weight="length"):
+        sub = simple.subgraph(cyc)
+        try:
+            loop = nx.find_cycle(sub)
+        except nx.NetworkXNoCycle:
+            continue
+        length = sum(simple[a][b]["length"] for a, b in loop)
+        if length < best[0]:
+            best = (length, [(a, b, simple[a][b]["key"]) for a, b in loop])
+    return best[1]
+
+
+def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
+    """Remove the skeleton's cycles beyond the lumen's own ``loops`` (its surface's genus).
+
+    Thinning keeps the mask's topology, but the branches it adds back and the close branch
+    points where several pieces leave one joint make small cycles that no handle of the lumen
+    explains. The shortest cycle goes first: one that stays within three of its nodes' radii of
+    its centre is a joint, and its nodes are contracted into one junction; a longer one is cut
+    at its narrowest branch (two channels that the voxel grid fused). Returns the cycles removed.
+    """
+    removed = 0
+    while _cycle_rank(g) > loops:
+        cyc = _shortest_cycle(g)
+        if not cyc:
+            break
+        nodes = sorted({n for u, v, _ in cyc for n in (u, v)})
+        pos = np.array([g.nodes[n]["position_mm"] for n in nodes])
+        w = np.array([g.nodes[n].get("weight", 1.0) for n in nodes])
+        centre = (w[:, None] * pos).sum(axis=0) / w.sum()
+        r_max = max(float(g.nodes[n]["radius_mm"]) for n in nodes)
+        pts = np.vstack([g.edges[u, v, k]["points_mm"] for u, v, k in cyc])
+        if float(np.max(np.linalg.norm(pts - centre, axis=1))) <= 3.0 * r_max:
+            keep = nodes[0]
+            for u, v, k in cyc:
+                g.remove_edge(u, v, k)
+            for n in nodes[1:]:
+                for _, x, _, d in list(g.edges(n, keys=True, data=True)):
+                    g.add_edge(keep, keep if x in nodes else x, points_mm=_oriented(d, n, n), u0=keep)
+                g.remove_node(n)
+            # The joint's node is its deepest point (the centroid of a bent cycle can lie in the wall).
+            cand = np.vstack([pos, pts])
+            deep = cand[int(np.argmax(radius(cand)))]
+            g.nodes[keep].update(position_mm=deep, radius_mm=r_max, weight=float(w.sum()), kind="junction")
+        else:
+            narrow = min(cyc, key=lambda e: float(np.min(radius(g.edges[e]["points_mm"]))))
+            g.remove_edge(*narrow)
+        removed += 1
+        _merge_degree2(g)
+    return removed
+
+
 def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> None:
     """Cut branch tips where the radius grows faster than ``max_slope`` per mm inward.
 
@@ -913,6 +1022,10 @@ def extract_centerline(
     _contract_junctions(g, s.junction_merge_factor)
     _prune_spurs(g, s.significance, radius)
     _merge_degree2(g)
+    loops = surface_genus(lumen.mesh)
+    if loops is not None and _reduce_cycles(g, loops, radius):
+        _prune_spurs(g, s.significance, radius)
+        _merge_degree2(g)
 
     # Classify and refine node positions.
     for n, d in g.nodes(data=True):
@@ -958,6 +1071,15 @@ def extract_centerline(
                 g.nodes[node]["position_mm"] = p
 
     _trim_tips(g, geo)
+    # A hair that survived the voxel-level pruning collapses in the refinement (to a radius or
+    # less: significance about 0.4) while a real end keeps its reach; judge it once more there.
+    for n in g.nodes:
+        if g.nodes[n]["kind"] == "junction":
+            g.nodes[n]["radius_mm"] = float(radius(g.nodes[n]["position_mm"][None])[0])
+    if _prune_spurs(g, 0.5 * s.significance, radius):
+        for n in g.nodes:
+            if g.degree(n) == 1:
+                g.nodes[n]["kind"] = "end"
 
     # Open vessel ends: mark the nearest end node and extend its branch to the cap centre.
     ends = [n for n in g.nodes if g.nodes[n]["kind"] == "end"]

@@ -21,7 +21,7 @@ from autonav.planning.compare import score_against_pieces
 from autonav.planning.route import plan_route
 from autonav.world import TruthPiece
 
-from .conftest import SEG, to_mesh, tube, union
+from .conftest import SEG, box_corridor, to_mesh, tube, union
 
 
 def _loops(cl) -> int:  # type: ignore[no-untyped-def]
@@ -218,3 +218,112 @@ def test_a_goal_in_a_tip_thinner_than_a_voxel_is_inside_the_lumen():
         pass  # a refusal for the robot's size is right; "outside the lumen" would not be
     with pytest.raises(PointOutsideLumenError):
         plan_route(cl, np.array([2.0, 0.0, 0.0]), np.array([39.8, 1.0, 0.0]), 0.05)
+
+
+# ------------------------------------------------------------------ 6. cycles, hairs, close junctions
+
+
+def test_the_surface_genus_counts_the_lumens_handles(torus):
+    from autonav.planning.centerline import surface_genus
+
+    assert surface_genus(to_mesh(tube((0, 0, 0), (30, 0, 0), 2.0))) == 0
+    assert surface_genus(torus) == 1
+    shifted = torus.copy()
+    shifted.apply_translation((28.0, 0.0, 0.0))  # two rings overlapping on the x axis: two handles
+    rings = [
+        mf.Manifold(
+            mf.Mesh(vert_properties=np.asarray(t.vertices, np.float32), tri_verts=np.asarray(t.faces, np.uint32))
+        )
+        for t in (torus, shifted)
+    ]
+    assert surface_genus(to_mesh(rings[0] + rings[1])) == 2
+    opened = trimesh.Trimesh(torus.vertices, torus.faces[:-4], process=False)
+    assert surface_genus(opened) is None  # holes: no count is trusted
+
+
+def test_a_fan_of_four_cones_is_one_junction_without_small_cycles(tmp_path):
+    """A generated trunk into four cones 97 degrees apart with a sharp joint (its truth from the generator).
+
+    Its medial axis splits into several close branch points joined in small cycles; the surface's
+    genus (0) says no cycle is real, so they are contracted into one junction.
+    """
+    from autonav.worldgen.tree import ConesParams, generate_cones
+
+    gen = generate_cones(
+        ConesParams(
+            n_cones=4,
+            fan_deg=96.944,
+            trunk_length_mm=57.82,
+            trunk_diameter_mm=5.432,
+            cone_length_mm=35.46,
+            junction="sharp",
+            robot_diameter_mm=1.152,
+        ),  # fmt: skip
+        seed=538,
+    )
+    world = gen.world(tmp_path / "cones")
+    cl = extract_centerline(world.lumen)
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (gen.truth.ends, gen.truth.junctions, 0) == (5, 1, 0)
+    sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
+    assert sc.coverage > 0.95 and sc.max_dev_rel <= 0.3
+
+
+def test_a_real_loop_is_kept_when_the_surface_has_a_handle(torus):
+    cl = extract_centerline(torus)
+    assert _loops(cl) == 1 and len(cl.endpoints) == 0
+
+
+def test_junction_cells_next_to_each_other_stay_two_junctions(tmp_path):
+    """A generated 5 x 7 perfect maze of 7 x 7 mm corridors on a 10.1 mm grid, with junction cells side by side."""
+    from autonav.worldgen.maze import MazeParams, generate_maze
+
+    gen = generate_maze(
+        MazeParams(
+            rows=5,
+            cols=7,
+            algorithm="wilson",
+            cell_mm=10.108,
+            width_mm=7.0,
+            height_mm=7.0,
+            robot_diameter_mm=5.0,
+            shape="box",
+        ),  # fmt: skip
+        seed=35,
+    )
+    cl = extract_centerline(gen.world(tmp_path / "maze").lumen)
+    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (13, 11)
+
+
+def test_two_t_junctions_one_cell_apart_stay_two_junctions():
+    """7 x 7 mm square corridors: a bar (0,0)-(40,0) with stems down at x = 10 and up at x = 20 (10 mm apart)."""
+    h = 3.5
+    mesh = union(
+        box_corridor((0, 0, 0), (40, 0, 0), h, 7.0),
+        box_corridor((10, 0, 0), (10, -15, 0), h, 7.0),
+        box_corridor((20, 0, 0), (20, 15, 0), h, 7.0),
+    )
+    cl = extract_centerline(mesh)
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (4, 2, 0)
+    jx = sorted(float(cl.graph.nodes[n]["position_mm"][0]) for n in cl.junctions)
+    assert jx == pytest.approx([10.0, 20.0], abs=1.5)
+
+
+def test_a_hair_left_in_a_narrow_box_maze_is_pruned_after_refinement(tmp_path):
+    """A generated 3 x 5 maze of 4.4 x 4.3 mm corridors on an 8.7 mm grid (its truth from the generator)."""
+    from autonav.worldgen.maze import MazeParams, generate_maze
+
+    gen = generate_maze(
+        MazeParams(
+            rows=3,
+            cols=5,
+            algorithm="kruskal",
+            cell_mm=8.672,
+            width_mm=4.418,
+            height_mm=4.252,
+            robot_diameter_mm=3.0,
+            shape="box",
+        ),  # fmt: skip
+        seed=412,
+    )
+    cl = extract_centerline(gen.world(tmp_path / "maze").lumen)
+    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (4, 2)
