@@ -838,6 +838,35 @@ def _shortest_cycle(g: nx.MultiGraph) -> list[tuple[int, int, int]]:
     return best[1]
 
 
+def _into_joint(
+    joint: FloatArray, r_joint: float, branch: FloatArray, ring: list[FloatArray], radius: RadiusFn
+) -> FloatArray:
+    """A branch's polyline (from its old node) re-attached to a contracted joint's node at ``joint``.
+
+    Straight from the node to the branch's first point from which that segment keeps clear of
+    the wall (half the smaller of the two radii), looked for within three joint radii; the
+    points before it led to a node that is gone. Where every such segment leaves the lumen (a
+    thin branch that bends away where it joins), along the joint's own skeleton: the cycle's
+    polyline ``ring`` (each from the branch's old node) that passes closest to the node.
+    """
+    d = np.linalg.norm(branch - joint, axis=1)
+    r = radius(branch)
+    r0 = float(radius(joint[None])[0])
+    t = np.linspace(0.0, 1.0, 12)[:, None]
+    for i in np.nonzero(d <= 3.0 * r_joint)[0]:
+        seg = joint + t * (branch[i] - joint)
+        if float(np.min(radius(seg))) >= 0.5 * min(float(r[i]), r0):
+            return np.vstack([joint, branch[max(int(i), 1) :]])
+    best: FloatArray | None = None
+    for p in ring:
+        j = int(np.argmin(np.linalg.norm(p - joint, axis=1)))
+        if np.linalg.norm(p[j] - joint) <= 0.5 * r_joint and (best is None or j < len(best)):
+            best = p[: j + 1][::-1]
+    if best is not None:
+        return np.vstack([joint, best[1:], branch[1:]]) if len(best) > 1 else np.vstack([joint, branch[1:]])
+    return np.vstack([joint, branch[1:]])
+
+
 def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
     """Remove the skeleton's cycles beyond the lumen's own ``loops`` (its surface's genus).
 
@@ -859,16 +888,22 @@ def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
         r_max = max(float(g.nodes[n]["radius_mm"]) for n in nodes)
         pts = np.vstack([g.edges[u, v, k]["points_mm"] for u, v, k in cyc])
         if float(np.max(np.linalg.norm(pts - centre, axis=1))) <= 3.0 * r_max:
-            keep = nodes[0]
-            for u, v, k in cyc:
-                g.remove_edge(u, v, k)
-            for n in nodes[1:]:
-                for _, x, _, d in list(g.edges(n, keys=True, data=True)):
-                    g.add_edge(keep, keep if x in nodes else x, points_mm=_oriented(d, n, n), u0=keep)
-                g.remove_node(n)
             # The joint's node is its deepest point (the centroid of a bent cycle can lie in the wall).
             cand = np.vstack([pos, pts])
             deep = cand[int(np.argmax(radius(cand)))]
+            keep = nodes[0]
+            ring = {n: [_oriented(g.edges[e], n, n) for e in cyc if n in e[:2] and e[0] != e[1]] for n in nodes}
+            for u, v, k in cyc:
+                g.remove_edge(u, v, k)
+            for n in nodes:
+                for _, x, k, d in list(g.edges(n, keys=True, data=True)):
+                    if x in nodes and (n == keep or x == keep):
+                        continue  # a chord of the joint: left for the next round
+                    p = _into_joint(deep, r_max, _oriented(d, n, n), ring[n], radius)
+                    g.remove_edge(n, x, k)
+                    g.add_edge(keep, keep if x in nodes else x, points_mm=p, u0=keep)
+                if n != keep:
+                    g.remove_node(n)
             g.nodes[keep].update(position_mm=deep, radius_mm=r_max, weight=float(w.sum()), kind="junction")
         else:
             narrow = min(cyc, key=lambda e: float(np.min(radius(g.edges[e]["points_mm"]))))
