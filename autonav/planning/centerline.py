@@ -867,6 +867,38 @@ def _into_joint(
     return np.vstack([joint, branch[1:]])
 
 
+def _joint_point(
+    g: nx.MultiGraph,
+    nodes: list[int],
+    cyc: list[tuple[int, int, int]],
+    cand: FloatArray,
+    r_joint: float,
+    radius: RadiusFn,
+) -> FloatArray:
+    """Where a contracted joint's node goes: a deep candidate point (at least half the deepest's
+    radius) maximizing the least wall clearance of the straight segments from it to its
+    branches' points about two joint radii out."""
+    rc = radius(cand)
+    cand = cand[rc >= 0.5 * float(rc.max())]
+    inner = {(u, v, k) for u, v, k in cyc}
+    far = []
+    for n in nodes:
+        for u, v, k, d in g.edges(n, keys=True, data=True):
+            if (u, v, k) in inner or (v, u, k) in inner or (u in nodes and v in nodes):
+                continue
+            p = _oriented(d, n, n)
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+            far.append(p[min(int(np.searchsorted(s, 2.0 * r_joint)), len(p) - 1)])
+    if not far or len(cand) == 1:
+        return np.asarray(cand[int(np.argmax(radius(cand)))], float)
+    t = np.linspace(0.0, 1.0, 12)
+    f = np.array(far)
+    # segments (candidate, branch, sample) -> the least clearance per candidate
+    seg = cand[:, None, None, :] + t[None, None, :, None] * (f[None, :, None, :] - cand[:, None, None, :])
+    clear = radius(seg.reshape(-1, 3)).reshape(len(cand), len(f), len(t)).min(axis=(1, 2))
+    return np.asarray(cand[int(np.argmax(clear))], float)
+
+
 def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
     """Remove the skeleton's cycles beyond the lumen's own ``loops`` (its surface's genus).
 
@@ -888,9 +920,9 @@ def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
         r_max = max(float(g.nodes[n]["radius_mm"]) for n in nodes)
         pts = np.vstack([g.edges[u, v, k]["points_mm"] for u, v, k in cyc])
         if float(np.max(np.linalg.norm(pts - centre, axis=1))) <= 3.0 * r_max:
-            # The joint's node is its deepest point (the centroid of a bent cycle can lie in the wall).
-            cand = np.vstack([pos, pts])
-            deep = cand[int(np.argmax(radius(cand)))]
+            # The joint's node: among its deep points (the centroid of a bent cycle can lie in the
+            # wall), the one from which straight segments to its branches keep farthest from it.
+            deep = _joint_point(g, nodes, cyc, np.vstack([pos, centre[None], pts]), r_max, radius)
             keep = nodes[0]
             ring = {n: [_oriented(g.edges[e], n, n) for e in cyc if n in e[:2] and e[0] != e[1]] for n in nodes}
             for u, v, k in cyc:
