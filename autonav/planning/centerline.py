@@ -606,7 +606,7 @@ def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArra
         # A branch whose points sit on a flat ridge (a rectangular corridor) is off centre by a
         # share of its radius along the whole branch; in a round or square channel the shifts
         # are the trilinear field's noise, and the exact-distance ascent is the better estimate.
-        if not ok.any() or np.median(np.abs(shift[ok])) <= 0.1 * float(np.median(r)):
+        if not ok.any() or np.median(np.abs(shift[ok])) <= 0.02 * float(np.median(r)):
             continue
         move = np.where(ok, shift, 0.0)[:, None] * e
         # The offset along a flat ridge varies slowly; per-point wall hits are noisy at the
@@ -617,7 +617,14 @@ def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArra
             span = float(np.median(r)) / max(step, 1e-6)
             for _ in range(int(np.clip(span**2, 1, 50))):
                 move[1:-1] = 0.25 * move[:-2] + 0.5 * move[1:-1] + 0.25 * move[2:]
-        out += move
+        # Only along a ridge: there the wall distance stays as it is (a flat ridge is a segment of
+        # the medial axis), while a move off the axis of a round or square channel loses its own
+        # length of it (the shift there is the trilinear field's noise, the ascent the better
+        # estimate).
+        size = np.linalg.norm(move, axis=1)
+        along = geo.wall_distance(out + move) >= r - 0.5 * size
+        out[along] += move[along]
+        r = geo.wall_distance(out)
     return out
 
 
@@ -875,9 +882,10 @@ def _joint_point(
     r_joint: float,
     radius: RadiusFn,
 ) -> FloatArray:
-    """Where a contracted joint's node goes: a deep candidate point (at least half the deepest's
-    radius) maximizing the least wall clearance of the straight segments from it to its
-    branches' points about two joint radii out."""
+    """Where a contracted joint's node goes: among the candidate points at least half as deep as
+    the deepest, the deepest from which straight segments to its branches' points about two
+    joint radii out keep half the thinnest branch's radius from the wall, else the one whose
+    segments keep farthest from it."""
     rc = radius(cand)
     cand = cand[rc >= 0.5 * float(rc.max())]
     inner = {(u, v, k) for u, v, k in cyc}
@@ -896,7 +904,12 @@ def _joint_point(
     # segments (candidate, branch, sample) -> the least clearance per candidate
     seg = cand[:, None, None, :] + t[None, None, :, None] * (f[None, :, None, :] - cand[:, None, None, :])
     clear = radius(seg.reshape(-1, 3)).reshape(len(cand), len(f), len(t)).min(axis=(1, 2))
-    return np.asarray(cand[int(np.argmax(clear))], float)
+    # The deepest candidate whose segments keep half the thinnest branch's radius; the joint's
+    # ball (and so its branches' significance) is then its widest. Else the clearest one.
+    need = 0.5 * float(np.min(radius(f)))
+    deep_first = np.argsort(-radius(cand), kind="stable")
+    ok = deep_first[clear[deep_first] >= need]
+    return np.asarray(cand[int(ok[0]) if len(ok) else int(np.argmax(clear))], float)
 
 
 def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
