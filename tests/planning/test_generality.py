@@ -1,7 +1,9 @@
 """The failure classes of the generality issue (#14), each on a mesh made here with known truth.
 
 1. a valid boolean-union mesh refused; 2. real one-cell dead ends pruned; 3. a long trunk lost;
-4. a sphere junction read as a small loop; 5. a blob (a closed sphere) and a lumen metres long.
+4. a sphere junction read as a small loop; 5. a blob (a closed sphere) and a lumen metres long;
+6. what the standard suite found after them: small cycles at a fan's joint, a hair that survives
+   the voxel-level pruning, junction cells side by side, corridors a little taller than wide.
 """
 
 from __future__ import annotations
@@ -327,3 +329,22 @@ def test_a_hair_left_in_a_narrow_box_maze_is_pruned_after_refinement(tmp_path):
     )
     cl = extract_centerline(gen.world(tmp_path / "maze").lumen)
     assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (4, 2)
+
+
+def test_corridors_a_little_taller_than_wide_are_centred(tmp_path):
+    """A generated 6 x 4 maze of 4.3 mm wide, 5.0 mm high corridors (its truth from the generator).
+
+    The medial axis is a 0.7 mm vertical segment there; the ridge ascent stops anywhere on it and
+    the centring between the walls must move the points to its middle.
+    """
+    from autonav.worldgen.maze import MazeParams, generate_maze
+
+    gen = generate_maze(
+        MazeParams(rows=6, cols=4, algorithm="kruskal", cell_mm=11.654, width_mm=4.285, height_mm=5.016,
+                   robot_diameter_mm=3.0, shape="box"),  # fmt: skip
+        seed=411,
+    )
+    world = gen.world(tmp_path / "maze")
+    cl = extract_centerline(world.lumen)
+    sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
+    assert sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
