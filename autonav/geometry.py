@@ -26,6 +26,10 @@ FloatArray = NDArray[np.float64]
 _MERGE_DIGITS = 6
 # Up to this many faces every shell gets the exact self-intersection test.
 _EXACT_CHECK_FACES = 50_000
+# Leaf size of the wall samples' k-d tree. Points deep inside a lumen are nearly equidistant from
+# many samples, the k-d tree's worst case; leaves of 64 made those queries 2-3x faster than the
+# default 16 on boxes, cones, trees and blobs (the nearest sample is the same).
+_WALL_LEAF = 64
 
 
 @dataclass(frozen=True)
@@ -538,7 +542,7 @@ class LumenGeometry:
 
     @cached_property
     def _tree(self) -> cKDTree:
-        return cKDTree(self.wall_points_mm)
+        return cKDTree(self.wall_points_mm, leafsize=_WALL_LEAF)
 
     @property
     def wall_tree(self) -> cKDTree:
@@ -728,7 +732,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
     band_vox = 3
     wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
-    tree = cKDTree(wall)
+    tree = cKDTree(wall, leafsize=_WALL_LEAF)
     inside = np.argwhere(mask)
     # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     sdf = np.full(mask.shape, -band_vox * pitch)
