@@ -275,24 +275,28 @@ def test_a_real_loop_is_kept_when_the_surface_has_a_handle(torus):
     assert _loops(cl) == 1 and len(cl.endpoints) == 0
 
 
-def test_junction_cells_next_to_each_other_stay_two_junctions(tmp_path):
-    """A generated 5 x 7 perfect maze of 7 x 7 mm corridors on a 10.1 mm grid, with junction cells side by side."""
+def _generated_box_maze(tmp_path, seed: int, **params):  # type: ignore[no-untyped-def]
+    """A generated maze of rectangular corridors, written and loaded as a world (truth from the generator)."""
     from autonav.worldgen.maze import MazeParams, generate_maze
 
-    gen = generate_maze(
-        MazeParams(
-            rows=5,
-            cols=7,
-            algorithm="wilson",
-            cell_mm=10.108,
-            width_mm=7.0,
-            height_mm=7.0,
-            robot_diameter_mm=5.0,
-            shape="box",
-        ),  # fmt: skip
-        seed=35,
+    gen = generate_maze(MazeParams(shape="box", **params), seed=seed)
+    return gen, gen.world(tmp_path / "maze")
+
+
+def test_junction_cells_next_to_each_other_stay_two_junctions(tmp_path):
+    """A generated 5 x 7 perfect maze of 7 x 7 mm corridors on a 10.1 mm grid, with junction cells side by side."""
+    gen, world = _generated_box_maze(
+        tmp_path,
+        35,
+        rows=5,
+        cols=7,
+        algorithm="wilson",
+        cell_mm=10.108,
+        width_mm=7.0,
+        height_mm=7.0,
+        robot_diameter_mm=5.0,
     )
-    cl = extract_centerline(gen.world(tmp_path / "maze").lumen)
+    cl = extract_centerline(world.lumen)
     assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (13, 11)
 
 
@@ -312,22 +316,18 @@ def test_two_t_junctions_one_cell_apart_stay_two_junctions():
 
 def test_a_hair_left_in_a_narrow_box_maze_is_pruned_after_refinement(tmp_path):
     """A generated 3 x 5 maze of 4.4 x 4.3 mm corridors on an 8.7 mm grid (its truth from the generator)."""
-    from autonav.worldgen.maze import MazeParams, generate_maze
-
-    gen = generate_maze(
-        MazeParams(
-            rows=3,
-            cols=5,
-            algorithm="kruskal",
-            cell_mm=8.672,
-            width_mm=4.418,
-            height_mm=4.252,
-            robot_diameter_mm=3.0,
-            shape="box",
-        ),  # fmt: skip
-        seed=412,
+    gen, world = _generated_box_maze(
+        tmp_path,
+        412,
+        rows=3,
+        cols=5,
+        algorithm="kruskal",
+        cell_mm=8.672,
+        width_mm=4.418,
+        height_mm=4.252,
+        robot_diameter_mm=3.0,
     )
-    cl = extract_centerline(gen.world(tmp_path / "maze").lumen)
+    cl = extract_centerline(world.lumen)
     assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (4, 2)
 
 
@@ -337,14 +337,17 @@ def test_corridors_a_little_taller_than_wide_are_centred(tmp_path):
     The medial axis is a 0.7 mm vertical segment there; the ridge ascent stops anywhere on it and
     the centring between the walls must move the points to its middle.
     """
-    from autonav.worldgen.maze import MazeParams, generate_maze
-
-    gen = generate_maze(
-        MazeParams(rows=6, cols=4, algorithm="kruskal", cell_mm=11.654, width_mm=4.285, height_mm=5.016,
-                   robot_diameter_mm=3.0, shape="box"),  # fmt: skip
-        seed=411,
+    _, world = _generated_box_maze(
+        tmp_path,
+        411,
+        rows=6,
+        cols=4,
+        algorithm="kruskal",
+        cell_mm=11.654,
+        width_mm=4.285,
+        height_mm=5.016,
+        robot_diameter_mm=3.0,
     )
-    world = gen.world(tmp_path / "maze")
     cl = extract_centerline(world.lumen)
     sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
     assert sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
