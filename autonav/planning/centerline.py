@@ -7,12 +7,15 @@ Method (chosen and measured against VMTK, see ``experiments/bench_centerline.py`
 2. voxelize by ray parity, 3-D thinning (Lee 1994, scikit-image) for the topology;
 3. trace the voxel skeleton into branches between endpoints and junctions, prune terminal
    branches that reach fewer than 2.5 of their own radii beyond their junction's inscribed
-   sphere (:func:`branch_significance`), contract junctions whose inscribed spheres overlap;
+   sphere (:func:`branch_significance`), contract junctions whose inscribed spheres overlap,
+   and keep only as many independent cycles as the surface has handles (:func:`surface_genus`):
+   a smaller cycle inside a joint becomes one junction, a longer one is cut at its narrowest;
 4. refine every point off the voxel grid: gradient ascent of the exact wall distance
    (a k-d tree of dense wall samples) in the plane normal to the branch, which puts the
    point on the medial ridge; the radius is the wall distance there (the maximal
    inscribed sphere). Junction nodes are refined in 3-D (a local maximum of the distance).
-   A branch on the flat ridge of a rectangular corridor is then centred between opposite walls.
+   A branch on the flat ridge of a rectangular corridor is then centred between opposite walls,
+   and a terminal branch that the refinement collapsed (a hair) is pruned.
 
 All positions are mm in the twin frame (the mesh's own frame).
 """
@@ -933,8 +936,8 @@ def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
         r_max = max(float(g.nodes[n]["radius_mm"]) for n in nodes)
         pts = np.vstack([g.edges[u, v, k]["points_mm"] for u, v, k in cyc])
         if float(np.max(np.linalg.norm(pts - centre, axis=1))) <= 3.0 * r_max:
-            # The joint's node: among its deep points (the centroid of a bent cycle can lie in the
-            # wall), the one from which straight segments to its branches keep farthest from it.
+            # The joint's node: its deepest point that reaches its branches in straight segments
+            # clear of the wall (the centroid of a bent cycle can lie in the wall).
             deep = _joint_point(g, nodes, cyc, np.vstack([pos, centre[None], pts]), r_max, radius)
             keep = nodes[0]
             ring = {n: [_oriented(g.edges[e], n, n) for e in cyc if n in e[:2] and e[0] != e[1]] for n in nodes}
