@@ -362,42 +362,25 @@ def _union_crossing_shells(shells: list[trimesh.Trimesh], source: str) -> tuple[
     return out, joined
 
 
-def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDArray[np.bool_], FloatArray]:
-    """Inside mask of a closed mesh by ray parity along z.
+def _rasterize(
+    xy: FloatArray,
+    z: FloatArray,
+    group: NDArray[np.int64],
+    i0: NDArray[np.int64],
+    ni: NDArray[np.int64],
+    shape: NDArray[np.int64],
+    parity: NDArray[np.uint8],
+) -> None:
+    """Toggle ``parity`` (flat (nx, ny, nz + 1)) where the triangles ``group`` cross the z columns.
 
-    Parameters
-    ----------
-    mesh : trimesh.Trimesh
-        Closed surface, mm.
-    pitch_mm : float
-        Voxel edge length, mm.
-    pad : int
-        Empty voxels added on each side.
-
-    Returns
-    -------
-    mask : (nx, ny, nz) bool
-        True at voxel centres inside the surface.
-    origin_mm : (3,) float
-        Centre of voxel (0, 0, 0), mm.
+    ``xy`` (m, 3, 2) and ``z`` (m, 3) are the triangles in voxel units; ``i0`` and ``ni`` the first
+    grid line x = i each one spans and how many.
     """
-    lo, hi = mesh.bounds
-    # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
-    origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
-    shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
-    tri = np.asarray(mesh.triangles)  # (m, 3, 3)
-    xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
-    z = (tri[:, :, 2] - origin[2]) / pitch_mm
-    nz = shape[2] + 1
-    parity = np.zeros(shape[0] * shape[1] * nz, dtype=np.uint8)
-    # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
-    # columns between its two edges there (a long diagonal sliver's bounding box holds
-    # millions of columns it does not cover). Pairs of (triangle, line) first ...
-    i0 = np.ceil(xy[:, :, 0].min(1)).astype(np.int64)
-    i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
-    ni = np.maximum(i1 - i0 + 1, 0)
-    t_line = np.repeat(np.arange(len(tri)), ni)
-    line = np.arange(len(t_line)) - np.repeat(np.cumsum(ni) - ni, ni) + i0[t_line]
+    nz = int(shape[2]) + 1
+    # Pairs of (triangle, line) first ...
+    n_g = ni[group]
+    t_line = np.repeat(group, n_g)
+    line = np.arange(len(t_line)) - np.repeat(np.cumsum(n_g) - n_g, n_g) + i0[t_line]
     x = line.astype(float)
     y_lo = np.full(len(t_line), np.inf)
     y_hi = np.full(len(t_line), -np.inf)
@@ -445,6 +428,51 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
         k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
         lin = (gi * shape[1] + gj) * nz + k
         parity ^= (np.bincount(lin, minlength=len(parity)) & 1).astype(np.uint8)
+
+
+def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDArray[np.bool_], FloatArray]:
+    """Inside mask of a closed mesh by ray parity along z.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed surface, mm.
+    pitch_mm : float
+        Voxel edge length, mm.
+    pad : int
+        Empty voxels added on each side.
+
+    Returns
+    -------
+    mask : (nx, ny, nz) bool
+        True at voxel centres inside the surface.
+    origin_mm : (3,) float
+        Centre of voxel (0, 0, 0), mm.
+    """
+    lo, hi = mesh.bounds
+    # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
+    origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
+    shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
+    tri = np.asarray(mesh.triangles)  # (m, 3, 3)
+    xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
+    z = (tri[:, :, 2] - origin[2]) / pitch_mm
+    nz = shape[2] + 1
+    parity = np.zeros(shape[0] * shape[1] * nz, dtype=np.uint8)
+    # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
+    # columns between its two edges there (a long diagonal sliver's bounding box holds
+    # millions of columns it does not cover).
+    i0 = np.ceil(xy[:, :, 0].min(1)).astype(np.int64)
+    i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
+    ni = np.maximum(i1 - i0 + 1, 0)
+    # Triangles in groups of about 2M (triangle, line) pairs, and their (triangle, column) pairs
+    # in chunks of about 2M, so memory stays bounded however long the faces are.
+    cut = np.searchsorted(np.cumsum(ni), np.arange(2_000_000, int(ni.sum()) + 2_000_000, 2_000_000))
+    t0 = 0
+    for t1 in np.unique(np.concatenate([np.minimum(cut + 1, len(tri)), [len(tri)]])):
+        group = np.arange(t0, int(t1))
+        t0 = int(t1)
+        if len(group):
+            _rasterize(xy, z, group, i0, ni, shape, parity)
     toggles = parity.reshape(shape[0], shape[1], nz)
     mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
