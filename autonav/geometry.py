@@ -744,6 +744,29 @@ def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 3000) -> float:
     return float(2.0 * np.percentile(r, 0.2))
 
 
+def inside_distance(mask: NDArray[np.bool_], pitch: float = 1.0) -> FloatArray:
+    """Euclidean distance of each inside voxel centre to the nearest outside voxel centre.
+
+    Parameters
+    ----------
+    mask : (nx, ny, nz) or (nx, ny) bool
+        Inside voxels; the array's border counts as inside where the mask is (as scipy's EDT).
+    pitch : float
+        Voxel edge, in the unit wanted (mm for a lumen grid, 1 for voxels).
+
+    Returns
+    -------
+    (nx, ny, nz) or (nx, ny) float
+        0 outside.
+    """
+    import edt
+
+    # seung-lab's edt: the same exact transform as scipy.ndimage.distance_transform_edt (to float32
+    # rounding) at 5-20x the speed on lumen boxes, without scipy's int32 feature-index arrays.
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    return np.asarray(edt.edt(m, anisotropy=(float(pitch),) * m.ndim, black_border=False, parallel=1), np.float64)
+
+
 def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeometry:
     """Voxelize a lumen and build its signed-distance field.
 
@@ -772,7 +795,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         band = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
     else:
         # Inside: voxel-centre EDT (biased by half a voxel), replaced by exact distances near the wall.
-        d_in = ndimage.distance_transform_edt(mask, sampling=pitch)
+        d_in = inside_distance(mask, pitch)
         sdf[mask] = d_in[mask] - 0.5 * pitch
         band = (ndimage.binary_dilation(mask, iterations=band_vox) & ~mask) | (mask & (sdf < band_vox * pitch))
     idx = np.argwhere(band)

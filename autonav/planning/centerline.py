@@ -38,6 +38,7 @@ from autonav.geometry import (
     LumenGeometry,
     LumenMesh,
     auto_pitch,
+    inside_distance,
     lumen_geometry,
     prepare_lumen,
     surface_samples,
@@ -193,11 +194,60 @@ def _skeleton(mask: NDArray[np.bool_], edt: FloatArray) -> NDArray[np.bool_]:
     for c in range(1, n + 1):
         if not (sk & (lab == c)).any():
             sk[np.unravel_index(np.argmax(np.where(lab == c, edt, -1)), mask.shape)] = True
+    cover = _BallCover(mask, edt, np.argwhere(sk))
     for _ in range(8):
-        added = _recover_lost_branches(mask, edt, sk)
-        if not added:
+        new = _recover_lost_branches(mask, edt, sk, cover)
+        if not len(new):
             break
+        cover.add(new)
     return sk
+
+
+class _BallCover:
+    """How far each inside voxel lies outside the skeleton's inscribed balls, in voxels.
+
+    ``excess`` is (distance - ball radius) to the nearest voxel of the thinned skeleton, lowered
+    by any added voxel (among its 8 nearest) whose ball comes closer; ``r_near`` is the thinned
+    skeleton's ball radius there, the scale a lost part is judged by. Both taken afresh from the
+    nearest voxel after each pass, a shallow voxel added by the recovery made its neighbours look
+    more lost, and each pass grew hairs for the next. Now the excess only falls and the scale stays,
+    so the lost part only shrinks, and a pass updates it from the new voxels alone.
+    """
+
+    def __init__(self, mask: NDArray[np.bool_], edt: FloatArray, sk_idx: NDArray[np.int64]) -> None:
+        from scipy.spatial import cKDTree
+
+        self.edt = edt
+        self.inside = np.argwhere(mask)
+        tree = cKDTree(sk_idx)
+        _, j1 = tree.query(self.inside)
+        self.r_near = edt[tuple(sk_idx[j1].T)]
+        # From the thinned skeleton, a thin curve, the nearest voxel's ball is the one that counts.
+        self.excess = np.linalg.norm(self.inside - sk_idx[j1], axis=1) - self.r_near
+
+    def add(self, new_idx: NDArray[np.int64]) -> None:
+        """Take skeleton voxels ``new_idx`` (m, 3) into the cover."""
+        from scipy.spatial import cKDTree
+
+        # Voxels at or under 2 voxels of excess are never lost, and the excess only falls.
+        rows = np.flatnonzero(self.excess > 2.0)
+        if not len(rows) or not len(new_idx):
+            return
+        k = min(8, len(new_idx))
+        d_k, j_k = cKDTree(new_idx).query(self.inside[rows], k=k)
+        d_k, j_k = d_k.reshape(len(rows), k), j_k.reshape(len(rows), k)
+        r_k = self.edt[tuple(new_idx[j_k.ravel()].T)].reshape(j_k.shape)
+        ex_k = d_k - r_k
+        best = np.argmin(ex_k, axis=1)
+        self.excess[rows] = np.minimum(self.excess[rows], ex_k[np.arange(len(rows)), best])
+
+    def grids(self, shape: tuple[int, ...]) -> tuple[FloatArray, FloatArray]:
+        """(excess, r_near) on the full grid, 0 outside."""
+        excess = np.zeros(shape)
+        r_near = np.zeros(shape)
+        excess[tuple(self.inside.T)] = self.excess
+        r_near[tuple(self.inside.T)] = self.r_near
+        return excess, r_near
 
 
 class _SideWalls:
@@ -239,7 +289,7 @@ def _is_flat(mask: NDArray[np.bool_], depth: FloatArray) -> bool:
     from skimage.morphology import skeletonize
 
     proj = mask.any(axis=2)
-    d2 = ndimage.distance_transform_edt(proj)
+    d2 = inside_distance(proj)
     sk2 = skeletonize(proj)
     if not sk2.any():
         return False
@@ -268,25 +318,19 @@ def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray) -> NDArray[np.boo
     return sk
 
 
-def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray[np.bool_]) -> int:
-    from scipy.spatial import cKDTree
-
-    inside = np.argwhere(mask)
-    sk_idx = np.argwhere(sk)
-    d_near, j = cKDTree(sk_idx).query(inside)
-    dist = np.zeros(mask.shape)
-    r_near = np.zeros(mask.shape)
-    dist[tuple(inside.T)] = d_near
-    r_near[tuple(inside.T)] = edt[tuple(sk_idx[j].T)]
-    excess = np.where(mask, dist - r_near, 0.0)
+def _recover_lost_branches(
+    mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray[np.bool_], cover: _BallCover
+) -> NDArray[np.int64]:
+    """Add to ``sk`` a path from each lost branch to the skeleton; returns the voxels added (m, 3)."""
+    excess, r_near = cover.grids(mask.shape)
     # A lost branch sticks out of the skeleton's balls by more than its own radius.
     lost = excess > np.maximum(2.0, 0.75 * r_near)
     if not lost.any():
-        return 0
+        return np.zeros((0, 3), np.int64)
     lab, n = ndimage.label(lost, structure=np.ones((3, 3, 3)))
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     boxes = ndimage.find_objects(lab)
-    added = 0
+    added: list[NDArray[np.int64]] = []
     for c in range(1, n + 1):
         box = boxes[c - 1]
         if box is None or sizes[c] < 8:
@@ -300,9 +344,9 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
         # A corner pocket is no branch: a lost branch holds axis voxels as deep as its neighbours.
         if e_max < 0.5 * r_max:
             continue
-        # Tip: the deepest-axis voxel farthest from the skeleton.
+        # Tip: the deepest-axis voxel farthest outside the skeleton's balls.
         deep = comp_b & (edt_b >= 0.8 * e_max)
-        tip_b = np.unravel_index(np.argmax(np.where(deep, dist[box], -1)), comp_b.shape)
+        tip_b = np.unravel_index(np.argmax(np.where(deep, excess[box], -np.inf)), comp_b.shape)
         tip = tuple(int(t) + int(s_.start) for t, s_ in zip(tip_b, box, strict=True))
         # Search region: the lost part grown until it touches the skeleton. The lost part ends
         # where it comes within r + max(2, 0.75 r) of the skeleton, so grow by more than that.
@@ -310,7 +354,7 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
         sl = tuple(slice(max(0, int(s_.start) - grow), int(s_.stop) + grow) for s_ in box)
         # Only voxels within ``grow`` of the lost part: the bounding box of a long diagonal branch
         # is mostly other lumen, and the path search's memory grows with its voxel count.
-        near = ndimage.distance_transform_edt(~(lab[sl] == c)) <= grow
+        near = inside_distance(lab[sl] != c) <= grow
         sub_mask = mask[sl] & near
         sub_sk = sk[sl] & near
         if not sub_sk.any():
@@ -323,33 +367,35 @@ def _recover_lost_branches(mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray
         off = np.array([s_.start for s_ in sl])
         pts = path + off
         sk[tuple(pts.T)] = True
-        added += 1
-    return added
+        added.append(pts)
+    return np.vstack(added) if added else np.zeros((0, 3), np.int64)
 
 
 def _cheapest_path(
     mask: NDArray[np.bool_], edt: FloatArray, start: tuple[int, ...], targets: NDArray[np.bool_]
 ) -> NDArray[np.int64] | None:
-    idx = np.argwhere(mask)
-    lin = np.full(mask.shape, -1, np.int64)
-    lin[tuple(idx.T)] = np.arange(len(idx))
-    cost = 1.0 / np.maximum(edt[tuple(idx.T)], 1e-3) ** 2
-    r, c, step = _neighbour_pairs(idx, lin)
-    graph = sparse.csr_matrix((step * 0.5 * (cost[r] + cost[c]), (r, c)), shape=(len(idx),) * 2)
-    s = lin[start]
-    if s < 0:
+    """Least-cost 26-connected voxel path from ``start`` to the nearest ``targets`` voxel, (k, 3).
+
+    A step costs its length times the mean of its two voxels' 1/depth^2. scikit-image's
+    minimum-cost-path search (Dijkstra on the grid, stopping at the first target reached) with
+    the same weights as a sparse-graph Dijkstra over the whole region, at a fraction of its time
+    and memory.
+    """
+    from skimage.graph import MCP_Geometric
+
+    if not mask[start]:
         return None
-    d, pred = sparse.csgraph.dijkstra(graph, indices=int(s), return_predecessors=True)
-    tgt = lin[targets & mask]
-    tgt = tgt[tgt >= 0]
-    if not len(tgt) or not np.isfinite(d[tgt]).any():
+    ends = np.argwhere(targets & mask)
+    if not len(ends):
         return None
-    cur = int(tgt[np.argmin(d[tgt])])
-    out = [cur]
-    while cur != s and pred[cur] >= 0:
-        cur = int(pred[cur])
-        out.append(cur)
-    return idx[np.array(out[::-1])]
+    cost = np.where(mask, 1.0 / np.maximum(edt, 1e-3) ** 2, np.inf)
+    mcp = MCP_Geometric(cost, fully_connected=True)
+    cum, _ = mcp.find_costs([start], ends=[tuple(e) for e in ends], find_all_ends=False)
+    reached = np.isfinite(cum[tuple(ends.T)])
+    if not reached.any():
+        return None
+    end = tuple(int(v) for v in ends[np.flatnonzero(reached)[0]])
+    return np.asarray(mcp.traceback(end), np.int64)
 
 
 def _neighbour_pairs(
@@ -1006,7 +1052,7 @@ def _radius_fn(geo: LumenGeometry, flat: bool) -> RadiusFn:
     if not flat:
         return lambda p: np.asarray(geo.sdf(p))
     mask = np.asarray(geo.mask)
-    d2 = ndimage.distance_transform_edt(mask.any(axis=2)) * geo.pitch_mm - 0.5 * geo.pitch_mm
+    d2 = inside_distance(mask.any(axis=2), geo.pitch_mm) - 0.5 * geo.pitch_mm
 
     def r2(p: FloatArray) -> FloatArray:
         q = (np.atleast_2d(p)[:, :2] - geo.origin_mm[:2]) / geo.pitch_mm
