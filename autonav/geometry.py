@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -744,7 +744,7 @@ def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 3000) -> float:
     return float(2.0 * np.percentile(r, 0.2))
 
 
-def inside_distance(mask: NDArray[np.bool_], pitch: float = 1.0) -> FloatArray:
+def inside_distance(mask: ArrayLike, pitch: float = 1.0) -> FloatArray:
     """Euclidean distance of each inside voxel centre to the nearest outside voxel centre.
 
     Parameters
