@@ -115,7 +115,13 @@ def _rtree_pairs(lo: FloatArray, hi: FloatArray) -> IntArray:
 
     prop = rtree.index.Property()
     prop.dimension = 3
-    idx = rtree.index.Index(((i, (*lo[i], *hi[i]), None) for i in range(len(lo))), properties=prop)
+    lo = np.ascontiguousarray(lo, np.float64)
+    hi = np.ascontiguousarray(hi, np.float64)
+    try:
+        # Bulk load from arrays (libspatialindex >= 2.1): 20x faster than a Python stream of boxes.
+        idx = rtree.index.Index((np.arange(len(lo), dtype=np.int64), lo, hi), properties=prop)
+    except NotImplementedError:
+        idx = rtree.index.Index(((i, (*lo[i], *hi[i]), None) for i in range(len(lo))), properties=prop)
     ids, counts = idx.intersection_v(lo, hi)
     src = np.repeat(np.arange(len(lo)), np.asarray(counts, np.int64))
     ids = np.asarray(ids, np.int64)
