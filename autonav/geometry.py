@@ -662,14 +662,14 @@ def wall_spacing(pitch_mm: float) -> float:
 
 
 def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxels: float = 1.5e6) -> float:
-    """Voxel pitch that resolves the thinnest channel with about 6 voxels, capped in count.
+    """Voxel pitch that resolves the thinnest channel with about 5 voxels, capped in count.
 
     Two caps: the dense grid (the bounding box, ``max_voxels``: memory) and the voxels inside
     the lumen (``max_inside_voxels``: the work of thinning and tracing). A sparse 3-D tree
     fills little of its box, so the box cap allows it a finer pitch than a compact lumen.
     """
     thin = thinnest_diameter(lumen)
-    pitch = float(np.clip(thin / 6.0, 0.05, 1.0))
+    pitch = float(np.clip(thin / 5.0, 0.05, 1.0))
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
     # The caps win over the 1 mm ceiling, so a lumen metres long still gets a grid that fits.
     return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))

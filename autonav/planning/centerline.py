@@ -241,13 +241,20 @@ class _BallCover:
         best = np.argmin(ex_k, axis=1)
         self.excess[rows] = np.minimum(self.excess[rows], ex_k[np.arange(len(rows)), best])
 
-    def grids(self, shape: tuple[int, ...]) -> tuple[FloatArray, FloatArray]:
-        """(excess, r_near) on the full grid, 0 outside."""
-        excess = np.zeros(shape)
-        r_near = np.zeros(shape)
-        excess[tuple(self.inside.T)] = self.excess
-        r_near[tuple(self.inside.T)] = self.r_near
-        return excess, r_near
+    def lost(self, shape: tuple[int, ...]) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
+        """Lost voxels (outside the balls by more than max(2, 0.75 r)) and their excess and r.
+
+        Returns (lost, excess, r_near) on the full grid; excess and r_near are set only where lost.
+        """
+        rows = np.flatnonzero(self.excess > np.maximum(2.0, 0.75 * self.r_near))
+        at = tuple(self.inside[rows].T)
+        lost = np.zeros(shape, bool)
+        lost[at] = True
+        excess = np.zeros(shape, np.float32)
+        r_near = np.zeros(shape, np.float32)
+        excess[at] = self.excess[rows]
+        r_near[at] = self.r_near[rows]
+        return lost, excess, r_near
 
 
 class _SideWalls:
@@ -322,9 +329,8 @@ def _recover_lost_branches(
     mask: NDArray[np.bool_], edt: FloatArray, sk: NDArray[np.bool_], cover: _BallCover
 ) -> NDArray[np.int64]:
     """Add to ``sk`` a path from each lost branch to the skeleton; returns the voxels added (m, 3)."""
-    excess, r_near = cover.grids(mask.shape)
     # A lost branch sticks out of the skeleton's balls by more than its own radius.
-    lost = excess > np.maximum(2.0, 0.75 * r_near)
+    lost, excess, r_near = cover.lost(mask.shape)
     if not lost.any():
         return np.zeros((0, 3), np.int64)
     lab, n = ndimage.label(lost, structure=np.ones((3, 3, 3)))
@@ -566,7 +572,7 @@ def _ridge_ascent(
     """Move points uphill on the wall-distance field, in the normal plane when tangents are given.
 
     Each point keeps its own step, halved when a step does not increase the distance;
-    points whose step fell below 1e-3 of the first step stop. The distance is unsigned, so
+    points whose step fell below 1e-2 of the first step stop (a 0.005-voxel move). The distance is unsigned, so
     with ``inside`` (signed distance, positive inside) a step that would leave the lumen is
     refused: a point that starts near a wall must not climb away from it on the outside.
     """
@@ -590,7 +596,7 @@ def _ridge_ascent(
         ib = active[better]
         p[ib], d[ib], q[ib] = trial[better], d2[better], q2[better]
         alpha[active[~better]] *= 0.5
-        active = active[alpha[active] > 1e-3 * step0]
+        active = active[alpha[active] > 1e-2 * step0]
         if len(active) == 0:
             break
     return p
