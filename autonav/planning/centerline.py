@@ -241,7 +241,7 @@ class _BallCover:
         best = np.argmin(ex_k, axis=1)
         self.excess[rows] = np.minimum(self.excess[rows], ex_k[np.arange(len(rows)), best])
 
-    def lost(self, shape: tuple[int, ...]) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
+    def lost(self, shape: tuple[int, ...]) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.float32]]:
         """Lost voxels (outside the balls by more than max(2, 0.75 r)) and their excess and r.
 
         Returns (lost, excess, r_near) on the full grid; excess and r_near are set only where lost.
