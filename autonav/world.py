@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from autonav.errors import MeshError, UnknownWorldError, WorldError
-from autonav.geometry import LumenGeometry, LumenMesh, lumen_geometry, prepare_lumen, read_mesh
+from autonav.geometry import LumenGeometry, LumenMesh, lumen_geometry, prepare_lumen, read_mesh, winding_number
 from autonav.validate import MAX_PULSE_RATE_PPS, MAX_WORLD_IMAGE_SIDE_PX, range_text
 
 ROBOT_KINDS = ("helix", "bead")
@@ -501,7 +501,7 @@ def load_world(path: str | Path) -> World:
     twin_p, lumen_p, lumen = _load_meshes(r, p.parent)
     # Points must lie in the lumen: check with the exact wall distance + inside test.
     pts = np.array([start.position_mm] + [g.position_mm for g in goals])
-    inside = lumen.mesh.contains(pts)
+    inside = winding_number(lumen.mesh, pts) > 0.5
     keys = ["start.position_mm"] + [f"goals[{i}].position_mm" for i in range(len(goals))]
     for k, ok, q in zip(keys, inside, pts, strict=True):
         if not ok:
