@@ -589,6 +589,75 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     return (pts, ti) if return_faces else pts
 
 
+class CoarseWalls:
+    """Wall samples thinned level by level, for nearest-wall queries deep inside a lumen.
+
+    Level k keeps one sample per cube of ``spacing * 2**k``. Near the centre of a round lumen
+    every sample is about as far as the nearest, the k-d tree's worst case (a 20 mm chamber:
+    5 ms a query); a point ``d`` from the wall needs no finer samples than about ``d / 8`` for its
+    distance to within 0.5 % (the sagitta h^2 / 8d between samples spaced h), so it asks the
+    level that fine and the queries visit about 4**k times fewer samples. Levels are built when
+    first asked.
+
+    Parameters
+    ----------
+    points_mm : (n, 3) float, mm
+        The finest wall samples.
+    spacing_mm : float
+        Their spacing, mm.
+    tree : cKDTree, optional
+        A k-d tree of ``points_mm`` already built (level 0).
+    """
+
+    REL_SPACING = 0.125
+    MAX_LEVEL = 12
+
+    def __init__(self, points_mm: FloatArray, spacing_mm: float, tree: cKDTree | None = None) -> None:
+        self.spacing_mm = float(spacing_mm)
+        self._points = np.asarray(points_mm, float)
+        self._levels: dict[int, tuple[NDArray[np.int64], cKDTree]] = {}
+        if tree is not None:
+            self._levels[0] = (np.arange(len(self._points)), tree)
+
+    def level_for(self, depth_mm: FloatArray) -> NDArray[np.int64]:
+        """Coarsest level whose spacing is at most ``REL_SPACING`` x the depth, (n,) int."""
+        ratio = self.REL_SPACING * np.maximum(np.asarray(depth_mm, float), 0.0) / self.spacing_mm
+        with np.errstate(divide="ignore"):
+            k = np.floor(np.log2(np.maximum(ratio, 1e-300)))
+        return np.clip(k, 0, self.MAX_LEVEL).astype(np.int64)
+
+    def _level(self, k: int) -> tuple[NDArray[np.int64], cKDTree]:
+        if k not in self._levels:
+            pts = self._points
+            ids = np.arange(len(pts))
+            if k > 0:
+                cell = self.spacing_mm * 2**k
+                key = np.floor((pts - pts.min(axis=0)) / cell).astype(np.int64)
+                dims = key.max(axis=0) + 1
+                lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+                _, first = np.unique(lin, return_index=True)
+                ids = np.sort(first)
+            self._levels[k] = (ids, cKDTree(pts[ids], leafsize=_WALL_LEAF))
+        return self._levels[k]
+
+    def nearest_ids(self, points_mm: FloatArray, level: NDArray[np.int64]) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Distance (n,) mm and index into ``points_mm`` of each point's nearest sample at its level."""
+        p = np.atleast_2d(points_mm)
+        d = np.empty(len(p))
+        out = np.empty(len(p), np.int64)
+        for k in np.unique(level):
+            sel = np.flatnonzero(level == k)
+            ids, tree = self._level(int(k))
+            d[sel], i = tree.query(p[sel])
+            out[sel] = ids[i]
+        return d, out
+
+    def nearest(self, points_mm: FloatArray, level: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+        """Distance (n,) and nearest sample (n, 3) of each point at its level, mm."""
+        d, i = self.nearest_ids(points_mm, level)
+        return d, self._points[i]
+
+
 @dataclass(frozen=True)
 class LumenGeometry:
     """Derived, read-only geometry of a lumen: voxel mask, SDF and exact wall distance.
@@ -633,6 +702,11 @@ class LumenGeometry:
         """Distance (n,) and nearest wall sample (n, 3), mm."""
         d, i = self._tree.query(np.atleast_2d(points_mm))
         return d, self.wall_points_mm[i]
+
+    @cached_property
+    def coarse_walls(self) -> CoarseWalls:
+        """The wall samples thinned for deep queries (built once, shared read-only)."""
+        return CoarseWalls(self.wall_points_mm, wall_spacing(self.pitch_mm), self._tree)
 
     def wall_planes(self, within_mm: float) -> NDArray[np.float32]:
         """Tangent plane of the nearest wall at inside voxel centres near it, (nx, ny, nz, 4) float32.

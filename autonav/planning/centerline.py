@@ -35,6 +35,7 @@ from scipy import ndimage, sparse
 
 from autonav.errors import MeshError, SettingsError
 from autonav.geometry import (
+    CoarseWalls,
     LumenGeometry,
     LumenMesh,
     auto_pitch,
@@ -580,8 +581,22 @@ def _ridge_ascent(
     if iters == 0 or len(p) == 0:
         return p
     alpha = np.full(len(p), step0)
-    d, q = geo.nearest_wall(p)
+    coarse = getattr(geo, "coarse_walls", None)
+    if isinstance(coarse, CoarseWalls):
+        # Deep points ask thinned wall samples (their distance within 0.2 %), each point one level
+        # throughout so that its steps compare like with like.
+        level = coarse.level_for(np.asarray(geo.sdf(p)))  # type: ignore[attr-defined]
+
+        def near(x: FloatArray, at: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+            return coarse.nearest(x, level[at])
+
+    else:
+
+        def near(x: FloatArray, at: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+            return geo.nearest_wall(x)
+
     active = np.arange(len(p))
+    d, q = near(p, active)
     for _ in range(iters):
         g = p[active] - q[active]
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
@@ -589,7 +604,7 @@ def _ridge_ascent(
             t = tangents[active]
             g -= np.einsum("ij,ij->i", g, t)[:, None] * t
         trial = p[active] + alpha[active, None] * g
-        d2, q2 = geo.nearest_wall(trial)
+        d2, q2 = near(trial, active)
         better = d2 > d[active]
         if inside is not None:
             better &= inside(trial) > 0
