@@ -7,7 +7,8 @@ For every stratum and family: lumens, refused (a valid mesh the loader refused),
 right (ends, junctions and loops equal the truth's), lumens whose mean deviation exceeds 0.1 r or
 whose max deviation exceeds 0.3 r (outside the junctions' overlap zones r / sin(theta / 2) and
 1.5 r at ends), the median over lumens of the median radius error, the centerline's seconds
-(median and max) and peak MB, and the planner: right, and right on the worlds whose graph is right
+(median and max), the seconds per lumen as a user waits for them (loading the mesh with its checks
+plus the centerline: median, max, and how many over the issue's 2 s) and peak MB, and the planner: right, and right on the worlds whose graph is right
 (plans whose robot is within a voxel of the largest that fits are borderline and counted apart).
 Writes ``generality.json`` next to each ``runs.csv``.
 """
@@ -46,6 +47,7 @@ def summarize(rows: list[dict[str, str]]) -> dict[str, dict[str, Any]]:
         ps = [p for p in plan if p["world_key"] in keys]
         ps_right = [p for p in ps if p["world_key"] in graph_right]
         t = [_f(x["centerline_s"]) for x in xs if x["centerline_s"]]
+        tl = [_f(x["centerline_s"]) + _f(x["load_s"]) for x in xs if x["centerline_s"] and x["load_s"]]
         mem = [_f(x["peak_mem_mb"]) for x in xs if x["peak_mem_mb"]]
         rad = [_f(x["radius_err_rel"]) for x in xs if x["radius_err_rel"]]
         out[name] = {
@@ -58,6 +60,9 @@ def summarize(rows: list[dict[str, str]]) -> dict[str, dict[str, Any]]:
             "median_radius_err": round(statistics.median(rad), 4) if rad else None,
             "centerline_s_median": round(statistics.median(t), 3) if t else None,
             "centerline_s_max": round(max(t), 3) if t else None,
+            "lumen_s_median": round(statistics.median(tl), 3) if tl else None,
+            "lumen_s_max": round(max(tl), 3) if tl else None,
+            "lumen_s_over_2": sum(1 for x in tl if x > 2.0),
             "peak_mb_max": round(max(mem), 1) if mem else None,
             # A plan whose robot is within a voxel of the largest that fits is "borderline" (ok
             # empty): neither answer is wrong there, so it is counted apart.
@@ -79,7 +84,7 @@ def main() -> None:
         print(f"\n{d}")
         print(
             f"{'group':28s} {'n':>4} {'refused':>7} {'topo':>9} {'mean>.1r':>8} {'max>.3r':>7} {'rad err':>7} "
-            f"{'t med s':>7} {'t max s':>7} {'MB max':>7} {'plan right':>11} {'on right graphs':>15} {'borderline':>10}"
+            f"{'t med s':>7} {'t max s':>7} {'lumen s':>7} {'max':>6} {'>2 s':>5} {'MB max':>7} {'plan right':>11} {'on right graphs':>15} {'borderline':>10}"
         )
         for name, v in s.items():
             topo = f"{v['topology_right']}/{v['lumens']}"
@@ -88,7 +93,8 @@ def main() -> None:
             print(
                 f"{name:28s} {v['lumens']:>4} {v['refused']:>7} {topo:>9} {v['mean_dev_over_0.1r']:>8} "
                 f"{v['max_dev_over_0.3r']:>7} {v['median_radius_err']!s:>7} {v['centerline_s_median']!s:>7} "
-                f"{v['centerline_s_max']!s:>7} {v['peak_mb_max']!s:>7} {pr:>11} {prg:>15} {v['plans_borderline']:>10}"
+                f"{v['centerline_s_max']!s:>7} {v['lumen_s_median']!s:>7} {v['lumen_s_max']!s:>6} "
+                f"{v['lumen_s_over_2']:>5} {v['peak_mb_max']!s:>7} {pr:>11} {prg:>15} {v['plans_borderline']:>10}"
             )
         (Path(d) / "generality.json").write_text(json.dumps(s, indent=1))
 
