@@ -198,6 +198,12 @@ def self_intersections(
             continue
         d_i = np.einsum("kab,kb->ka", tri[i], n[j]) - c[j][:, None]  # T_i's vertices vs plane j
         d_j = np.einsum("kab,kb->ka", tri[j], n[i]) - c[i][:, None]
+        # Only pairs where each face crosses the other's plane can cross (most candidates do not):
+        # drop the rest before the intervals, the test's costly part.
+        both = (d_i > eps).any(axis=1) & (d_i < -eps).any(axis=1) & (d_j > eps).any(axis=1) & (d_j < -eps).any(axis=1)
+        pr, i, j, d_i, d_j = pr[both], i[both], j[both], d_i[both], d_j[both]
+        if not len(pr):
+            continue
         line = np.cross(n[i], n[j])
         ln = np.linalg.norm(line, axis=1)
         ok = ln > 1e-9  # not (nearly) coplanar
