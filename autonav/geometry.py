@@ -910,7 +910,16 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         band = (ndimage.binary_dilation(mask, iterations=band_vox) & ~mask) | (mask & (sdf < band_vox * pitch))
     idx = np.argwhere(band)
     if len(idx):
-        dist, _ = tree.query(origin + idx * pitch)
+        x = origin + idx * pitch
+        dist, js = tree.query(x)
+        # Within a sample spacing of the wall the nearest sample can be 0.7 spacings away while
+        # the wall is much nearer (a point 0.04 mm from it read 0.15 mm at a 0.21 mm spacing):
+        # the exact distance to the nearest sample's face (a closer bound) replaces it there.
+        near = dist < 2.0 * wall_spacing(pitch)
+        if near.any():
+            tri = np.asarray(lumen.mesh.triangles)[wall_faces[js[near]]]
+            foot = trimesh.triangles.closest_point(tri, x[near])
+            dist[near] = np.minimum(dist[near], np.linalg.norm(x[near] - foot, axis=1))
         sdf[band] = np.where(mask[band], dist, -np.minimum(dist, band_vox * pitch))
     field = SignedDistanceField(sdf, origin, pitch)
     mask.setflags(write=False)

@@ -164,6 +164,7 @@ class AssistMap:
 def _march(sdf: object, p: FloatArray, u: FloatArray, limit_mm: float, min_step: float) -> float:
     """Distance from ``p`` along ``u`` to where the signed distance field turns negative, mm."""
     s = 0.0
+    step = 0.0
     q = p.copy()
     d = float(sdf(q[None])[0])  # type: ignore[operator]
     while d > 0 and s < limit_mm:
@@ -171,6 +172,17 @@ def _march(sdf: object, p: FloatArray, u: FloatArray, limit_mm: float, min_step:
         s += step
         q = p + s * u
         d = float(sdf(q[None])[0])  # type: ignore[operator]
+    if d <= 0 < step and s < limit_mm:
+        # The last step (at least min_step) crossed the wall: bisect it, or the width reads up
+        # to min_step too wide and the wall fixture lets the robot that much nearer the wall.
+        lo, hi = s - step, s
+        for _ in range(10):
+            mid = 0.5 * (lo + hi)
+            if float(sdf((p + mid * u)[None])[0]) > 0:  # type: ignore[operator]
+                lo = mid
+            else:
+                hi = mid
+        s = 0.5 * (lo + hi)
     return min(s, limit_mm)
 
 
@@ -313,7 +325,10 @@ def build_assist_map(
         s_gate = float(R[J]) + robot_radius_mm + margin_mm
         k = int(np.searchsorted(s, s_gate))
         k = min(max(k, 1), len(chain) - 1)
-        normal = P[chain[min(k + 1, len(chain) - 1)]] - P[chain[k - 1]]
+        # The branch's heading over two junction radii past the gate: inside the junction's overlap
+        # zone the medial axis still curves, and the next sample's tangent can be 30 degrees off.
+        k2 = min(max(int(np.searchsorted(s, s[k] + 2.0 * float(R[J]))), k + 1), len(chain) - 1)
+        normal = P[chain[k2]] - P[chain[k - 1]]
         normal /= max(float(np.linalg.norm(normal)), 1e-12)
         behind = chain[k:]
         forbidden[behind] = True

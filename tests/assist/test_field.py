@@ -8,7 +8,7 @@ import pytest
 from autonav.assist.field import build_assist_map
 from autonav.episode.assets import WorldAssets
 from autonav.errors import SettingsError
-from tests.assist.conftest import goals_of
+from tests.assist.conftest import assert_b1_too_narrow, goals_of
 
 B3_DIR = np.array([np.cos(np.radians(-30.0)), np.sin(np.radians(-30.0)), 0.0])  # the lower branch
 
@@ -59,7 +59,9 @@ def test_half_widths_are_the_lumen_radius_on_the_trunk(branch_map):
 def test_forbid_adds_a_gate_and_unknown_names_are_refused(branch):
     cl = WorldAssets.of(branch).centerline
     m = build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("END_B2",))
-    assert {g.name: g.why for g in m.gates} == {"END_B1": "too narrow (r = 0.68 mm)", "END_B2": "forbidden"}
+    why = {g.name: g.why for g in m.gates}
+    assert set(why) == {"END_B1", "END_B2"} and why["END_B2"] == "forbidden"
+    assert_b1_too_narrow(why["END_B1"])
     assert [c.name for c in m.candidates][0] == "END_B3"
     with pytest.raises(SettingsError, match="no goal or branch end named 'NOPE'.*END_B1"):
         build_assist_map(cl, goals_of(branch), branch.robot.radius_mm, ("NOPE",))

@@ -19,7 +19,7 @@ from autonav.assist.web import WebOperator
 from autonav.episode.assets import WorldAssets
 from autonav.errors import SettingsError
 from autonav.worldgen.tube import TubeParams, generate_tube
-from tests.assist.conftest import goals_of
+from tests.assist.conftest import assert_b1_too_narrow, goals_of
 
 DT = 1.0 / 15.0
 
@@ -158,7 +158,8 @@ def test_operator_page_serves_controls_state_and_commands_on_loopback(branch_map
         state = json.loads(urllib.request.urlopen(page.url + "state", timeout=5).read())
         assert state["mode"] == "assist"  # applied at the next frame, not by the request
         assert state["candidates"] == ["END_B2", "END_B3", state["candidates"][2]]
-        assert state["closed"] == ["END_B1 (too narrow (r = 0.68 mm))"]
+        assert len(state["closed"]) == 1 and state["closed"][0].startswith("END_B1 (")
+        assert_b1_too_narrow(state["closed"][0][len("END_B1 (") : -1])
         assert _post(page.url + "input", {"velocity_mm_s": [0.0, 0.0, 0.0], "deadman": False})[0] == 200
         assert not page.poll(0.05).deadman  # released: the next frame holds
     finally:

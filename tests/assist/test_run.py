@@ -10,6 +10,7 @@ import pytest
 from autonav.assist.run import AssistRunSettings, run_assist, sim_operator
 from autonav.cli import main
 from autonav.runner import RunSettings
+from tests.assist.conftest import assert_b1_too_narrow
 
 CONTRACT = (
     "success",
@@ -45,7 +46,8 @@ def test_assist_infers_the_goal_before_the_junction_and_reaches_it(branch):
     # that in x and y, so E|u| lies between 6 and sqrt(36 + 2 (0.6 * 6)^2) = 7.9 mm/s.
     t = s["time_to_goal_s"]
     assert 6.0 * (t - 0.3) < s["operator_effort"] < 1.1 * 7.9 * t
-    assert s["forbidden"] == ["END_B1 (too narrow (r = 0.68 mm))"]
+    assert len(s["forbidden"]) == 1 and s["forbidden"][0].startswith("END_B1 (")
+    assert_b1_too_narrow(s["forbidden"][0][len("END_B1 (") : -1])
 
 
 def test_a_forbidden_branch_is_not_entered_even_by_an_operator_pushing_into_it(branch):
