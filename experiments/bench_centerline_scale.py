@@ -1,8 +1,12 @@
 """Centerline extraction time and memory against faces, length and volume, on one core.
 
-Run: ``python experiments/bench_centerline_scale.py [--out experiments/out/centerline_scale]``
+Run: ``python experiments/bench_centerline_scale.py [--out experiments/out/centerline_scale]
+[--baseline CHECKOUT] [--repeat N]``
 
-Each case runs in a fresh process (its peak RSS is its own; ``OMP_NUM_THREADS=1``). Families:
+Each case runs in a fresh process (its peak RSS is its own; ``OMP_NUM_THREADS=1``). With
+``--baseline`` (another checkout of the repository, e.g. ``git worktree add /tmp/old REV``) each
+case runs alternately with that checkout's ``autonav`` and with this one, ``--repeat`` times each,
+the least time kept: the ratio is measured side by side on a shared machine. Families:
 
 - **tube**: generated tortuous 3-D tubes 80-600 mm long; the 120 mm one also subdivided to
   ~200k faces (same lumen, 4x and 16x the faces);
@@ -20,9 +24,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import multiprocessing as mp
 import os
 import resource
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -65,7 +70,7 @@ def _case_mesh(kind: str, arg: float) -> trimesh.Trimesh:
     return m
 
 
-def _run(kind: str, arg: float, q: Any) -> None:
+def _run(kind: str, arg: float) -> dict[str, Any]:
     os.environ["OMP_NUM_THREADS"] = "1"
     from autonav.geometry import prepare_lumen
     from autonav.planning.centerline import extract_centerline
@@ -77,22 +82,20 @@ def _run(kind: str, arg: float, q: Any) -> None:
     cl = extract_centerline(lumen)
     total = time.perf_counter() - t0
     length = sum(float(d["length_mm"]) for _, _, d in cl.graph.edges(data=True))
-    q.put(
-        {
-            "case": f"{kind}-{arg:g}",
-            "family": kind.split("-")[0],
-            "faces": len(mesh.faces),
-            "volume_mm3": round(float(lumen.mesh.volume), 1),
-            "centerline_mm": round(length, 1),
-            "pitch_mm": round(cl.pitch_mm, 4),
-            "load_s": round(t_load, 3),
-            "extract_s": round(cl.seconds, 3),
-            "total_s": round(total, 3),
-            "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "ends": len(cl.endpoints),
-            "junctions": len(cl.junctions),
-        }
-    )
+    return {
+        "case": f"{kind}-{arg:g}",
+        "family": kind.split("-")[0],
+        "faces": len(mesh.faces),
+        "volume_mm3": round(float(lumen.mesh.volume), 1),
+        "centerline_mm": round(length, 1),
+        "pitch_mm": round(cl.pitch_mm, 4),
+        "load_s": round(t_load, 3),
+        "extract_s": round(cl.seconds, 3),
+        "total_s": round(total, 3),
+        "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "ends": len(cl.endpoints),
+        "junctions": len(cl.junctions),
+    }
 
 
 CASES = [
@@ -103,33 +106,58 @@ CASES = [
 ]  # fmt: skip
 
 
+def _case(kind: str, arg: float, pythonpath: str | None) -> dict[str, Any]:
+    """One case in a fresh interpreter, with ``autonav`` from ``pythonpath`` when given."""
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    try:
+        res = subprocess.run(
+            [sys.executable, __file__, "--one", kind, repr(arg)], env=env, capture_output=True, text=True, timeout=600
+        )
+    except subprocess.TimeoutExpired:
+        return {"case": f"{kind}-{arg:g}", "family": kind, "error": "timeout 600 s"}
+    if res.returncode != 0:
+        return {"case": f"{kind}-{arg:g}", "family": kind, "error": f"exit {res.returncode}: {res.stderr[-300:]}"}
+    return dict(json.loads(res.stdout.strip().splitlines()[-1]))
+
+
+def _best(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r for r in rows if "error" not in r]
+    return min(ok, key=lambda r: float(r["total_s"])) if ok else rows[-1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="experiments/out/centerline_scale")
+    ap.add_argument("--baseline", default=None, help="another checkout to time side by side")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--one", nargs=2, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.one:
+        print(json.dumps(_run(a.one[0], float(a.one[1]))))
+        return
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    ctx = mp.get_context("spawn")
     rows = []
     for kind, arg in CASES:
-        q = ctx.Queue()
-        p = ctx.Process(target=_run, args=(kind, arg, q))
-        p.start()
-        p.join(600)
-        if p.is_alive():
-            p.kill()
-            rows.append({"case": f"{kind}-{arg:g}", "family": kind, "error": "timeout 600 s"})
-        elif q.empty():
-            rows.append({"case": f"{kind}-{arg:g}", "family": kind, "error": f"exit {p.exitcode}"})
-        else:
-            rows.append(q.get())
+        now, base = [], []
+        for _ in range(max(1, a.repeat)):
+            if a.baseline:
+                base.append(_case(kind, arg, str(Path(a.baseline).resolve())))
+            now.append(_case(kind, arg, None))
+        rows.append(_best(now))
+        if a.baseline:
+            b = _best(base)
+            rows[-1].update({"baseline_total_s": b.get("total_s"), "baseline_peak_mb": b.get("peak_mb")})
         r = rows[-1]
         print(
             f"{r['case']:16s} faces {r.get('faces', 0):>7} len {r.get('centerline_mm', 0):>8} mm "
             f"vol {r.get('volume_mm3', 0):>11} mm3 pitch {r.get('pitch_mm', 0):>6} mm  "
             f"{r.get('total_s', float('nan')):>6} s (load {r.get('load_s', float('nan'))} s)  "
             f"{r.get('peak_mb', float('nan')):>7} MB  E {r.get('ends', '-')} J {r.get('junctions', '-')} "
-            f"{r.get('error', '')}",
+            + (f"baseline {r.get('baseline_total_s')} s {r.get('baseline_peak_mb')} MB " if a.baseline else "")
+            + f"{r.get('error', '')}",
             flush=True,
         )
     keys = sorted({k for r in rows for k in r})
