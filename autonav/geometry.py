@@ -161,7 +161,7 @@ def winding_number(mesh: trimesh.Trimesh, points_mm: ArrayLike) -> FloatArray:
     The sum of the solid angles the faces subtend at each point over 4 pi (van Oosterom and
     Strackee's formula): +1 inside an outward-wound closed surface, -1 inside an inward-wound
     one, 0 outside, about +-0.5 on the wall. Exact for any closed surface and needs no rays or
-    index: for a few points it costs one pass over the faces (5 ms per point per 50k faces),
+    index: for a few points it costs one pass over the faces (about 10 ms per point per 50k faces),
     where trimesh's ray test builds an R-tree of every face first.
 
     Parameters
@@ -615,9 +615,9 @@ class CoarseWalls:
     def __init__(self, points_mm: FloatArray, spacing_mm: float, tree: cKDTree | None = None) -> None:
         self.spacing_mm = float(spacing_mm)
         self._points = np.asarray(points_mm, float)
-        self._levels: dict[int, tuple[NDArray[np.int64], cKDTree]] = {}
+        self._levels: dict[int, tuple[FloatArray, cKDTree]] = {}
         if tree is not None:
-            self._levels[0] = (np.arange(len(self._points)), tree)
+            self._levels[0] = (self._points, tree)
 
     def level_for(self, depth_mm: FloatArray) -> NDArray[np.int64]:
         """Coarsest level whose spacing is at most ``REL_SPACING`` x the depth, (n,) int."""
@@ -626,36 +626,30 @@ class CoarseWalls:
             k = np.floor(np.log2(np.maximum(ratio, 1e-300)))
         return np.clip(k, 0, self.MAX_LEVEL).astype(np.int64)
 
-    def _level(self, k: int) -> tuple[NDArray[np.int64], cKDTree]:
+    def _level(self, k: int) -> tuple[FloatArray, cKDTree]:
         if k not in self._levels:
             pts = self._points
-            ids = np.arange(len(pts))
             if k > 0:
                 cell = self.spacing_mm * 2**k
                 key = np.floor((pts - pts.min(axis=0)) / cell).astype(np.int64)
                 dims = key.max(axis=0) + 1
                 lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
                 _, first = np.unique(lin, return_index=True)
-                ids = np.sort(first)
-            self._levels[k] = (ids, cKDTree(pts[ids], leafsize=_WALL_LEAF))
+                pts = pts[np.sort(first)]
+            self._levels[k] = (pts, cKDTree(pts, leafsize=_WALL_LEAF))
         return self._levels[k]
-
-    def nearest_ids(self, points_mm: FloatArray, level: NDArray[np.int64]) -> tuple[FloatArray, NDArray[np.int64]]:
-        """Distance (n,) mm and index into ``points_mm`` of each point's nearest sample at its level."""
-        p = np.atleast_2d(points_mm)
-        d = np.empty(len(p))
-        out = np.empty(len(p), np.int64)
-        for k in np.unique(level):
-            sel = np.flatnonzero(level == k)
-            ids, tree = self._level(int(k))
-            d[sel], i = tree.query(p[sel])
-            out[sel] = ids[i]
-        return d, out
 
     def nearest(self, points_mm: FloatArray, level: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
         """Distance (n,) and nearest sample (n, 3) of each point at its level, mm."""
-        d, i = self.nearest_ids(points_mm, level)
-        return d, self._points[i]
+        p = np.atleast_2d(points_mm)
+        d = np.empty(len(p))
+        q = np.empty((len(p), 3))
+        for k in np.unique(level):
+            sel = np.flatnonzero(level == k)
+            pts, tree = self._level(int(k))
+            d[sel], i = tree.query(p[sel])
+            q[sel] = pts[i]
+        return d, q
 
 
 @dataclass(frozen=True)

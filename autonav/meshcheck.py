@@ -124,17 +124,16 @@ def _candidate_pairs(tri: FloatArray, leaf: int = 4, block: int = 1_000_000) -> 
     return np.vstack(out)
 
 
-def _plane_interval(
-    t: FloatArray, d: FloatArray, direction: FloatArray, eps: float
-) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Where triangles ``t`` (k, 3, 3) cut a plane (signed vertex distances ``d`` (k, 3)).
+def _crosses(d: FloatArray, eps: float) -> NDArray[np.bool_]:
+    """Whether each triangle crosses a plane: signed vertex distances ``d`` (k, 3) on both sides."""
+    return np.asarray((d > eps).any(axis=1) & (d < -eps).any(axis=1))
 
-    Returns the interval [lo, hi] of the cut projected on ``direction`` (k, 3), and whether the
-    triangle crosses the plane (vertices strictly on both sides).
-    """
+
+def _plane_interval(t: FloatArray, d: FloatArray, direction: FloatArray, eps: float) -> tuple[FloatArray, FloatArray]:
+    """Where triangles ``t`` (k, 3, 3), each crossing a plane (signed vertex distances ``d`` (k, 3)),
+    cut it: the interval [lo, hi] of the cut projected on ``direction`` (k, 3)."""
     pos = d > eps
     neg = d < -eps
-    crosses: NDArray[np.bool_] = np.asarray(pos.any(axis=1) & neg.any(axis=1))
     p = np.einsum("kij,kj->ki", t, direction)  # vertex projections
     lo = np.full(len(t), np.inf)
     hi = np.full(len(t), -np.inf)
@@ -149,7 +148,7 @@ def _plane_interval(
         on = ~pos[:, a] & ~neg[:, a]
         lo = np.where(on, np.minimum(lo, p[:, a]), lo)
         hi = np.where(on, np.maximum(hi, p[:, a]), hi)
-    return lo, hi, crosses
+    return lo, hi
 
 
 def self_intersections(
@@ -200,7 +199,7 @@ def self_intersections(
         d_j = np.einsum("kab,kb->ka", tri[j], n[i]) - c[i][:, None]
         # Only pairs where each face crosses the other's plane can cross (most candidates do not):
         # drop the rest before the intervals, the test's costly part.
-        both = (d_i > eps).any(axis=1) & (d_i < -eps).any(axis=1) & (d_j > eps).any(axis=1) & (d_j < -eps).any(axis=1)
+        both = _crosses(d_i, eps) & _crosses(d_j, eps)
         pr, i, j, d_i, d_j = pr[both], i[both], j[both], d_i[both], d_j[both]
         if not len(pr):
             continue
@@ -208,11 +207,11 @@ def self_intersections(
         ln = np.linalg.norm(line, axis=1)
         ok = ln > 1e-9  # not (nearly) coplanar
         line = line / np.maximum(ln, 1e-300)[:, None]
-        lo_i, hi_i, cr_i = _plane_interval(tri[i], d_i, line, eps)
-        lo_j, hi_j, cr_j = _plane_interval(tri[j], d_j, line, eps)
+        lo_i, hi_i = _plane_interval(tri[i], d_i, line, eps)
+        lo_j, hi_j = _plane_interval(tri[j], d_j, line, eps)
         over_lo = np.maximum(lo_i, lo_j)
         over_hi = np.minimum(hi_i, hi_j)
-        hit = ok & cr_i & cr_j & (over_hi - over_lo > 1e3 * eps)
+        hit = ok & (over_hi - over_lo > 1e3 * eps)
         if hit.any():
             hp = pr[hit]
             # A point on the crossing: the middle of the overlap on the planes' common line.

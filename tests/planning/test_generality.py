@@ -283,21 +283,42 @@ def _generated_box_maze(tmp_path, seed: int, **params):  # type: ignore[no-untyp
     return gen, gen.world(tmp_path / "maze")
 
 
-def test_junction_cells_next_to_each_other_stay_two_junctions(tmp_path):
-    """A generated 5 x 7 perfect maze of 7 x 7 mm corridors on a 10.1 mm grid, with junction cells side by side."""
-    gen, world = _generated_box_maze(
-        tmp_path,
-        35,
-        rows=5,
-        cols=7,
-        algorithm="wilson",
-        cell_mm=10.108,
-        width_mm=7.0,
-        height_mm=7.0,
-        robot_diameter_mm=5.0,
-    )
+@pytest.mark.parametrize(
+    ("seed", "params", "topology"),
+    [
+        # A 5 x 7 perfect maze of 7 x 7 mm corridors on a 10.1 mm grid, with junction cells side
+        # by side: they must stay two junctions.
+        pytest.param(
+            35,
+            dict(
+                rows=5, cols=7, algorithm="wilson", cell_mm=10.108, width_mm=7.0, height_mm=7.0, robot_diameter_mm=5.0
+            ),
+            (13, 11),
+            id="junction-cells-side-by-side",
+        ),
+        # A 3 x 5 maze of 4.4 x 4.3 mm corridors on an 8.7 mm grid: a hair left by the voxel-level
+        # pruning must be pruned after the refinement.
+        pytest.param(
+            412,
+            dict(
+                rows=3,
+                cols=5,
+                algorithm="kruskal",
+                cell_mm=8.672,
+                width_mm=4.418,
+                height_mm=4.252,
+                robot_diameter_mm=3.0,
+            ),
+            (4, 2),
+            id="hair-in-a-narrow-maze",
+        ),
+    ],
+)
+def test_generated_box_maze_has_the_generators_ends_and_junctions(tmp_path, seed, params, topology):
+    """Ends and junctions of a generated box maze equal its generator's truth (and the count known for it)."""
+    gen, world = _generated_box_maze(tmp_path, seed, **params)
     cl = extract_centerline(world.lumen)
-    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (13, 11)
+    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == topology
 
 
 def test_two_t_junctions_one_cell_apart_stay_two_junctions():
@@ -312,23 +333,6 @@ def test_two_t_junctions_one_cell_apart_stay_two_junctions():
     assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (4, 2, 0)
     jx = sorted(float(cl.graph.nodes[n]["position_mm"][0]) for n in cl.junctions)
     assert jx == pytest.approx([10.0, 20.0], abs=1.5)
-
-
-def test_a_hair_left_in_a_narrow_box_maze_is_pruned_after_refinement(tmp_path):
-    """A generated 3 x 5 maze of 4.4 x 4.3 mm corridors on an 8.7 mm grid (its truth from the generator)."""
-    gen, world = _generated_box_maze(
-        tmp_path,
-        412,
-        rows=3,
-        cols=5,
-        algorithm="kruskal",
-        cell_mm=8.672,
-        width_mm=4.418,
-        height_mm=4.252,
-        robot_diameter_mm=3.0,
-    )
-    cl = extract_centerline(world.lumen)
-    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (4, 2)
 
 
 def test_corridors_a_little_taller_than_wide_are_centred(tmp_path):
