@@ -185,7 +185,8 @@ class Candidate:
     radius_px : float
         The blob's size as found, px.
     score : float
-        How robot-like, 0..1: presence x (1 - exp(-cnr / 2)).
+        How robot-like, 0..1: the probability that it is the robot under the detector's
+        calibration, or presence x (1 - exp(-cnr / 2)) without one.
     presence : float
         The learned net's presence probability there, 0..1.
     cnr : float

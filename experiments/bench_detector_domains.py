@@ -1,7 +1,9 @@
 """The detector on frames from a renderer it never saw: per domain, per robot kind.
 
 Frames come from ``experiments/foreign_xray.py`` (written apart from the simulator's camera
-and the training crops; never used to train or tune), are saved as the files a user would
+and the first training crops; the packaged default net never saw it, and the
+leave-one-domain-out nets of ``detector_lodo.py`` are judged here only on the domains they did
+not train on; evaluation seeds 0+), are saved as the files a user would
 bring (8-bit PNG, 12/16-bit PNG, colour JPEG) and read back through ``autonav detect``'s own
 path (:func:`autonav.perception.sources.read_image`, then
 :func:`autonav.perception.cascade.image_detector`), with the radius hint a user who does not
@@ -36,18 +38,25 @@ DETECTORS = ("cascade", "learned", "classical")
 OUT = Path("experiments/out/perception")
 
 
+MODEL: list[Path | None] = [None]  # the net's ONNX file (--model), set in each worker
+
+
 @functools.cache
 def _detector(name: str, radius_px: float):  # one per process, kind and size (an ONNX session each)
     from autonav.perception.cascade import image_detector
 
-    return image_detector(name, radius_px)
+    return image_detector(name, radius_px, model_path=MODEL[0])
 
 
-def _one(job: tuple[str, int, str, int | None]) -> list[dict]:
+def _init(model: Path | None) -> None:
+    MODEL[0] = model
+
+
+def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
     from autonav.errors import AutonavError
     from autonav.perception.sources import _grey, read_image
 
-    domain, seed, hint, robot_forced = job
+    domain, seed, hint, robot_forced, detectors = job
     data, suffix, truth = foreign_xray.render(domain, seed, robot=None if robot_forced is None else bool(robot_forced))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -55,7 +64,7 @@ def _one(job: tuple[str, int, str, int | None]) -> list[dict]:
         path.write_bytes(data)
         img = _grey(read_image(path), False, str(path))
         radius = truth.radius_px if (hint == "truth" and truth.kind) else 8.0
-        for name in DETECTORS:
+        for name in detectors:
             try:
                 det = _detector(name, float(radius))
                 t0 = time.perf_counter()
@@ -91,7 +100,7 @@ def summarize(rows: list[dict]) -> list[dict]:
         {(r["domain"], r["detector"]) for r in rows},
         key=lambda k: (foreign_xray.DOMAINS.index(k[0]), DETECTORS.index(k[1])),
     )
-    for dom, det in keys + [("all", d) for d in DETECTORS]:
+    for dom, det in keys + [("all", d) for d in DETECTORS if any(r["detector"] == d for r in rows)]:
         rs = [r for r in rows if (dom == "all" or r["domain"] == dom) and r["detector"] == det and "found" in r]
         rob = [r for r in rs if r["kind"]]
         vis = [r for r in rob if r["cnr"] >= 3.0]
@@ -129,19 +138,28 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--hint", choices=["default", "truth"], default="default")
     ap.add_argument("--domains", default=",".join(foreign_xray.DOMAINS))
+    ap.add_argument("--model", type=Path, default=None, help="the net's ONNX file (default: the packaged one)")
+    ap.add_argument("--detectors", default=",".join(DETECTORS))
     ap.add_argument("--out", type=Path, default=OUT / "domains.json")
     a = ap.parse_args()
-    jobs = [(d, a.seed + i, a.hint, None) for d in a.domains.split(",") for i in range(a.n)]
+    dets = tuple(a.detectors.split(","))
+    if not set(dets) <= set(DETECTORS):
+        ap.error(f"--detectors: of {','.join(DETECTORS)}")
+    jobs = [(d, a.seed + i, a.hint, None, dets) for d in a.domains.split(",") for i in range(a.n)]
     t0 = time.time()
     if a.jobs > 1:
-        with ProcessPoolExecutor(a.jobs) as ex:
+        with ProcessPoolExecutor(a.jobs, initializer=_init, initargs=(a.model,)) as ex:
             rows = [r for rs in ex.map(_one, jobs, chunksize=4) for r in rs]
     else:
+        _init(a.model)
         rows = [r for j in jobs for r in _one(j)]
     table = summarize(rows)
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps({"hint": a.hint, "n_per_domain": a.n, "summary": table, "rows": rows}, indent=1))
-    print(f"# foreign renderer, {a.n} frames per domain, radius hint {a.hint}; {time.time() - t0:.0f} s")
+    model = str(a.model) if a.model else "packaged"
+    a.out.write_text(
+        json.dumps({"hint": a.hint, "n_per_domain": a.n, "model": model, "summary": table, "rows": rows}, indent=1)
+    )
+    print(f"# foreign renderer, {a.n} frames per domain, radius hint {a.hint}, model {model}; {time.time() - t0:.0f} s")
     print(
         f"{'domain':9s} {'detector':9s} {'visible':>7s} {'missed':>6s} {'bead':>4s} {'helix':>5s} "
         f"{'med px':>6s} {'p95 px':>6s} {'wrong':>5s} {'free':>4s} {'FP/1k':>6s} {'p50 ms':>6s}"

@@ -39,12 +39,13 @@ OUT = Path("experiments/out/perception")
 C_NET = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 
-def _frame(job: tuple[int, str]) -> dict:
+def _frame(job: tuple[int, str, str | None]) -> dict:
     from autonav.perception.cascade import CascadeDetector, CascadeSettings, measure_cnr
+    from autonav.perception.learned import resolve_model
     from autonav.sim.xray import XRayCamera, XRaySettings
     from autonav.world import resolve_world
 
-    seed, hint = job
+    seed, hint, model = job
     rng = np.random.default_rng(seed)
     base = resolve_world(WORLDS[seed % len(WORLDS)])
     px_mm = base.imaging.pixel_size_mm
@@ -88,7 +89,10 @@ def _frame(job: tuple[int, str]) -> dict:
     clutter = pts[2:, :2] if (len(pts) > 2 and rng.random() < 1 / 3) else None
     fr = cam.render(1 / 30.0, 1, None if empty else pts[1], heading, magnet, clutter)
     radius_px = 0.5 * d_px
-    det = CascadeDetector(CascadeSettings(radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0))
+    model_path = None if model is None else resolve_model(model)
+    det = CascadeDetector(
+        CascadeSettings(radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0, model_path=model_path)
+    )
     t0 = time.perf_counter()
     out = det(fr.image)
     ms = (time.perf_counter() - t0) * 1e3
@@ -98,7 +102,16 @@ def _frame(job: tuple[int, str]) -> dict:
     for c in out.candidates:
         robot_here = truth is not None and float(np.linalg.norm(c.center_px - truth)) <= max(3.0, radius_px)
         err = None if truth is None else float(np.linalg.norm(c.center_px - truth))
-        cands.append({"presence": c.presence, "cnr": c.cnr, "robot": robot_here, "error_px": err})
+        hint_px = 8.0 if hint == "default" else radius_px
+        cands.append(
+            {
+                "presence": c.presence,
+                "cnr": c.cnr,
+                "size_ratio": c.radius_px / hint_px,
+                "robot": robot_here,
+                "error_px": err,
+            }
+        )
     return {"seed": seed, "kind": None if empty else kind, "radius_px": radius_px, "cnr": cnr, "ms": ms, "cands": cands}
 
 
@@ -115,6 +128,41 @@ def decide(cands: list[dict], c_net: float, p_thr: float = 0.8, floor: float = 0
     if not acc:
         return None
     return max(acc, key=lambda c: robot_score(c["presence"], c["cnr"]))
+
+
+def calibrated(rows: list[dict], bins: dict, model: str | None) -> tuple[str, dict]:
+    """The line and entry of the cascade's own decision under the calibration beside its model."""
+    from autonav.perception.cascade import calibration_beside
+    from autonav.perception.learned import resolve_model
+
+    cal = calibration_beside(resolve_model(model or "heatmap_v1"))
+    if cal is None:
+        return "", {}
+
+    def winner(r: dict) -> dict | None:
+        acc = [c for c in r["cands"] if cal.probability(c["presence"], c["cnr"], c["size_ratio"]) >= cal.threshold]
+        return max(acc, key=lambda c: cal.probability(c["presence"], c["cnr"], c["size_ratio"])) if acc else None
+
+    line, entry = "calibrated  ", {}
+    for name, f in bins.items():
+        sel = [r for r in rows if r["kind"] and f(r["cnr"])]
+        hit = sum(1 for r in sel if (w := winner(r)) is not None and w["robot"])
+        line += f"{hit:>6}/{len(sel):<4} {hit / max(1, len(sel)):4.2f} "
+        entry[name] = [hit, len(sel)]
+    free = [r for r in rows if r["kind"] is None]
+    wrong = sum(1 for r in rows if r["kind"] and (w := winner(r)) is not None and not w["robot"])
+    fp = sum(1 for r in free if winner(r) is not None)
+    line += f"  {wrong:5d}  {1000 * fp / max(1, len(free)):5.0f}"
+    entry.update(wrong=wrong, false_detections=fp, robot_free=len(free))
+    conf, correct = [], []
+    for r in rows:
+        if r["cands"]:
+            w = max(r["cands"], key=lambda c: cal.probability(c["presence"], c["cnr"], c["size_ratio"]))
+            conf.append(cal.probability(w["presence"], w["cnr"], w["size_ratio"]))
+            correct.append(bool(w["robot"]))
+    e, pts = ece(np.array(conf), np.array(correct, float))
+    entry.update(ece=e, reliability=pts)
+    return line + f"   (winner's probability: ECE {e:.3f})", entry
 
 
 def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[float, list[tuple[float, float, int]]]:
@@ -137,11 +185,16 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--hint", choices=["default", "truth"], default="default", help="radius hint: 8 px or the truth")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--model", default=None, help="the net: a packaged model's name or an ONNX file (default heatmap_v1)"
+    )
     a = ap.parse_args()
     t0 = time.time()
     with ProcessPoolExecutor(a.jobs) as ex:
-        rows = list(ex.map(_frame, [(s, a.hint) for s in range(SEED0, SEED0 + a.n)], chunksize=4))
-    out = a.out or OUT / f"cascade_own_{a.hint}.json"
+        rows = list(ex.map(_frame, [(s, a.hint, a.model) for s in range(SEED0, SEED0 + a.n)], chunksize=4))
+    out = a.out or OUT / (
+        f"cascade_own_{a.hint}.json" if a.model is None else f"cascade_own_{a.hint}_{Path(a.model).stem}.json"
+    )
     free = [r for r in rows if r["kind"] is None]
     bins = {"cnr>=3": lambda x: x >= 3, "1<=cnr<3": lambda x: 1 <= x < 3, "cnr<1": lambda x: x < 1}
     print(
@@ -161,6 +214,10 @@ def main() -> None:
         line += f"  {wrong:5d}  {1000 * fp / max(1, len(free)):5.0f}"
         entry.update(wrong=wrong, false_detections=fp, robot_free=len(free))
         table[str(c_net)] = entry
+        print(line)
+    line, entry = calibrated(rows, bins, a.model)
+    if line:  # the detector's own decision (the rules above re-weigh its candidates' evidence)
+        table["calibrated"] = entry
         print(line)
     # Reliability of the winner's score as "this is the robot" (robot-free frames: a winner is wrong).
     conf, correct = [], []

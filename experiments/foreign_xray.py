@@ -1,9 +1,11 @@
 """A second X-ray renderer, written apart from the simulator's camera and the training crops.
 
 Neither :class:`autonav.sim.xray.XRayCamera` nor ``experiments/detector_data*.py`` is used
-here, and nothing rendered here is ever used to train or tune the detector: it is the domain
-left out. It draws whole 640 x 480 frames (or another size) in six *domains*, each a different
-acquisition and display chain:
+here. The packaged default net (``heatmap_v1``) never saw a frame from here; ``heatmap_v2`` and
+the leave-one-domain-out nets of ``experiments/detector_lodo.py`` train on crops of some
+domains (``detector_data_foreign.py``, seeds 1,000,000+) and are judged on the others (seeds
+0+), calibrated on seeds 20,000+. It draws whole 640 x 480 frames (or another size) in six
+*domains*, each a different acquisition and display chain:
 
 ``clinical``
     Soft tissue and bone-like structures (a spine's vertebrae, ribs as curved cortical bands),

@@ -157,6 +157,35 @@ def augment(imgs: np.ndarray, centers: np.ndarray, rng: np.random.Generator) -> 
     return out, c
 
 
+def load_onnx_weights(net: HeatNet, path: Path) -> None:
+    """Start from a shipped ONNX model: its convolutions carry their batch norms folded in.
+
+    Each conv gets the folded kernel and each batch norm becomes the identity plus the folded
+    bias (mean 0, variance 1 - eps, scale 1), so the net in eval mode computes what the ONNX
+    file does; training then re-learns the statistics.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    model = onnx.load(str(path))
+    init = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+    convs = [n for n in model.graph.node if n.op_type == "Conv"]
+    blocks = [m for m in net.modules() if isinstance(m, nn.Sequential) and isinstance(m[0], nn.Conv2d)]
+    if len(convs) != len(blocks) + 1:
+        raise SystemExit(f"{path}: {len(convs)} convolutions, the net has {len(blocks) + 1}")
+    with torch.no_grad():
+        for node, blk in zip(convs[:-1], blocks, strict=True):
+            conv, bn = blk[0], blk[1]
+            w, b = init[node.input[1]], init[node.input[2]]
+            conv.weight.copy_(torch.from_numpy(w))
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(b))
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+        net.head.weight.copy_(torch.from_numpy(init[convs[-1].input[1]]))
+        net.head.bias.copy_(torch.from_numpy(init[convs[-1].input[2]]))
+
+
 def export_onnx(net: HeatNet, path: Path) -> None:
     """Export for onnxruntime: uint8-valued float input (n, 1, h, w), any n, h, w."""
     net.eval()
@@ -178,7 +207,9 @@ def export_onnx(net: HeatNet, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, nargs="+", default=[Path("experiments/out/detector/crops.npz")])
-    ap.add_argument("--init", type=Path, default=None, help="start from these weights (fine-tuning)")
+    ap.add_argument(
+        "--init", type=Path, default=None, help="start from these weights (fine-tuning): a .pt state or a shipped .onnx"
+    )
     ap.add_argument("--iters", type=int, default=4000)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=3e-3)
@@ -191,7 +222,7 @@ def main() -> None:
         nargs="+",
         default=None,
         help="sampling weight per --data file (default: uniform over all crops); with it, the first "
-        "500 crops of every file are the validation set",
+        "500 crops of every file (a tenth of a smaller one) are the validation set",
     )
     a = ap.parse_args()
     torch.manual_seed(a.seed)
@@ -209,18 +240,21 @@ def main() -> None:
     else:
         if len(a.mix) != len(parts) or min(a.mix) < 0 or sum(a.mix) <= 0:
             ap.error("--mix needs one non-negative weight per --data file")
-        n_val = 500
-        vi = np.concatenate([d["images"][:n_val] for d in parts])
-        vc = np.concatenate([d["centers_px"][:n_val] for d in parts])
-        vp = np.concatenate([d["presence"][:n_val] for d in parts])
-        ti = np.concatenate([d["images"][n_val:] for d in parts])
-        tc = np.concatenate([d["centers_px"][n_val:] for d in parts])
-        tp = np.concatenate([d["presence"][n_val:] for d in parts])
-        sizes = [len(d["presence"]) - n_val for d in parts]
+        # The first 500 crops of each file (a tenth of a smaller file) validate.
+        nv = [min(500, len(d["presence"]) // 10) for d in parts]
+        vi = np.concatenate([d["images"][:k] for d, k in zip(parts, nv, strict=True)])
+        vc = np.concatenate([d["centers_px"][:k] for d, k in zip(parts, nv, strict=True)])
+        vp = np.concatenate([d["presence"][:k] for d, k in zip(parts, nv, strict=True)])
+        ti = np.concatenate([d["images"][k:] for d, k in zip(parts, nv, strict=True)])
+        tc = np.concatenate([d["centers_px"][k:] for d, k in zip(parts, nv, strict=True)])
+        tp = np.concatenate([d["presence"][k:] for d, k in zip(parts, nv, strict=True)])
+        sizes = [len(d["presence"]) - k for d, k in zip(parts, nv, strict=True)]
         weights = np.concatenate([np.full(n, w / n) for n, w in zip(sizes, a.mix, strict=True)])
         weights /= weights.sum()
     net = HeatNet()
-    if a.init is not None:
+    if a.init is not None and a.init.suffix == ".onnx":
+        load_onnx_weights(net, a.init)
+    elif a.init is not None:
         net.load_state_dict(torch.load(a.init))
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=a.iters, pct_start=0.1)

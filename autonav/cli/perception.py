@@ -13,11 +13,13 @@ from autonav.validate import MAX_FPS
 
 def cmd_detect(a: argparse.Namespace) -> int:
     from autonav.perception.cascade import image_detector
+    from autonav.perception.learned import resolve_model
     from autonav.perception.sources import _grey, read_image
 
     p = Path(a.image)
     img = _grey(read_image(p), False, str(p))
-    d = image_detector(a.detector, a.radius_px, a.invert)(img)
+    model = None if a.model is None else resolve_model(a.model)
+    d = image_detector(a.detector, a.radius_px, a.invert, model)(img)
     if a.json:
         emit(d.to_json())
     else:
@@ -40,6 +42,12 @@ def _register_detect(sub: Any) -> None:
         "--radius-px", type=arg_number(0.5, 200, unit="px"), default=8.0, help="robot radius in the image, px"
     )
     p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="the net for cascade and learned: an ONNX file or a packaged model's name (heatmap_v1, the default; "
+        "heatmap_v2, trained on two renderers, with its calibrated cascade)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_detect)
 

@@ -31,6 +31,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -68,7 +69,12 @@ class CascadeSettings:
     max_candidates : int
         Candidates examined and listed.
     model_path : Path or None
-        ONNX model (None: the packaged one).
+        ONNX model (None: the packaged default, ``heatmap_v1``).
+    calibration : Calibration, "beside" or None
+        How a candidate's evidence becomes its score and acceptance: a :class:`Calibration`
+        (score = its probability, accepted at its threshold); "beside" (default): the one
+        shipped beside the model if there is one; None, or none beside: the fixed rule of
+        :func:`accepts` and :func:`robot_score`.
     """
 
     radius_px: float = 8.0
@@ -80,8 +86,15 @@ class CascadeSettings:
     max_candidates: int = 6
     model_path: Path | None = None
     scales: tuple[float, ...] = field(default=(0.5, 0.7, 1.0, 1.4, 2.0))
+    calibration: Calibration | str | None = "beside"
 
     def __post_init__(self) -> None:
+        if (
+            self.calibration is not None
+            and not isinstance(self.calibration, Calibration)
+            and self.calibration != "beside"
+        ):
+            raise SettingsError(f"calibration must be a Calibration, 'beside' or None, got {self.calibration!r}")
         if not (0.5 <= self.radius_px <= 200):
             raise SettingsError(f"radius_px must be in [0.5, 200] px, got {self.radius_px}")
         if not (0.0 < self.presence_floor <= self.presence_threshold < 1.0):
@@ -90,6 +103,64 @@ class CascadeSettings:
             raise SettingsError("0 <= cnr_min < cnr_accept required")
         if self.max_candidates < 1 or not self.scales or min(self.scales) <= 0:
             raise SettingsError("max_candidates >= 1 and positive scales required")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The probability that a candidate is the robot, from its evidence (a logistic fit).
+
+    p = sigmoid(c0 + c1 u + c2 v + c3 u v + c4 s), u = logit(presence) clipped to [-10, 10],
+    v = log(max(CNR, 0.1)), s = |log2(candidate radius / the radius asked for)| (0 at the
+    hinted size, 1 at half or twice it). Fitted on candidates of acquisition chains the net
+    never saw (``experiments/detector_calibrate.py``); a candidate is accepted at ``threshold``.
+
+    Attributes
+    ----------
+    coef : (5,) float
+        c0..c4.
+    threshold : float
+        Least probability of an accepted candidate, in (0, 1).
+    source : str
+        What it was fitted on (for the reader of the JSON).
+    """
+
+    coef: tuple[float, float, float, float, float]
+    threshold: float
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.coef) != 5 or not all(math.isfinite(c) for c in self.coef):
+            raise SettingsError(f"calibration needs five finite coefficients, got {self.coef}")
+        if not (0.0 < self.threshold < 1.0):
+            raise SettingsError(f"calibration threshold must be in (0, 1), got {self.threshold}")
+
+    def probability(self, presence: float, cnr: float, size_ratio: float = 1.0) -> float:
+        """P(robot) of a candidate with the net's ``presence`` (0..1), ``cnr`` and radius / hinted radius."""
+        pr = min(max(presence, 1e-9), 1.0 - 1e-9)
+        u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
+        v = math.log(max(cnr, 0.1))
+        sz = abs(math.log2(max(size_ratio, 1e-3)))
+        c0, c1, c2, c3, c4 = self.coef
+        t = c0 + c1 * u + c2 * v + c3 * u * v + c4 * sz
+        return 1.0 / (1.0 + math.exp(-t)) if t > -50 else 0.0
+
+    @classmethod
+    def load(cls, path: Path) -> Calibration:
+        """Read ``{"coef": [...], "threshold": t, "source": "..."}``; a bad file is a SettingsError."""
+        import json
+
+        try:
+            d = json.loads(Path(path).read_text())
+            c0, c1, c2, c3, c4 = (float(c) for c in d["coef"])  # five, or a ValueError
+            return cls((c0, c1, c2, c3, c4), float(d["threshold"]), str(d.get("source", "")))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SettingsError(f"{path}: not a cascade calibration ({type(exc).__name__}: {exc})") from None
+
+
+def calibration_beside(model_path: Path) -> Calibration | None:
+    """The calibration shipped beside an ONNX model (``<stem>.cascade.json``), if there is one."""
+    side = Path(model_path).with_suffix(".cascade.json")
+    return Calibration.load(side) if side.is_file() else None
 
 
 def robot_score(presence: float, cnr: float) -> float:
@@ -121,6 +192,16 @@ def _peaks(resp: NDArray[np.float32], k: int, nms_px: int, floor: float) -> list
     return out
 
 
+def _lowpass(f: NDArray[Any], sigma: float) -> NDArray[np.float32]:
+    """Gaussian blur; a broad one computed at a quarter of the resolution it holds no detail at."""
+    h, w = f.shape
+    if sigma < 6.0 or min(h, w) < 64:
+        return np.asarray(cv2.GaussianBlur(f, (0, 0), sigma), np.float32)
+    small = cv2.resize(f, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / 4.0)
+    return np.asarray(cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
+
+
 def contrast_candidates(
     img: NDArray[np.uint8], radius_px: float, scales: tuple[float, ...], k: int
 ) -> list[tuple[float, float, float, float]]:
@@ -141,9 +222,12 @@ def contrast_candidates(
             else cv2.resize(f0, (max(8, round(w * z)), max(8, round(h * z))), interpolation=cv2.INTER_AREA)
         )
         rz = r * z
-        bg = cv2.GaussianBlur(f, (0, 0), 3.0 * rz)
+        bg = _lowpass(f, 3.0 * rz)
         mf = cv2.GaussianBlur(bg - f, (0, 0), max(0.7, rz / 2.0))
-        noise = float(np.median(np.abs(mf - np.median(mf)))) * 1.4826 + 1e-6
+        # The noise's robust scale from every third pixel each way: the same estimate to a few
+        # per cent, at a ninth of the cost of the median of the whole frame.
+        sub = mf[::3, ::3]
+        noise = float(np.median(np.abs(sub - np.median(sub)))) * 1.4826 + 1e-6
         for x, y, v in _peaks((mf / noise).astype(np.float32), k, max(2, int(round(1.5 * rz))), 3.0):
             found.append(((x + 0.5) / z - 0.5, (y + 0.5) / z - 0.5, r, v))
     found.sort(key=lambda t: -t[3])
@@ -192,6 +276,15 @@ class CascadeDetector:
 
         self.s = settings or CascadeSettings()
         self.net = LearnedDetector(LearnedSettings(model_path=self.s.model_path))
+        cal = self.s.calibration
+        self.calibration = calibration_beside(self.net.model_path) if isinstance(cal, str) else cal
+
+    def judge(self, presence: float, cnr: float, radius_px: float) -> tuple[float, bool]:
+        """A candidate's score (0..1) and whether it is accepted, from its evidence."""
+        if self.calibration is None:
+            return robot_score(presence, cnr), accepts(presence, cnr, self.s)
+        prob = self.calibration.probability(presence, cnr, radius_px / self.s.radius_px)
+        return prob, prob >= self.calibration.threshold
 
     def _net_at(self, img: NDArray[np.uint8], x: float, y: float, r: float) -> tuple[float, FloatArray]:
         """The net's presence and centre (px) on a crop around (x, y) showing radius r at its size."""
@@ -261,7 +354,8 @@ class CascadeDetector:
             cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
             if cnr < self.s.cnr_min:
                 continue
-            cands.append(Candidate(c + (ox, oy), r, robot_score(p, cnr), p, cnr, accepts(p, cnr, self.s)))
+            score, ok = self.judge(p, cnr, r)
+            cands.append(Candidate(c + (ox, oy), r, score, p, cnr, ok))
         cands.sort(key=lambda c: (not c.accepted, -c.score))
         cands = cands[:k]
         if not cands or not cands[0].accepted:
@@ -287,7 +381,9 @@ def check_frame_shape(img: NDArray[np.uint8], name: str = "frame") -> None:
         )
 
 
-def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False) -> Callable[[NDArray[np.uint8]], Detection]:
+def image_detector(
+    kind: str, radius_px: float = 8.0, invert: bool = False, model_path: Path | None = None
+) -> Callable[[NDArray[np.uint8]], Detection]:
     """A detector for single images of unknown acquisition, as ``autonav detect`` uses it.
 
     Parameters
@@ -297,6 +393,8 @@ def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False) -> C
         The robot's expected radius in the image, px.
     invert : bool
         Dense objects are bright.
+    model_path : Path or None
+        The net's ONNX file for ``cascade`` and ``learned`` (None: the packaged default).
 
     Returns
     -------
@@ -307,14 +405,14 @@ def image_detector(kind: str, radius_px: float = 8.0, invert: bool = False) -> C
 
     if kind == "cascade":
         det: Callable[[NDArray[np.uint8]], Detection] = CascadeDetector(
-            CascadeSettings(radius_px=radius_px, invert=invert)
+            CascadeSettings(radius_px=radius_px, invert=invert, model_path=model_path)
         )
     elif kind == "learned":
         from autonav.perception.learned import LearnedDetector, LearnedSettings
 
         # Show a round robot at the net's training size; never upsample.
         scale = max(0.25, min(1.0, NET_BEAD_RADIUS_PX / radius_px))
-        det = LearnedDetector(LearnedSettings(invert=invert, extent_px=radius_px, scale=scale))
+        det = LearnedDetector(LearnedSettings(model_path=model_path, invert=invert, extent_px=radius_px, scale=scale))
     elif kind == "classical":
         det = ClassicalDetector(
             ClassicalSettings(

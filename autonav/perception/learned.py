@@ -43,6 +43,23 @@ def default_model_path(robot_kind: str | None = None) -> Path:
     return Path(str(resources.files("autonav") / "models" / name))
 
 
+def resolve_model(name_or_path: str | Path) -> Path:
+    """A packaged model by name (``heatmap_v1``, ``heatmap_v2``, ``heatmap_helix_v1``) or a file.
+
+    ``heatmap_v2`` is ``heatmap_v1`` fine-tuned on the project's own crops and on crops of the
+    second renderer's six acquisition chains (``experiments/detector_lodo.py``), with the
+    cascade's calibration beside it (``heatmap_v2.cascade.json``); it is not the default yet
+    (it takes the simulator's small fiducial balls for beads, see the README).
+    """
+    p = Path(name_or_path)
+    if p.suffix == "" and not p.exists():
+        packaged = Path(str(resources.files("autonav") / "models" / f"{p.name}.onnx"))
+        if packaged.is_file():
+            return packaged
+        raise SettingsError(f"{name_or_path}: neither a model file nor a packaged model (heatmap_v1, heatmap_v2, ...)")
+    return p
+
+
 @dataclass(frozen=True)
 class LearnedSettings:
     """Settings of :class:`LearnedDetector`.

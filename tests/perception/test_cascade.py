@@ -12,6 +12,7 @@ import pytest
 
 from autonav.errors import FrameError, SettingsError
 from autonav.perception.cascade import (
+    Calibration,
     CascadeDetector,
     CascadeSettings,
     check_frame_shape,
@@ -144,3 +145,72 @@ def test_cli_detect_lists_candidates(tmp_path):
         [sys.executable, "-m", "autonav", "detect", str(long)], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 2 and "not a fluoroscopy frame" in r.stderr
+
+
+def test_calibration_is_a_logistic_map_of_the_evidence(tmp_path):
+    cal = Calibration((-2.0, 0.5, 1.0, 0.0, -1.0), threshold=0.6)
+    # u = logit(0.5) = 0, v = log(cnr), s = 0 at the hinted size: p = sigmoid(-2 + log(cnr)) = cnr / (cnr + e^2).
+    for cnr in (1.0, 5.0, 20.0):
+        assert cal.probability(0.5, cnr) == pytest.approx(cnr / (cnr + np.e**2), rel=1e-9)
+    assert cal.probability(0.99, 9.0) > cal.probability(0.5, 9.0) > cal.probability(0.01, 9.0)
+    # Half or twice the hinted size: s = 1, the odds times e^-1.
+    odds = 9.0 / np.e**2 * np.e**-1
+    assert cal.probability(0.5, 9.0, 0.5) == pytest.approx(odds / (1 + odds), rel=1e-9)
+    assert cal.probability(0.5, 9.0, 2.0) == pytest.approx(odds / (1 + odds), rel=1e-9)
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"coef": [-2.0, 0.5, 1.0, 0.0, -1.0], "threshold": 0.6, "source": "test"}))
+    assert Calibration.load(path) == Calibration((-2.0, 0.5, 1.0, 0.0, -1.0), 0.6, "test")
+    path.write_text(json.dumps({"coef": [1.0, 2.0], "threshold": 0.6}))
+    with pytest.raises(SettingsError, match="not a cascade calibration"):
+        Calibration.load(path)
+    with pytest.raises(SettingsError, match="threshold"):
+        Calibration((0.0, 1.0, 1.0, 0.0, 0.0), threshold=1.5)
+    with pytest.raises(SettingsError, match="calibration must be"):
+        CascadeSettings(calibration="nearby")
+
+
+def test_calibrated_cascade_scores_and_accepts_by_probability():
+    img = frame([(151.0, 97.0, 8.0, 70.0)], seed=8)
+    # A calibration that accepts nothing: the bead is a listed candidate, not the answer.
+    none = CascadeDetector(CascadeSettings(calibration=Calibration((-30.0, 0.0, 0.0, 0.0, 0.0), 0.5)))
+    d = none(img)
+    assert not d.found and d.candidates and all(not c.accepted for c in d.candidates)
+    # One that trusts contrast alone: p = sigmoid(-3 + 2 log(cnr)), the bead's CNR ~ 11.
+    contrast = Calibration((-3.0, 0.0, 2.0, 0.0, 0.0), 0.5)
+    d = CascadeDetector(CascadeSettings(calibration=contrast))(img)
+    assert d.found and np.linalg.norm(d.center_px - (151.0, 97.0)) < 1.0
+    best = d.candidates[0]
+    assert best.score == pytest.approx(contrast.probability(best.presence, best.cnr, best.radius_px / 8.0))
+    assert d.confidence == pytest.approx(best.score)
+
+
+def test_cli_detect_refuses_a_model_file_that_is_not_onnx(tmp_path):
+    img = tmp_path / "f.png"
+    cv2.imwrite(str(img), frame([(151.0, 97.0, 8.0, 70.0)], seed=8))
+    bad = tmp_path / "net.onnx"
+    bad.write_bytes(b"not a model")
+    r = subprocess.run(
+        [sys.executable, "-m", "autonav", "detect", str(img), "--model", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "not a loadable ONNX model" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_packaged_models_resolve_by_name_and_v2_carries_its_calibration():
+    from autonav.perception.learned import resolve_model
+
+    v2 = resolve_model("heatmap_v2")
+    assert v2.name == "heatmap_v2.onnx" and v2.is_file()
+    det = CascadeDetector(CascadeSettings(model_path=v2))
+    assert det.calibration is not None and 0.0 < det.calibration.threshold < 1.0
+    assert CascadeDetector(CascadeSettings()).calibration is None  # heatmap_v1: the fixed rule
+    with pytest.raises(SettingsError, match="neither a model file nor a packaged model"):
+        resolve_model("heatmap_v9")
+    truth = np.array([151.0, 97.0])
+    d = det(frame([(*truth, 8.0, 70.0)], seed=8))
+    assert d.found and np.linalg.norm(d.center_px - truth) < 1.0
+    assert d.confidence == pytest.approx(
+        det.calibration.probability(d.candidates[0].presence, d.candidates[0].cnr, d.candidates[0].radius_px / 8.0)
+    )
