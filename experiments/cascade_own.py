@@ -91,7 +91,10 @@ def _frame(job: tuple[int, str, str | None]) -> dict:
     radius_px = 0.5 * d_px
     model_path = None if model is None else resolve_model(model)
     det = CascadeDetector(
-        CascadeSettings(radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0, model_path=model_path)
+        # No calibration: every candidate is kept by the fixed rule's order and re-weighed below.
+        CascadeSettings(
+            radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0, model_path=model_path, calibration=None
+        )
     )
     t0 = time.perf_counter()
     out = det(fr.image)
@@ -107,7 +110,7 @@ def _frame(job: tuple[int, str, str | None]) -> dict:
             {
                 "presence": c.presence,
                 "cnr": c.cnr,
-                "size_ratio": c.radius_px / hint_px,
+                "size_ratio": None if hint == "default" else c.radius_px / hint_px,
                 "robot": robot_here,
                 "error_px": err,
             }

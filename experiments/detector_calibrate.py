@@ -6,8 +6,9 @@ held-out chains (seeds 20,000 and up: neither the training seeds of
 ``detector_data_foreign.py`` nor the evaluation seeds of ``bench_detector_domains.py``). Every
 candidate is recorded with its evidence (the net's presence, the CNR measured in the frame) and
 whether it is the robot (within max(3 px, its radius) of the truth). Half the frames are
-searched with the default radius hint (8 px), half with the robot's radius known to within a
-quarter, so that the fit learns what a candidate's size against the hint says.
+searched with the default radius hint (8 px, a guess: no size term), half with the robot's
+radius known to within a quarter, so that the fit learns what a candidate's size against a
+known radius says.
 
 A logistic model of P(robot | presence, CNR) (:class:`autonav.perception.cascade.Calibration`)
 is fitted to the pooled candidates by maximum likelihood, and the threshold is the least
@@ -39,13 +40,17 @@ import foreign_xray  # noqa: E402
 from detector_lodo import FOLDS  # noqa: E402
 
 SEED0 = 20_000
+KEYS = ("presence", "cnr", "size_ratio")
+OWN_SEED0 = 10_000  # cascade_own.py reports on 9000+; the training crops used 1000-8999
 
 
 @functools.cache
-def _cascade(model: str, hint_px: float):
+def _cascade(model: str, hint_px: float, known: bool):
     from autonav.perception.cascade import CascadeDetector, CascadeSettings
 
-    return CascadeDetector(CascadeSettings(radius_px=hint_px, model_path=Path(model), calibration=None))
+    return CascadeDetector(
+        CascadeSettings(radius_px=hint_px, radius_known=known, model_path=Path(model), calibration=None)
+    )
 
 
 def _frame(job: tuple[str, str, int]) -> dict:
@@ -62,11 +67,13 @@ def _frame(job: tuple[str, str, int]) -> dict:
     rng = np.random.default_rng([SEED0, seed])
     r_true = truth.radius_px if truth.kind else float(np.exp(rng.uniform(np.log(2.0), np.log(16.0))))
     hint = 8.0 if seed % 2 == 0 else round(float(np.clip(r_true * rng.uniform(0.8, 1.25), 1.0, 40.0)), 1)
-    d = _cascade(model, hint)(img)
+    known = seed % 2 == 1
+    d = _cascade(model, hint, known)(img)
     cands = []
     for c in d.candidates:
         hit = truth.center_px is not None and math.dist(c.center_px, truth.center_px) <= max(3.0, truth.radius_px)
-        cands.append({"presence": c.presence, "cnr": c.cnr, "size_ratio": c.radius_px / hint, "robot": bool(hit)})
+        ratio = c.radius_px / hint if known else None
+        cands.append({"presence": c.presence, "cnr": c.cnr, "size_ratio": ratio, "robot": bool(hit)})
     return {"domain": domain, "kind": truth.kind, "cnr": truth.cnr, "hint_px": hint, "cands": cands}
 
 
@@ -75,7 +82,8 @@ def features(presence: np.ndarray, cnr: np.ndarray, size_ratio: np.ndarray) -> n
     pr = np.clip(presence, 1e-9, 1 - 1e-9)
     u = np.clip(np.log(pr / (1 - pr)), -10, 10)
     v = np.log(np.maximum(cnr, 0.1))
-    sz = np.abs(np.log2(np.maximum(size_ratio, 1e-3)))
+    known = np.isfinite(size_ratio)
+    sz = np.where(known, np.abs(np.log2(np.maximum(np.nan_to_num(size_ratio, nan=1.0), 1e-3))), 0.0)
     return np.stack([np.ones_like(u), u, v, u * v, sz], axis=1)
 
 
@@ -111,6 +119,14 @@ def main() -> None:
     ap.add_argument("--models", type=Path, default=Path("experiments/out/detector/lodo"))
     ap.add_argument("--n", type=int, default=60, help="calibration frames per domain")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument(
+        "--own",
+        type=int,
+        default=0,
+        help="also this many frames of the simulator's camera (experiments/cascade_own.py's frames, seeds "
+        f"{OWN_SEED0}+, half with the robot's size known), judged by the net trained on every chain: "
+        "no net here trained on that camera's frames",
+    )
     ap.add_argument("--out", type=Path, default=Path("experiments/out/detector/lodo/calibration.json"))
     a = ap.parse_args()
     jobs = [
@@ -118,13 +134,20 @@ def main() -> None:
     ]
     with ProcessPoolExecutor(a.jobs) as ex:
         frames = list(ex.map(_frame, jobs, chunksize=4))
+        if a.own:
+            import cascade_own
+
+            net = str(a.models / "heatmap_lodo_all.onnx")
+            own = [(s, "truth" if s % 2 else "default", net) for s in range(OWN_SEED0, OWN_SEED0 + a.own)]
+            for r in ex.map(cascade_own._frame, own, chunksize=2):
+                frames.append({"domain": "own", "kind": r["kind"], "cnr": r["cnr"] or 0.0, "cands": r["cands"]})
     cands = [c for f in frames for c in f["cands"]]
-    x = features(*(np.array([c[k] for c in cands]) for k in ("presence", "cnr", "size_ratio")))
+    x = features(*(np.array([np.nan if c[k] is None else c[k] for c in cands], float) for k in KEYS))
     y = np.array([c["robot"] for c in cands], float)
     coef = fit(x, y)
 
     def prob(c: dict) -> float:
-        t = float((features(*(np.array([c[k]]) for k in ("presence", "cnr", "size_ratio"))) @ coef)[0])
+        t = float((features(*(np.array([np.nan if c[k] is None else c[k]], float) for k in KEYS)) @ coef)[0])
         return float(1 / (1 + np.exp(-t)))
 
     # The winner of each frame (highest score) and whether it is the robot, before and after.
@@ -154,8 +177,8 @@ def main() -> None:
             {
                 "coef": [round(float(c), 5) for c in coef],
                 "threshold": round(t, 4),
-                "source": f"experiments/detector_calibrate.py --n {a.n}: {len(frames)} frames of held-out chains, "
-                f"seeds {SEED0}+, {len(cands)} candidates",
+                "source": f"experiments/detector_calibrate.py --n {a.n} --own {a.own}: {len(frames)} frames of "
+                f"held-out chains (seeds {SEED0}+) and the simulator's camera (seeds {OWN_SEED0}+), {len(cands)} candidates",
                 "report": report,
             },
             indent=1,
@@ -163,6 +186,7 @@ def main() -> None:
         + "\n"
     )
     _diagram(report, a.out.with_name("reliability.png"))
+    a.out.with_name("calibration_frames.json").write_text(json.dumps(frames))
 
 
 def _diagram(report: dict, path: Path) -> None:

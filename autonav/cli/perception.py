@@ -19,7 +19,8 @@ def cmd_detect(a: argparse.Namespace) -> int:
     p = Path(a.image)
     img = _grey(read_image(p), False, str(p))
     model = None if a.model is None else resolve_model(a.model)
-    d = image_detector(a.detector, a.radius_px, a.invert, model)(img)
+    known = a.radius_px is not None
+    d = image_detector(a.detector, a.radius_px if known else 8.0, a.invert, model, radius_known=known)(img)
     if a.json:
         emit(d.to_json())
     else:
@@ -39,7 +40,10 @@ def _register_detect(sub: Any) -> None:
         help="cascade: the learned net and a contrast search in agreement, runners-up listed (default)",
     )
     p.add_argument(
-        "--radius-px", type=arg_number(0.5, 200, unit="px"), default=8.0, help="robot radius in the image, px"
+        "--radius-px",
+        type=arg_number(0.5, 200, unit="px"),
+        default=None,
+        help="robot radius in the image, px (default: 8, a guess; given, a calibrated cascade weighs sizes against it)",
     )
     p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
     p.add_argument(

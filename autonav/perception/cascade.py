@@ -56,6 +56,9 @@ class CascadeSettings:
     radius_px : float
         The robot's radius as the user expects it, px; candidates are sought from half to
         twice this size.
+    radius_known : bool
+        The user gave ``radius_px`` (not a default guess): a calibrated cascade then weighs a
+        candidate's size against it (``autonav detect --radius-px`` sets it).
     invert : bool
         Dense objects are bright in the source.
     presence_threshold : float
@@ -78,6 +81,7 @@ class CascadeSettings:
     """
 
     radius_px: float = 8.0
+    radius_known: bool = False
     invert: bool = False
     presence_threshold: float = 0.8
     presence_floor: float = 0.05
@@ -110,9 +114,11 @@ class Calibration:
     """The probability that a candidate is the robot, from its evidence (a logistic fit).
 
     p = sigmoid(c0 + c1 u + c2 v + c3 u v + c4 s), u = logit(presence) clipped to [-10, 10],
-    v = log(max(CNR, 0.1)), s = |log2(candidate radius / the radius asked for)| (0 at the
-    hinted size, 1 at half or twice it). Fitted on candidates of acquisition chains the net
-    never saw (``experiments/detector_calibrate.py``); a candidate is accepted at ``threshold``.
+    v = log(max(CNR, 0.1)), s = |log2(candidate radius / the robot's radius)| (0 at the
+    robot's size, 1 at half or twice it) where the user gave the robot's radius, 0 where not (a
+    guessed size says nothing: a small bead and a fiducial ball look alike). Fitted on
+    candidates of acquisition chains the net never saw (``experiments/detector_calibrate.py``);
+    a candidate is accepted at ``threshold``.
 
     Attributes
     ----------
@@ -134,12 +140,13 @@ class Calibration:
         if not (0.0 < self.threshold < 1.0):
             raise SettingsError(f"calibration threshold must be in (0, 1), got {self.threshold}")
 
-    def probability(self, presence: float, cnr: float, size_ratio: float = 1.0) -> float:
-        """P(robot) of a candidate with the net's ``presence`` (0..1), ``cnr`` and radius / hinted radius."""
+    def probability(self, presence: float, cnr: float, size_ratio: float | None = None) -> float:
+        """P(robot) of a candidate: the net's ``presence`` (0..1), its ``cnr``, and its radius over
+        the robot's known radius (None: the robot's size is not known)."""
         pr = min(max(presence, 1e-9), 1.0 - 1e-9)
         u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
         v = math.log(max(cnr, 0.1))
-        sz = abs(math.log2(max(size_ratio, 1e-3)))
+        sz = 0.0 if size_ratio is None else abs(math.log2(max(size_ratio, 1e-3)))
         c0, c1, c2, c3, c4 = self.coef
         t = c0 + c1 * u + c2 * v + c3 * u * v + c4 * sz
         return 1.0 / (1.0 + math.exp(-t)) if t > -50 else 0.0
@@ -283,7 +290,8 @@ class CascadeDetector:
         """A candidate's score (0..1) and whether it is accepted, from its evidence."""
         if self.calibration is None:
             return robot_score(presence, cnr), accepts(presence, cnr, self.s)
-        prob = self.calibration.probability(presence, cnr, radius_px / self.s.radius_px)
+        ratio = radius_px / self.s.radius_px if self.s.radius_known else None
+        prob = self.calibration.probability(presence, cnr, ratio)
         return prob, prob >= self.calibration.threshold
 
     def _net_at(self, img: NDArray[np.uint8], x: float, y: float, r: float) -> tuple[float, FloatArray]:
@@ -382,7 +390,11 @@ def check_frame_shape(img: NDArray[np.uint8], name: str = "frame") -> None:
 
 
 def image_detector(
-    kind: str, radius_px: float = 8.0, invert: bool = False, model_path: Path | None = None
+    kind: str,
+    radius_px: float = 8.0,
+    invert: bool = False,
+    model_path: Path | None = None,
+    radius_known: bool = False,
 ) -> Callable[[NDArray[np.uint8]], Detection]:
     """A detector for single images of unknown acquisition, as ``autonav detect`` uses it.
 
@@ -395,6 +407,8 @@ def image_detector(
         Dense objects are bright.
     model_path : Path or None
         The net's ONNX file for ``cascade`` and ``learned`` (None: the packaged default).
+    radius_known : bool
+        ``radius_px`` is the robot's size as the user knows it, not a guess (cascade).
 
     Returns
     -------
@@ -405,7 +419,7 @@ def image_detector(
 
     if kind == "cascade":
         det: Callable[[NDArray[np.uint8]], Detection] = CascadeDetector(
-            CascadeSettings(radius_px=radius_px, invert=invert, model_path=model_path)
+            CascadeSettings(radius_px=radius_px, radius_known=radius_known, invert=invert, model_path=model_path)
         )
     elif kind == "learned":
         from autonav.perception.learned import LearnedDetector, LearnedSettings
