@@ -48,8 +48,10 @@ def _detector(name: str, radius_px: float):  # one per process, kind and size (a
     return image_detector(name, radius_px, model_path=MODEL[0])
 
 
-def _init(model: Path | None) -> None:
-    MODEL[0] = model
+def _init(model: str | None) -> None:
+    from autonav.perception.learned import resolve_model
+
+    MODEL[0] = None if model is None else resolve_model(model)
 
 
 def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
@@ -138,7 +140,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--hint", choices=["default", "truth"], default="default")
     ap.add_argument("--domains", default=",".join(foreign_xray.DOMAINS))
-    ap.add_argument("--model", type=Path, default=None, help="the net's ONNX file (default: the packaged one)")
+    ap.add_argument("--model", default=None, help="the net: an ONNX file or a packaged model's name (default heatmap_v1)")
     ap.add_argument("--detectors", default=",".join(DETECTORS))
     ap.add_argument("--out", type=Path, default=OUT / "domains.json")
     a = ap.parse_args()

@@ -39,13 +39,14 @@ OUT = Path("experiments/out/perception")
 C_NET = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 
-def _frame(job: tuple[int, str, str | None]) -> dict:
+def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]) -> dict:
     from autonav.perception.cascade import CascadeDetector, CascadeSettings, measure_cnr
     from autonav.perception.learned import resolve_model
     from autonav.sim.xray import XRayCamera, XRaySettings
     from autonav.world import resolve_world
 
-    seed, hint, model = job
+    seed, hint, model = job[:3]
+    proposal_scale = job[3] if len(job) > 3 else 1.0
     rng = np.random.default_rng(seed)
     base = resolve_world(WORLDS[seed % len(WORLDS)])
     px_mm = base.imaging.pixel_size_mm
@@ -93,7 +94,11 @@ def _frame(job: tuple[int, str, str | None]) -> dict:
     det = CascadeDetector(
         # No calibration: every candidate is kept by the fixed rule's order and re-weighed below.
         CascadeSettings(
-            radius_px=8.0 if hint == "default" else radius_px, cnr_min=0.0, model_path=model_path, calibration=None
+            radius_px=8.0 if hint == "default" else radius_px,
+            cnr_min=0.0,
+            model_path=model_path,
+            calibration=None,
+            proposal_scale=proposal_scale,
         )
     )
     t0 = time.perf_counter()
@@ -191,10 +196,13 @@ def main() -> None:
     ap.add_argument(
         "--model", default=None, help="the net: a packaged model's name or an ONNX file (default heatmap_v1)"
     )
+    ap.add_argument("--proposal-scale", type=float, default=1.0, help="CascadeSettings.proposal_scale")
     a = ap.parse_args()
     t0 = time.time()
     with ProcessPoolExecutor(a.jobs) as ex:
-        rows = list(ex.map(_frame, [(s, a.hint, a.model) for s in range(SEED0, SEED0 + a.n)], chunksize=4))
+        rows = list(
+            ex.map(_frame, [(s, a.hint, a.model, a.proposal_scale) for s in range(SEED0, SEED0 + a.n)], chunksize=4)
+        )
     out = a.out or OUT / (
         f"cascade_own_{a.hint}.json" if a.model is None else f"cascade_own_{a.hint}_{Path(a.model).stem}.json"
     )

@@ -178,7 +178,9 @@ def main() -> None:
                 "coef": [round(float(c), 5) for c in coef],
                 "threshold": round(t, 4),
                 "source": f"experiments/detector_calibrate.py --n {a.n} --own {a.own}: {len(frames)} frames of "
-                f"held-out chains (seeds {SEED0}+) and the simulator's camera (seeds {OWN_SEED0}+), {len(cands)} candidates",
+                f"held-out chains (seeds {SEED0}+)"
+                + (f" and of the simulator's camera (seeds {OWN_SEED0}+)" if a.own else "")
+                + f", {len(cands)} candidates",
                 "report": report,
             },
             indent=1,

@@ -61,6 +61,13 @@ class CascadeSettings:
         candidate's size against it (``autonav detect --radius-px`` sets it).
     invert : bool
         Dense objects are bright in the source.
+    proposal_scale : float
+        Resolution of the net's whole-frame pass relative to the hint's scale, in (0, 1]: its
+        peaks only propose places, each judged on its own crop at full scale. At 0.5 the
+        cascade's p50 went from 78 to 33 ms on the tuning split, side by side, with 63 instead
+        of 59 of 94 robots found (``experiments/cascade_own.py --proposal-scale``), but on the
+        second renderer's frames it missed 63 instead of 53 of 134 (helices seen at half
+        resolution), so the default stays 1.
     presence_threshold : float
         The net alone accepts a candidate at this presence (as :class:`LearnedSettings`).
     presence_floor : float
@@ -83,6 +90,7 @@ class CascadeSettings:
     radius_px: float = 8.0
     radius_known: bool = False
     invert: bool = False
+    proposal_scale: float = 1.0
     presence_threshold: float = 0.8
     presence_floor: float = 0.05
     cnr_accept: float = 4.0
@@ -99,6 +107,8 @@ class CascadeSettings:
             and self.calibration != "beside"
         ):
             raise SettingsError(f"calibration must be a Calibration, 'beside' or None, got {self.calibration!r}")
+        if not (0.0 < self.proposal_scale <= 1.0):
+            raise SettingsError(f"proposal_scale must be in (0, 1], got {self.proposal_scale}")
         if not (0.5 <= self.radius_px <= 200):
             raise SettingsError(f"radius_px must be in [0.5, 200] px, got {self.radius_px}")
         if not (0.0 < self.presence_floor <= self.presence_threshold < 1.0):
@@ -340,8 +350,9 @@ class CascadeDetector:
         img = np.ascontiguousarray(img)
         k = self.s.max_candidates
         places = contrast_candidates(img, self.s.radius_px, self.s.scales, k)
-        # The net on the whole frame, at the scale the hint asks (as `autonav detect --detector learned`).
-        z = max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px))
+        # The net on the whole frame, at the scale the hint asks (as `autonav detect --detector learned`)
+        # times proposal_scale: its peaks only propose places, each then judged on its own crop.
+        z = max(0.125, max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px)) * self.s.proposal_scale)
         small = (
             img
             if z >= 1.0

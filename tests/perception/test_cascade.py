@@ -51,6 +51,8 @@ def test_settings_are_validated():
         CascadeSettings(presence_floor=0.9, presence_threshold=0.8)
     with pytest.raises(SettingsError, match="cnr_min"):
         CascadeSettings(cnr_min=5.0, cnr_accept=4.0)
+    with pytest.raises(SettingsError, match="proposal_scale"):
+        CascadeSettings(proposal_scale=0.0)
 
 
 def test_measured_cnr_matches_the_disc_contrast():
