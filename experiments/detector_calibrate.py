@@ -36,6 +36,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import cascade_own  # noqa: E402
 import foreign_xray  # noqa: E402
 from detector_lodo import FOLDS  # noqa: E402
 
@@ -100,18 +101,6 @@ def fit(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return minimize(nll, np.zeros(x.shape[1]), jac=True, method="L-BFGS-B").x
 
 
-def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[float, list[tuple[float, float, int]]]:
-    """Expected calibration error and the diagram's (mean confidence, accuracy, count) per bin."""
-    edges = np.linspace(0, 1, bins + 1)
-    rows, e = [], 0.0
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        m = (conf >= lo) & ((conf < hi) if hi < 1 else (conf <= hi))
-        if m.any():
-            rows.append((float(conf[m].mean()), float(correct[m].mean()), int(m.sum())))
-            e += m.mean() * abs(conf[m].mean() - correct[m].mean())
-    return float(e), rows
-
-
 def main() -> None:
     from autonav.perception.cascade import robot_score
 
@@ -135,8 +124,6 @@ def main() -> None:
     with ProcessPoolExecutor(a.jobs) as ex:
         frames = list(ex.map(_frame, jobs, chunksize=4))
         if a.own:
-            import cascade_own
-
             net = str(a.models / "heatmap_lodo_all.onnx")
             own = [(s, "truth" if s % 2 else "default", net) for s in range(OWN_SEED0, OWN_SEED0 + a.own)]
             for r in ex.map(cascade_own._frame, own, chunksize=2):
@@ -159,7 +146,7 @@ def main() -> None:
                 w = max(f["cands"], key=score)
                 conf.append(score(w))
                 ok.append(w["robot"])
-        e, rows = ece(np.array(conf), np.array(ok, float))
+        e, rows = cascade_own.ece(np.array(conf), np.array(ok, float))
         report[name] = {"ece": e, "bins": rows}
         print(f"{name:10s}: ECE {e:.3f} over {len(conf)} frames' winners")
     # Threshold: every robot-free frame empty, the most robots found.
