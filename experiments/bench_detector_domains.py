@@ -140,14 +140,20 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--hint", choices=["default", "truth"], default="default")
     ap.add_argument("--domains", default=",".join(foreign_xray.DOMAINS))
-    ap.add_argument("--model", default=None, help="the net: an ONNX file or a packaged model's name (default heatmap_v1)")
+    ap.add_argument(
+        "--model", default=None, help="the net: an ONNX file or a packaged model's name (default heatmap_v1)"
+    )
     ap.add_argument("--detectors", default=",".join(DETECTORS))
+    ap.add_argument(
+        "--robot-free", action="store_true", help="every frame without a robot (for the false-detection rate)"
+    )
     ap.add_argument("--out", type=Path, default=OUT / "domains.json")
     a = ap.parse_args()
     dets = tuple(a.detectors.split(","))
     if not set(dets) <= set(DETECTORS):
         ap.error(f"--detectors: of {','.join(DETECTORS)}")
-    jobs = [(d, a.seed + i, a.hint, None, dets) for d in a.domains.split(",") for i in range(a.n)]
+    forced = 0 if a.robot_free else None
+    jobs = [(d, a.seed + i, a.hint, forced, dets) for d in a.domains.split(",") for i in range(a.n)]
     t0 = time.time()
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs, initializer=_init, initargs=(a.model,)) as ex:

@@ -42,6 +42,7 @@ SIZE = 96
 FRAME = (288, 288)
 SEED0 = 1_000_000
 NET_BEAD_RADIUS_PX = 10.5
+HELIX_SEED_OFFSET = 500_000  # --helix-only frames: seeds 1,500,000+
 
 
 def _cut(img: np.ndarray, cx: float, cy: float, z: float) -> tuple[np.ndarray, float, float] | None:
@@ -65,13 +66,20 @@ def _cut(img: np.ndarray, cx: float, cy: float, z: float) -> tuple[np.ndarray, f
     return np.ascontiguousarray(sub, np.uint8), (cx - x0 + 0.5) * s - 0.5, (cy - y0 + 0.5) * s - 0.5
 
 
-def crops_of_frame(domain: str, seed: int, tmp: Path) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """The crops of one frame: [(image (96, 96) uint8, centre px (2,) or NaN, presence)]."""
+def crops_of_frame(
+    domain: str, seed: int, tmp: Path, helix_only: bool = False
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The crops of one frame: [(image (96, 96) uint8, centre px (2,) or NaN, presence)].
+
+    ``helix_only``: a robot in every frame (seeds from 1,500,000), two crops of each helix at
+    different places in the crop, none of a bead (its frame still gives a robot-free crop).
+    """
     from autonav.perception.cascade import contrast_candidates
     from autonav.perception.sources import _grey, read_image
 
-    rng = np.random.default_rng([SEED0, foreign_xray.zlib_crc(domain), seed])
-    data, suffix, truth = foreign_xray.render(domain, SEED0 + seed, shape=FRAME)
+    base = SEED0 + (HELIX_SEED_OFFSET if helix_only else 0)
+    rng = np.random.default_rng([base, foreign_xray.zlib_crc(domain), seed])
+    data, suffix, truth = foreign_xray.render(domain, base + seed, shape=FRAME, robot=True if helix_only else None)
     path = tmp / f"f{suffix}"
     path.write_bytes(data)
     img = _grey(read_image(path), False, str(path))
@@ -79,18 +87,20 @@ def crops_of_frame(domain: str, seed: int, tmp: Path) -> list[tuple[np.ndarray, 
     nan = np.array([np.nan, np.nan], np.float32)
     c = truth.center_px
     # A robot below CNR 1 is not there to be seen: neither a positive nor a negative.
+    n_pos = 0 if (helix_only and truth.kind != "helix") else (2 if helix_only else 1)
     if c is not None and truth.cnr >= 1.0:
-        r_seen = truth.radius_px * rng.uniform(0.8, 1.2)
-        z = min(1.0, max(0.25, NET_BEAD_RADIUS_PX / r_seen)) if truth.kind == "bead" and r_seen > 6.0 else 1.0
-        # Where the robot lands in the crop: anywhere but 6 px from its border.
-        side = SIZE / z
-        ox, oy = rng.uniform(6 / z - side / 2, side / 2 - 6 / z, 2)
-        got = _cut(img, c[0] - ox, c[1] - oy, z)
-        if got is not None:
-            sub, x, y = got
-            x, y = x + ox * z, y + oy * z
-            if 4 <= x <= SIZE - 5 and 4 <= y <= SIZE - 5:
-                out.append((sub, np.array([x, y], np.float32), 1.0))
+        for _ in range(n_pos):
+            r_seen = truth.radius_px * rng.uniform(0.8, 1.2)
+            z = min(1.0, max(0.25, NET_BEAD_RADIUS_PX / r_seen)) if truth.kind == "bead" and r_seen > 6.0 else 1.0
+            # Where the robot lands in the crop: anywhere but 6 px from its border.
+            side = SIZE / z
+            ox, oy = rng.uniform(6 / z - side / 2, side / 2 - 6 / z, 2)
+            got = _cut(img, c[0] - ox, c[1] - oy, z)
+            if got is not None:
+                sub, x, y = got
+                x, y = x + ox * z, y + oy * z
+                if 4 <= x <= SIZE - 5 and 4 <= y <= SIZE - 5:
+                    out.append((sub, np.array([x, y], np.float32), 1.0))
     n_neg = 1 if c is not None else 2
     blobs = contrast_candidates(img, 8.0, (0.5, 0.7, 1.0, 1.4, 2.0), 8)
     for _ in range(12):
@@ -116,10 +126,10 @@ def crops_of_frame(domain: str, seed: int, tmp: Path) -> list[tuple[np.ndarray, 
     return out
 
 
-def _work(job: tuple[str, int, int]) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    domain, start, n = job
+def _work(job: tuple[str, int, int, bool]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    domain, start, n, helix_only = job
     with tempfile.TemporaryDirectory() as tmp:
-        return [cr for s in range(start, start + n) for cr in crops_of_frame(domain, s, Path(tmp))]
+        return [cr for s in range(start, start + n) for cr in crops_of_frame(domain, s, Path(tmp), helix_only)]
 
 
 def main() -> None:
@@ -128,13 +138,14 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=1200, help="frames per domain")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--helix-only", action="store_true", help="helix positives only, two per frame (other seeds)")
     a = ap.parse_args()
     doms = a.domains.split(",")
     bad = [d for d in doms if d not in foreign_xray.DOMAINS]
     if bad:
         ap.error(f"unknown domain(s) {bad}")
     chunk = 50
-    jobs = [(d, s, min(chunk, a.n - s)) for d in doms for s in range(0, a.n, chunk)]
+    jobs = [(d, s, min(chunk, a.n - s), a.helix_only) for d in doms for s in range(0, a.n, chunk)]
     with Pool(a.jobs) as pool:
         crops = [cr for part in pool.map(_work, jobs) for cr in part]
     rng = np.random.default_rng(0)

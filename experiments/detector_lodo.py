@@ -41,15 +41,27 @@ OWN_SHARE = 0.4  # of each batch: the project's own crops (the closed loop's cam
 HERE = Path(__file__).resolve().parent
 
 
-def train_args(data_dir: Path, held_out: tuple[str, ...], out: Path, iters: int, threads: int) -> list[str]:
+def train_args(
+    data_dir: Path,
+    held_out: tuple[str, ...],
+    out: Path,
+    iters: int,
+    threads: int,
+    init: Path,
+    helix_share: float = 0.0,
+) -> list[str]:
     train = [d for d in foreign_xray.DOMAINS if d not in held_out]
     files = [data_dir / "crops.npz"] + [data_dir / f"crops_foreign_{d}.npz" for d in train]
-    mix = [OWN_SHARE] + [(1 - OWN_SHARE) / len(train)] * len(train)
+    rest = 1 - OWN_SHARE - helix_share
+    mix = [OWN_SHARE] + [rest / len(train)] * len(train)
+    if helix_share > 0:  # the --helix-only crops of the same chains
+        files += [data_dir / f"crops_foreign_helix_{d}.npz" for d in train]
+        mix += [helix_share / len(train)] * len(train)
     return [
         sys.executable,
         str(HERE / "train_detector.py"),
         "--init",
-        str(HERE.parent / "autonav" / "models" / "heatmap_v1.onnx"),
+        str(init),
         "--data",
         *map(str, files),
         "--mix",
@@ -73,8 +85,18 @@ def main() -> None:
     ap.add_argument("--data-dir", type=Path, default=Path("experiments/out/detector"))
     ap.add_argument("--models", type=Path, default=Path("experiments/out/detector/lodo"))
     ap.add_argument("--iters", type=int, default=1500)
+    ap.add_argument(
+        "--init",
+        default=str(HERE.parent / "autonav" / "models" / "heatmap_v1.onnx"),
+        help="train: the net to start from; {fold} stands for the fold's name (to go on from earlier fold nets)",
+    )
+    ap.add_argument(
+        "--helix-share", type=float, default=0.0, help="train: share of each batch from the --helix-only crops"
+    )
     ap.add_argument("--jobs", type=int, default=2, help="trainings (or frames) at once, one thread each")
     ap.add_argument("--n", type=int, default=60, help="evaluation frames per domain")
+    ap.add_argument("--seed", type=int, default=0, help="eval: the first evaluation seed")
+    ap.add_argument("--robot-free", action="store_true", help="eval: frames without a robot only")
     ap.add_argument("--folds", default=",".join(FOLDS) + ",all")
     ap.add_argument(
         "--calibration",
@@ -91,7 +113,8 @@ def main() -> None:
         for f in folds:
             held = FOLDS.get(f, ())
             out = a.models / f"heatmap_lodo_{f}.onnx"
-            cmds.append((f, train_args(a.data_dir, held, out, a.iters, 1)))
+            init = Path(a.init.format(fold=f))
+            cmds.append((f, train_args(a.data_dir, held, out, a.iters, 1, init, a.helix_share)))
 
         def run(job: tuple[str, list[str]]) -> int:
             f, cmd = job
@@ -111,7 +134,7 @@ def main() -> None:
         beside.unlink(missing_ok=True)
         if a.calibration is not None:
             shutil.copyfile(a.calibration, beside)
-        out = a.models / f"domains_{f}.json"
+        out = a.models / (f"domains_{f}_robot_free.json" if a.robot_free else f"domains_{f}.json")
         cmd = [
             sys.executable,
             str(HERE / "bench_detector_domains.py"),
@@ -127,7 +150,9 @@ def main() -> None:
             str(a.models / f"heatmap_lodo_{f}.onnx"),
             "--out",
             str(out),
-        ]
+            "--seed",
+            str(a.seed),
+        ] + (["--robot-free"] if a.robot_free else [])
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         for t in json.loads(out.read_text())["summary"]:
             if t["domain"] != "all":
@@ -144,7 +169,9 @@ def main() -> None:
             f"{t['err_median_px']:6.2f} {t['err_p95_px']:6.2f} {t['wrong_place']:5d} {t['robot_free']:4d} "
             f"{t['false_per_1000']:6.0f} {t['ms_p50']:6.1f}"
         )
-    (a.models / "lodo_summary.json").write_text(json.dumps(rows, indent=1))
+    (a.models / ("lodo_summary_robot_free.json" if a.robot_free else "lodo_summary.json")).write_text(
+        json.dumps(rows, indent=1)
+    )
 
 
 if __name__ == "__main__":
