@@ -308,7 +308,18 @@ def part_latency(reps: int) -> dict:
     img = frames[-1].image
     res["learned/full frame 640x480"] = _timeit(lambda: full(img, None, 1.0), max(20, reps // 10))
     res["learned/acquire 320x240 (scale 0.5)"] = _timeit(lambda: full(img, None, 0.5), max(20, reps // 10))
-    loc = make_localizer(w, cal, "learned")
+    # `autonav detect`'s detectors on the same full frame, radius hint left at 8 px as a user would.
+    from autonav.perception.cascade import CascadeDetector, CascadeSettings, image_detector
+    from autonav.perception.learned import resolve_model
+
+    k = max(20, reps // 10)
+    for label, det in (
+        ("cascade (heatmap_v1)", image_detector("cascade")),
+        ("cascade (heatmap_v2, calibrated)", image_detector("cascade", model_path=resolve_model("heatmap_v2"))),
+        ("cascade (heatmap_v1, proposal_scale 0.5)", CascadeDetector(CascadeSettings(proposal_scale=0.5))),
+        ("classical", image_detector("classical")),
+    ):
+        res[f"detect/{label}/full frame 640x480"] = _timeit(lambda det=det: det(img), k)
     res["frame_key (held-frame check)"] = _timeit(lambda: frame_key(img), reps)
     sess, note = yolo_size_session()
     if sess is not None:
