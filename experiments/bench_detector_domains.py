@@ -54,45 +54,51 @@ def _init(model: str | None) -> None:
     MODEL[0] = None if model is None else resolve_model(model)
 
 
+def read_as_user(data: bytes, suffix: str) -> np.ndarray:
+    """An encoded frame saved as the file a user would bring and read back as ``autonav detect`` does."""
+    from autonav.perception.sources import _grey, read_image
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"frame{suffix}"
+        path.write_bytes(data)
+        return _grey(read_image(path), False, str(path))
+
+
 def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
     from autonav.errors import AutonavError
-    from autonav.perception.sources import _grey, read_image
 
     domain, seed, hint, robot_forced, detectors = job
     data, suffix, truth = foreign_xray.render(domain, seed, robot=None if robot_forced is None else bool(robot_forced))
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"frame{suffix}"
-        path.write_bytes(data)
-        img = _grey(read_image(path), False, str(path))
-        radius = truth.radius_px if (hint == "truth" and truth.kind) else 8.0
-        for name in detectors:
-            try:
-                det = _detector(name, float(radius))
-                t0 = time.perf_counter()
-                d = det(img)
-                ms = (time.perf_counter() - t0) * 1e3
-            except AutonavError as exc:  # a refusal is a miss, and said
-                rows.append({"domain": domain, "seed": seed, "detector": name, "error": str(exc)})
-                continue
-            err = None
-            if d.center_px is not None and truth.center_px is not None:
-                err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
-            rows.append(
-                {
-                    "domain": domain,
-                    "seed": seed,
-                    "detector": name,
-                    "kind": truth.kind,
-                    "radius_px": truth.radius_px,
-                    "cnr": truth.cnr,
-                    "found": d.center_px is not None,
-                    "error_px": err,
-                    "hit": err is not None and err <= max(3.0, truth.radius_px),
-                    "confidence": d.confidence,
-                    "ms": ms,
-                }
-            )
+    img = read_as_user(data, suffix)
+    radius = truth.radius_px if (hint == "truth" and truth.kind) else 8.0
+    for name in detectors:
+        try:
+            det = _detector(name, float(radius))
+            t0 = time.perf_counter()
+            d = det(img)
+            ms = (time.perf_counter() - t0) * 1e3
+        except AutonavError as exc:  # a refusal is a miss, and said
+            rows.append({"domain": domain, "seed": seed, "detector": name, "error": str(exc)})
+            continue
+        err = None
+        if d.center_px is not None and truth.center_px is not None:
+            err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
+        rows.append(
+            {
+                "domain": domain,
+                "seed": seed,
+                "detector": name,
+                "kind": truth.kind,
+                "radius_px": truth.radius_px,
+                "cnr": truth.cnr,
+                "found": d.center_px is not None,
+                "error_px": err,
+                "hit": err is not None and err <= max(3.0, truth.radius_px),
+                "confidence": d.confidence,
+                "ms": ms,
+            }
+        )
     return rows
 
 

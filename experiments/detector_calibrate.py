@@ -28,7 +28,6 @@ import functools
 import json
 import math
 import sys
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from scipy.optimize import minimize
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import cascade_own  # noqa: E402
 import foreign_xray  # noqa: E402
+from bench_detector_domains import read_as_user  # noqa: E402
 from detector_lodo import FOLDS  # noqa: E402
 
 SEED0 = 20_000
@@ -55,14 +55,9 @@ def _cascade(model: str, hint_px: float, known: bool):
 
 
 def _frame(job: tuple[str, str, int]) -> dict:
-    from autonav.perception.sources import _grey, read_image
-
     model, domain, seed = job
     data, suffix, truth = foreign_xray.render(domain, SEED0 + seed)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"f{suffix}"
-        path.write_bytes(data)
-        img = _grey(read_image(path), False, str(path))
+    img = read_as_user(data, suffix)
     # Half the frames with the default hint (a user who does not know the size), half with the
     # robot's size known to within a quarter (one who does); robot-free frames alike.
     rng = np.random.default_rng([SEED0, seed])

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tempfile
 from multiprocessing import Pool
 from pathlib import Path
 
@@ -37,6 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_xray  # noqa: E402
+from bench_detector_domains import read_as_user  # noqa: E402
 
 SIZE = 96
 FRAME = (288, 288)
@@ -66,23 +66,18 @@ def _cut(img: np.ndarray, cx: float, cy: float, z: float) -> tuple[np.ndarray, f
     return np.ascontiguousarray(sub, np.uint8), (cx - x0 + 0.5) * s - 0.5, (cy - y0 + 0.5) * s - 0.5
 
 
-def crops_of_frame(
-    domain: str, seed: int, tmp: Path, helix_only: bool = False
-) -> list[tuple[np.ndarray, np.ndarray, float]]:
+def crops_of_frame(domain: str, seed: int, helix_only: bool = False) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """The crops of one frame: [(image (96, 96) uint8, centre px (2,) or NaN, presence)].
 
     ``helix_only``: a robot in every frame (seeds from 1,500,000), two crops of each helix at
     different places in the crop, none of a bead (its frame still gives a robot-free crop).
     """
     from autonav.perception.cascade import contrast_candidates
-    from autonav.perception.sources import _grey, read_image
 
     base = SEED0 + (HELIX_SEED_OFFSET if helix_only else 0)
     rng = np.random.default_rng([base, foreign_xray.zlib_crc(domain), seed])
     data, suffix, truth = foreign_xray.render(domain, base + seed, shape=FRAME, robot=True if helix_only else None)
-    path = tmp / f"f{suffix}"
-    path.write_bytes(data)
-    img = _grey(read_image(path), False, str(path))
+    img = read_as_user(data, suffix)
     out: list[tuple[np.ndarray, np.ndarray, float]] = []
     nan = np.array([np.nan, np.nan], np.float32)
     c = truth.center_px
@@ -128,8 +123,7 @@ def crops_of_frame(
 
 def _work(job: tuple[str, int, int, bool]) -> list[tuple[np.ndarray, np.ndarray, float]]:
     domain, start, n, helix_only = job
-    with tempfile.TemporaryDirectory() as tmp:
-        return [cr for s in range(start, start + n) for cr in crops_of_frame(domain, s, Path(tmp), helix_only)]
+    return [cr for s in range(start, start + n) for cr in crops_of_frame(domain, s, helix_only)]
 
 
 def main() -> None:

@@ -21,6 +21,9 @@ which is most robot-like. The cascade, for one image of unknown acquisition:
    not rule it out (presence >= ``presence_floor``): a plainly visible robot is not missed for
    want of the net's confidence. Among accepted candidates the most robot-like wins:
    score = presence x (1 - exp(-CNR / 2)), so of a faint and a dark bead the dark one.
+   A model shipped with a :class:`Calibration` beside it (``heatmap_v2``) replaces this rule:
+   the score is the fitted probability that the candidate is the robot, accepted at its
+   threshold.
 
 The answer lists every candidate (runners-up included) with its evidence.
 """

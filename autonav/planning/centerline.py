@@ -583,7 +583,7 @@ def _ridge_ascent(
     alpha = np.full(len(p), step0)
     coarse = getattr(geo, "coarse_walls", None)
     if isinstance(coarse, CoarseWalls):
-        # Deep points ask thinned wall samples (their distance within 0.2 %), each point one level
+        # Deep points ask thinned wall samples (their distance within 0.5 %), each point one level
         # throughout so that its steps compare like with like.
         level = coarse.level_for(np.asarray(geo.sdf(p)))  # type: ignore[attr-defined]
 
