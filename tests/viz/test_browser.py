@@ -188,27 +188,34 @@ def test_replay_at_three_times_shows_that_moment(worlds, wid, tmp_path, blank_pa
     assert np.all(np.diff(times) >= 0.25 - 1e-6)
     shots = {}
     for t in (1.0, 2.5, 4.0):
-        shot = _screenshot(f"{record.as_uri()}#t={t}", tmp_path / f"t{t}.png", tmp_path / f"profile-{t}")
-        shots[t] = shot
-        drawn = _drawn(shot, blank_page)
-        h, wpx = drawn.shape
-        right = drawn[40:, int(0.45 * wpx) :]  # the 3-D view beside the X-ray panel
-        ys, xs = np.nonzero(right)
-        span = max(np.ptp(xs) / right.shape[1], np.ptp(ys) / right.shape[0])
-        assert right.mean() > 0.02 and span > 0.6, (
-            f"{wid} t={t}: the phantom covers {right.mean():.1%}, spans {span:.0%}"
-        )
-        # The robot's ring (yellow) is where the truth was at that moment.
-        t_truth, p = min(truths.at, key=lambda a: abs(a[0] - t))
-        assert abs(t_truth - t) < 0.1
-        u, v = _project(p, offset_m, height_m, shot.shape)
-        lo, hi = w.lumen.mesh.bounds
-        ring_mm = 1.3 * max(2.0 * w.robot.radius_mm, 0.015 * float(np.max(hi - lo)))
-        r = int(np.ceil(abs(_project(p + [ring_mm, 0, 0], offset_m, height_m, shot.shape)[0] - u))) + 6
-        win = shot[max(0, int(v) - r) : int(v) + r, max(0, int(u) - r) : int(u) + r].astype(int)
-        b, g, rr = win[..., 0], win[..., 1], win[..., 2]
-        # Yellow, also as seen through the see-through lumen of a 3-D phantom (about 160, 170, 100).
-        yellow = (rr > 130) & (g > 130) & (b < np.minimum(rr, g) - 40) & (g > 0.8 * rr)
+        # Headless Chromium on a loaded machine now and then shoots before the replay has drawn the
+        # moment's robot (seen in CI: the phantom drawn, no marker): a second shot, checked as strictly.
+        for attempt in range(2):
+            shot = _screenshot(
+                f"{record.as_uri()}#t={t}", tmp_path / f"t{t}-{attempt}.png", tmp_path / f"profile-{t}-{attempt}"
+            )
+            shots[t] = shot
+            drawn = _drawn(shot, blank_page)
+            h, wpx = drawn.shape
+            right = drawn[40:, int(0.45 * wpx) :]  # the 3-D view beside the X-ray panel
+            ys, xs = np.nonzero(right)
+            span = max(np.ptp(xs) / right.shape[1], np.ptp(ys) / right.shape[0])
+            assert right.mean() > 0.02 and span > 0.6, (
+                f"{wid} t={t}: the phantom covers {right.mean():.1%}, spans {span:.0%}"
+            )
+            # The robot's ring (yellow) is where the truth was at that moment.
+            t_truth, p = min(truths.at, key=lambda a: abs(a[0] - t))
+            assert abs(t_truth - t) < 0.1
+            u, v = _project(p, offset_m, height_m, shot.shape)
+            lo, hi = w.lumen.mesh.bounds
+            ring_mm = 1.3 * max(2.0 * w.robot.radius_mm, 0.015 * float(np.max(hi - lo)))
+            r = int(np.ceil(abs(_project(p + [ring_mm, 0, 0], offset_m, height_m, shot.shape)[0] - u))) + 6
+            win = shot[max(0, int(v) - r) : int(v) + r, max(0, int(u) - r) : int(u) + r].astype(int)
+            b, g, rr = win[..., 0], win[..., 1], win[..., 2]
+            # Yellow, also as seen through the see-through lumen of a 3-D phantom (about 160, 170, 100).
+            yellow = (rr > 130) & (g > 130) & (b < np.minimum(rr, g) - 40) & (g > 0.8 * rr)
+            if yellow.sum() >= 6:
+                break
         assert yellow.sum() >= 6, f"{wid} t={t}: no robot marker near ({u:.0f}, {v:.0f}) px"
         ys, xs = np.nonzero(yellow)  # the ring's box: its centre stands when a label covers part of it
         cx = 0.5 * (xs.min() + xs.max()) + max(0, int(u) - r)
