@@ -73,6 +73,10 @@ class AssistSettings:
     auto_needs_deadman : bool
         In ``auto`` too the robot moves only while the deadman is held (an enabling switch);
         False lets the policy drive with nobody at the controls (a simulation).
+    fork_slowdown : float
+        At a fork whose ways the posterior has not decided between, the operator's pace is cut
+        by up to this share, in [0, 1): the robot does not rush past the branch the operator
+        means while the inference (and the arm's axis) catches up.
     """
 
     mode: str = "assist"
@@ -89,6 +93,7 @@ class AssistSettings:
     takeover_s: float = 1.0
     input_threshold: float = 0.2
     auto_needs_deadman: bool = True
+    fork_slowdown: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -113,6 +118,9 @@ class AssistSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise SettingsError(f"{name} must be in [0, 1], got {v!r}")
+        v = self.fork_slowdown
+        if not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
+            raise SettingsError(f"fork_slowdown must be in [0, 1), got {v!r}")
         if not isinstance(self.auto_needs_deadman, bool):
             raise SettingsError(f"auto_needs_deadman must be true or false, got {self.auto_needs_deadman!r}")
         if not (0.5 <= self.p_max < 1.0):
@@ -410,7 +418,10 @@ class AssistArbiter:
         nv = float(np.linalg.norm(v))
         if agree > 0 and nv > 1e-9:
             pace = nu if motion.status is not ControlStatus.OK else (1.0 - alpha) * nu + alpha * min(nu, na)
-            v = v * (pace / nv)
+            # Undecided at a fork: the posterior's mass whose way leaves this one (1 - shared)
+            # while the best goal's lead is small. On a shared trunk nothing changes.
+            undecided = min(1.0, max(0.0, 1.0 - shared) / 0.5) * (1.0 - conf)
+            v = v * (pace * (1.0 - self.s.fork_slowdown * undecided) / nv)
         v, why = self.constrain(p, self._cap(v), dt or motion_period(motion))
         st.authority, st.command_mm_s, st.fixture = alpha, v, why
         st.in_charge = "shared"

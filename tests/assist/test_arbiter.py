@@ -100,6 +100,20 @@ def test_a_policy_at_a_near_stop_gives_way_to_the_way_to_the_goal(branch_map):
     assert m.velocity_mm_s[0] > 5.0 and abs(m.velocity_mm_s[1]) < 0.5 * abs(u[1])
 
 
+def test_undecided_at_the_fork_the_pace_is_cut_and_on_the_trunk_it_is_not(branch_map):
+    u = np.array([6.0, 0.0, 0.0])
+    trunk = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    v_trunk = drive(trunk, [30.0, 0, 0], u, 30).velocity_mm_s
+    assert np.linalg.norm(v_trunk) == pytest.approx(6.0, rel=1e-6)
+    fork = AssistArbiter(branch_map, AssistSettings(), 0.75)
+    v_fork = drive(fork, [61.0, 0, 0], u, 3).velocity_mm_s  # past the junction, the posterior split
+    p = fork.state.posterior
+    assert abs(p["END_B2"] - p["END_B3"]) < 0.2
+    assert 0.5 * 6.0 - 1e-6 <= np.linalg.norm(v_fork) < 0.8 * 6.0
+    off = AssistArbiter(branch_map, AssistSettings(fork_slowdown=0.0), 0.75)
+    assert np.linalg.norm(drive(off, [61.0, 0, 0], u, 3).velocity_mm_s) == pytest.approx(6.0, rel=1e-6)
+
+
 def test_gate_stops_motion_into_a_closed_branch(branch_map):
     arb = AssistArbiter(branch_map, AssistSettings(), 0.75)
     (gate,) = branch_map.gates
