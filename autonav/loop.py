@@ -24,7 +24,7 @@ from autonav.control.arm import ArmLimits, ArmState
 from autonav.control.stack import ControlStack, ControlStep
 from autonav.errors import InfeasibleRouteError, NoRouteError, PointOutsideLumenError, SettingsError
 from autonav.messages import NO_CONTACT, Contact, ControlStatus, Estimate, Frame, MagnetCommand, OperatorInput, Route
-from autonav.perception.localize import Localization, Localizer
+from autonav.perception.localize import FrameLocalizer, Localization
 from autonav.perception.track import Estimator
 from autonav.planning.centerline import CenterlineGraph
 from autonav.planning.route import RouteIndex, plan_route
@@ -202,7 +202,7 @@ class Navigator:
         Policy -> arbiter -> actuator.
     supervisor : Supervisor
     goal_mm : (3,) float
-    localizer : Localizer, optional
+    localizer : FrameLocalizer, optional
         Perception (detector, calibration, search); without it each step takes a truth estimate.
     settings : NavigatorSettings, optional
     contact : ContactQuery, optional
@@ -220,7 +220,7 @@ class Navigator:
         control: ControlStack,
         supervisor: Supervisor,
         goal_mm: FloatArray,
-        localizer: Localizer | None = None,
+        localizer: FrameLocalizer | None = None,
         settings: NavigatorSettings | None = None,
         contact: ContactQuery | None = None,
         estimator: Estimator | None = None,

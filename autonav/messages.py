@@ -162,6 +162,9 @@ class Frame:
         Index of the X-ray pulse the image shows.
     truth_center_px : (2,) float or None
         Where the robot's centre projects, px (x right, y down), for simulated frames.
+    lateral : Frame or None
+        Biplane fluoroscopy: the lateral plane's frame taken with this one (its own pixels and
+        calibration; :mod:`autonav.perception.biplane`). None for a single plane.
     """
 
     image: NDArray[np.uint8]
@@ -169,6 +172,7 @@ class Frame:
     index: int
     pulse: int
     truth_center_px: FloatArray | None = None
+    lateral: Frame | None = None
 
     def __post_init__(self) -> None:
         self.image.setflags(write=False)

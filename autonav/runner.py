@@ -75,6 +75,8 @@ class RunSettings:
         (:class:`~autonav.episode.spec.EstimatorSpec`).
     flow_mean_mm_s, flow_pulse_hz, flow_pulse_amplitude : float
         Background flow down the lumen from the start's end (:class:`~autonav.episode.spec.RigSpec`).
+    planes : {1, 2}
+        X-ray planes: 1, or 2 for biplane (a lateral C-arm's image gives the depth).
     """
 
     goal: str | None = None
@@ -96,6 +98,7 @@ class RunSettings:
     flow_mean_mm_s: float = 0.0
     flow_pulse_hz: float = 0.0
     flow_pulse_amplitude: float = 0.0
+    planes: int = 1
 
     def __post_init__(self) -> None:
         self.spec("settings")  # validates every field through the component specs
@@ -109,7 +112,7 @@ class RunSettings:
             max_time_s=self.max_time_s,
             pps=self.pps,
             perception=PerceptionSpec(
-                self.perception, self.detector, self.mode, self.dose_photons_per_px, self.auto_calibrate
+                self.perception, self.detector, self.mode, self.dose_photons_per_px, self.auto_calibrate, self.planes
             ),
             estimator=EstimatorSpec(depth=self.depth),
             policy=PolicySpec(self.controller),

@@ -5,8 +5,9 @@ Run: ``python experiments/aorta_3d.py [--seeds 20] [--compare-seeds 10] [--jobs 
 Runs ``autonav run aorta-v1 --goal ILIAC_A`` and ``--goal ILIAC_B`` (X-ray perception, one plane,
 the learned detector, the MPC, the lumen depth: the defaults) over ``--seeds`` seeds, in still
 fluid and in pulsatile flow (3 mm/s mean down the aorta, 1.2 Hz, amplitude 0.5); then, over
-``--compare-seeds`` seeds, the centerline depth prior (the old default) and pure pursuit in
-place of the MPC, in still fluid and in flow. Prints one row per configuration and goal
+``--compare-seeds`` seeds, the centerline depth prior (the old default), pure pursuit in
+place of the MPC, in still fluid and in flow, and biplane fluoroscopy (``--planes 2``: a
+lateral C-arm gives the depth) in still fluid and in flow. Prints one row per configuration and goal
 (success, time, lateral error, wall contact, penetrations, the twin's in-plane and depth error,
 branch assignment) and writes experiments/out/aorta3d/ (table.json, runs.csv, aorta3d.png:
 depth error and lateral error per configuration, mean +- one standard deviation over seeds).
@@ -46,8 +47,8 @@ KEYS = (
 _WORLD: list[World] = []
 
 
-def _one(job: tuple[str, str, str, str, int]) -> dict[str, Any]:
-    goal, depth, controller, flow, seed = job
+def _one(job: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
+    goal, depth, controller, flow, planes, seed = job
     if not _WORLD:
         _WORLD.append(resolve_world("aorta-v1"))
     m, hz, amp = FLOW[flow]
@@ -58,12 +59,13 @@ def _one(job: tuple[str, str, str, str, int]) -> dict[str, Any]:
             controller=controller,
             seed=seed,
             depth=depth,
+            planes=planes,
             flow_mean_mm_s=m,
             flow_pulse_hz=hz,
             flow_pulse_amplitude=amp,
         ),
     )
-    row = {"goal": goal, "depth": depth, "controller": controller, "flow": flow, "seed": seed}
+    row = {"goal": goal, "depth": depth, "controller": controller, "flow": flow, "planes": planes, "seed": seed}
     row.update({k: s.get(k) for k in KEYS})
     # Depth error once the robot has settled from its start in mid-lumen onto the floor (after 1 s).
     t = np.asarray(log.t_s)
@@ -85,13 +87,15 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default="experiments/out/aorta3d")
     a = ap.parse_args()
-    configs = [("lumen", "mpc", "still", a.seeds), ("lumen", "mpc", "pulsatile", a.seeds)]
+    configs = [("lumen", "mpc", "still", 1, a.seeds), ("lumen", "mpc", "pulsatile", 1, a.seeds)]
     configs += [
-        ("centerline", "mpc", "still", a.compare_seeds),
-        ("lumen", "pursuit", "still", a.compare_seeds),
-        ("lumen", "pursuit", "pulsatile", a.compare_seeds),
+        ("centerline", "mpc", "still", 1, a.compare_seeds),
+        ("lumen", "pursuit", "still", 1, a.compare_seeds),
+        ("lumen", "pursuit", "pulsatile", 1, a.compare_seeds),
+        ("lumen", "mpc", "still", 2, a.compare_seeds),
+        ("lumen", "mpc", "pulsatile", 2, a.compare_seeds),
     ]
-    jobs = [(g, d, c, f, s) for d, c, f, n in configs for g in GOALS for s in range(n)]
+    jobs = [(g, d, c, f, pl, s) for d, c, f, pl, n in configs for g in GOALS for s in range(n)]
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(_one, jobs))
     out = Path(a.out)
@@ -101,15 +105,18 @@ def main() -> None:
         wr.writeheader()
         wr.writerows(rows)
     table = []
-    for d, c, f, _ in configs:
+    for d, c, f, pl, _ in configs:
         for g in GOALS:
-            rs = [r for r in rows if (r["depth"], r["controller"], r["flow"], r["goal"]) == (d, c, f, g)]
+            rs = [
+                r for r in rows if (r["depth"], r["controller"], r["flow"], r["planes"], r["goal"]) == (d, c, f, pl, g)
+            ]
             ok = [r for r in rs if r["success"]]
             row: dict[str, Any] = {
                 "goal": g,
                 "depth": d,
                 "controller": c,
                 "flow": f,
+                "planes": pl,
                 "success": f"{len(ok)}/{len(rs)}",
                 "wall_penetrations": sum(int(r["wall_penetrations"]) for r in rs),
                 "commands_beyond_limits": sum(int(r["commands_beyond_limits"]) for r in rs),
@@ -132,7 +139,11 @@ def main() -> None:
             print(json.dumps(row), flush=True)
     (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
     fig, (ax1, ax2) = figure(2)
-    labels = [f"{r['depth']}\n{r['controller']}\n{r['flow']}" for r in table if r["goal"] == GOALS[0]]
+    labels = [
+        f"{'biplane' if r['planes'] == 2 else r['depth']}\n{r['controller']}\n{r['flow']}"
+        for r in table
+        if r["goal"] == GOALS[0]
+    ]
     x = np.arange(len(labels))
     for i, g in enumerate(GOALS):
         rs = [r for r in table if r["goal"] == g]
@@ -141,11 +152,11 @@ def main() -> None:
             sd = [r[key][1] or 0.0 for r in rs]
             ax.bar(x + (i - 0.5) * 0.38, m, 0.38, yerr=sd, capsize=3, color=COLORS[i], label=g)
     for ax, ylab, title in (
-        (ax1, "depth error of the twin, RMS, mm", "Depth from one plane (mean +- SD over seeds)"),
+        (ax1, "depth error of the twin, RMS, mm", "Depth: one plane or biplane (mean +- SD over seeds)"),
         (ax2, "lateral error from the route (image plane), RMS, mm", "Tracking of the route"),
     ):
         ax.set_xticks(x, labels, fontsize=8)
-        style(ax, "depth prior / controller / flow", ylab, title)
+        style(ax, "depth prior (or biplane) / controller / flow", ylab, title)
     save(fig, out / "aorta3d.png")
 
 

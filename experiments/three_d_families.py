@@ -6,7 +6,9 @@ Draws two families of 3-D lumens from seeds never used while building the depth 
 (9000 + i): tortuous 3-D tubes (1-4 bends, radius 2.5-4 mm, a 1.5 mm helix) and 3-D Murray
 trees (depth 2-3, root diameter 6-8 mm, a 1 mm helix), writes them as world folders, and runs
 each to its goals (the tube's end; two of the tree's ends) with X-ray perception and the MPC,
-once with the lumen depth (the default) and once with the centerline depth. Runs go through a
+once with the lumen depth (the default), once with the centerline depth and once with
+biplane fluoroscopy (``--planes 2``: a lateral C-arm gives the depth, the lumen depth where
+it has lost the robot). Runs go through a
 Dask LocalCluster on 127.0.0.1. Prints per family and depth prior: success with a 95 %
 Wilson interval, time, lateral error, the twin's in-plane and depth error and branch
 assignment, and writes DIR (runs.csv, table.json, depth_vs_diameter.png: each run's depth RMS
@@ -35,7 +37,8 @@ from autonav.worldgen.tube import TubeParams, generate_tube
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plotting import COLORS, figure, save, style  # noqa: E402
 
-DEPTHS = ("lumen", "centerline")
+# Configuration -> (depth prior, X-ray planes).
+DEPTHS = {"lumen": ("lumen", 1), "centerline": ("centerline", 1), "biplane": ("lumen", 2)}
 SEED0 = 9000
 
 
@@ -75,7 +78,8 @@ def _run(job: tuple[str, str, int, str, str]) -> dict[str, Any]:
     path, family, i, goal, depth = job
     w = load_world(path)
     try:
-        s, _ = run_episode(w, RunSettings(goal=goal, depth=depth, max_time_s=90.0))
+        prior, planes = DEPTHS[depth]
+        s, _ = run_episode(w, RunSettings(goal=goal, depth=prior, planes=planes, max_time_s=90.0))
     except AutonavError as exc:  # a run that cannot start (the fiducials not found) is a failure, kept
         s = {"success": False, "reason": f"error: {exc}".splitlines()[0]}
     route_r = None
@@ -180,8 +184,10 @@ def main() -> None:
         ]
         if pts:
             x, y = zip(*pts, strict=True)
-            ax.scatter(x, y, s=18, color=COLORS[k], label=f"{d} depth prior")
-    style(ax, "lumen diameter along the route (mean), mm", "depth error of the twin, RMS, mm", "Depth from one plane")
+            ax.scatter(x, y, s=18, color=COLORS[k], label="biplane" if d == "biplane" else f"{d} depth prior")
+    style(
+        ax, "lumen diameter along the route (mean), mm", "depth error of the twin, RMS, mm", "Depth: one plane or two"
+    )
     save(fig, out / "depth_vs_diameter.png")
 
 

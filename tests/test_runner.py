@@ -214,3 +214,19 @@ def test_aorta_to_both_iliacs_from_one_plane(worlds, goal):
     # The centerline prior puts a robot on the aorta's floor 5 mm too high.
     c, _ = run_episode(worlds["aorta-v1"], RunSettings(goal=goal, seed=1, depth="centerline", max_time_s=3.0))
     assert c["twin_error_depth_rms_mm"] > 3.0
+
+
+def test_aorta_biplane_sees_the_robot_fall_to_the_floor(worlds):
+    """The robot starts in mid-lumen and sinks about 7 mm in its first 0.3 s. One plane's lumen
+    depth puts it on the floor from the first frame (wrong until it lands); a lateral plane
+    follows the fall (from the second frame: the helix starts end-on to the lateral beam)."""
+    w = worlds["aorta-v1"]
+    one, log1 = run_episode(w, RunSettings(goal="ILIAC_A", seed=1, max_time_s=1.5))
+    two, log2 = run_episode(w, RunSettings(goal="ILIAC_A", seed=1, max_time_s=1.5, planes=2))
+    falling1 = np.asarray(log1.twin_depth_error_mm[1:5])
+    falling2 = np.asarray(log2.twin_depth_error_mm[1:5])
+    assert falling1.max() > 2.0
+    assert falling2.max() < 0.3
+    assert two["twin_error_depth_rms_mm"] < one["twin_error_depth_rms_mm"]
+    assert two["wall_penetrations"] == 0 and two["commands_beyond_limits"] == 0
+    assert two["twin_error_inplane_rms_mm"] <= 0.3

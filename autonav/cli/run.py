@@ -87,6 +87,7 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
         lost_timeout_s=a.lost_timeout,
         faults=FaultSettings.parse(a.faults),
         depth=a.depth,
+        planes=a.planes,
         flow_mean_mm_s=a.flow,
         flow_pulse_hz=a.flow_pulse_hz,
         flow_pulse_amplitude=a.flow_pulse_amplitude,
@@ -264,6 +265,14 @@ def register(sub: Any) -> None:
         default="lumen",
         help="the X-ray estimate's depth: along the beam in the lumen, on the wall the load presses the robot onto "
         "(lumen); the centerline's under it; the start's",
+    )
+    p.add_argument(
+        "--planes",
+        type=int,
+        choices=[1, 2],
+        default=1,
+        help="X-ray planes: 1 (single plane, depth from --depth) or 2 (biplane: a lateral C-arm at 90 degrees "
+        "gives the depth, at twice the dose; --depth only where the lateral view has lost the robot)",
     )
     p.add_argument("--mode", choices=["cine", "ds"], default="cine", help="C-arm display: cine or digital subtraction")
     p.add_argument(

@@ -19,10 +19,11 @@ from autonav.episode.assets import WorldAssets
 from autonav.episode.spec import EpisodeSpec
 from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
+from autonav.perception.biplane import BiplaneLocalizer, LateralDepth, LateralView, lateral_view
 from autonav.perception.calibrate import Calibration, find_fiducials
-from autonav.perception.localize import Localizer, make_localizer
+from autonav.perception.localize import FrameLocalizer, make_localizer
 from autonav.perception.raydepth import LumenDepth
-from autonav.perception.track import DepthModel
+from autonav.perception.track import ConstantDepth, DepthModel
 from autonav.sim.faults import FaultInjector
 from autonav.sim.simulator import SimSettings, SimState, Simulator
 from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
@@ -46,11 +47,13 @@ class Episode:
     state: SimState
     camera: XRayCamera | None
     calibration: Calibration
-    localizer: Localizer | None
+    localizer: FrameLocalizer | None
     navigator: Navigator
     supervisor: Supervisor
     faults: FaultInjector
     infeasible: str | None  # why no feasible route exists (the run is refused), or None
+    lateral_camera: XRayCamera | None = None  # biplane: the lateral C-arm, rendering lateral.world
+    lateral: LateralView | None = None  # biplane: the lateral plane's turn of the world
 
     @property
     def goal_label(self) -> str:
@@ -71,7 +74,7 @@ def build_episode(
     control: ControlStack | None = None,
     control_settings: ControlSettings | None = None,
     mpc: MPCSettings | None = None,
-    localizer: Localizer | None = None,
+    localizer: FrameLocalizer | None = None,
 ) -> Episode:
     """Build the components of ``spec`` (or take the ones given) and reset the simulator.
 
@@ -135,6 +138,8 @@ def build_episode(
         infeasible = str(exc)
     faults = FaultInjector(spec.faults, spec.seed)
     cam: XRayCamera | None = None
+    lat_cam: XRayCamera | None = None
+    lateral: LateralView | None = None
     cal = world_calibration(w)
     loc = localizer
     per = spec.perception
@@ -143,15 +148,7 @@ def build_episode(
             w, XRaySettings(dose_photons_per_px=per.dose_photons_per_px, mode=per.mode, pps=pps), seed=spec.seed
         )
         if per.auto_calibrate:
-            # The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
-            # the C-arm image of the phantom taken at set-up).
-            first = cam.render(-period, -1, None, state.robot_heading)
-            mm = np.array([f.position_mm for f in w.fiducials])
-            dia = np.array([f.diameter_mm for f in w.fiducials])
-            if len(mm) < 2:
-                raise CalibrationError(f"world {w.id} has {len(mm)} fiducial(s): automatic calibration needs 2")
-            cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
-            cam.reset(seed=spec.seed)  # the run's clip starts afresh, as if the set-up image had not been taken
+            cal = _set_up_calibration(cam, w, period, state.robot_heading, spec.seed)
         off = faults.calibration_offset_mm()
         if off is not None:
             cal = _offset_calibration(cal, off)
@@ -164,7 +161,39 @@ def build_episode(
                 depth = LumenDepth(
                     wa.geometry, w.robot.radius_mm, np.asarray(w.start.position_mm, float), contact.load_direction
                 )
-            loc = make_localizer(w, cal, per.detector, depth=depth)
+            if per.planes == 2:
+                # Biplane: the lateral plane's estimate gives the depth; the prior above only
+                # where the lateral view has lost the robot.
+                lateral = lateral_view(w)
+                lw = lateral.world
+                lat_cam = XRayCamera(
+                    lw,
+                    XRaySettings(
+                        dose_photons_per_px=per.dose_photons_per_px,
+                        mode=per.mode,
+                        pps=pps,
+                        # Metered on the phantom, as bright there as the frontal image: it looks
+                        # through the block's whole width.
+                        abc_anatomy_mean=cam.anatomy_mean(),
+                    ),
+                    seed=spec.seed + 7919,  # its own quantum noise, from the run's seed
+                )
+                lat_cal = (
+                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919)
+                    if per.auto_calibrate
+                    else world_calibration(lw)
+                )
+                lat_depth = LateralDepth(depth if depth is not None else _start_depth(w))
+                lo, hi = lw.lumen.mesh.bounds
+                lat_loc = make_localizer(
+                    lw,
+                    lat_cal,
+                    per.detector,
+                    depth=ConstantDepth(0.5 * float(lo[2] + hi[2]), float(hi[2] - lo[2]) + 1.0),
+                )
+                loc = BiplaneLocalizer(make_localizer(w, cal, per.detector, depth=lat_depth), lat_loc, lat_depth)
+            else:
+                loc = make_localizer(w, cal, per.detector, depth=depth)
     supervisor = Supervisor(limits, SupervisorSettings(spec.safety.lost_timeout_s))
     nav = Navigator(
         wa.centerline,
@@ -194,4 +223,27 @@ def build_episode(
         supervisor,
         faults,
         infeasible,
+        lat_cam,
+        lateral,
     )
+
+
+def _start_depth(w: World) -> DepthModel:
+    """make_localizer's own prior: the start's depth, known to a sixth of the lumen's depth extent."""
+    lo, hi = w.lumen.mesh.bounds
+    return ConstantDepth(float(w.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
+
+
+def _set_up_calibration(
+    cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int
+) -> Calibration:
+    """The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
+    the C-arm image of the phantom taken at set-up); the camera's clip then starts afresh."""
+    first = cam.render(-period, -1, None, heading)
+    mm = np.array([f.position_mm for f in w.fiducials])
+    dia = np.array([f.diameter_mm for f in w.fiducials])
+    if len(mm) < 2:
+        raise CalibrationError(f"world {w.id} has {len(mm)} fiducial(s): automatic calibration needs 2")
+    cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+    cam.reset(seed=seed)
+    return cal

@@ -170,6 +170,18 @@ def run_loop(
                 )
                 pulses += 1
                 frame = faults.deliver(img, t, k)
+                if frame is not None and ep.lateral_camera is not None and ep.lateral is not None:
+                    # Biplane: the lateral C-arm's pulse of the same moment, in its turned world.
+                    turn = ep.lateral.to_lateral
+                    lat = ep.lateral_camera.render(
+                        t,
+                        k,
+                        None if hidden else turn(state.robot_position_mm),
+                        turn(state.robot_heading),
+                        turn(state.arm.position_mm),
+                    )
+                    pulses += 1
+                    frame = dataclasses.replace(frame, lateral=lat)
             else:
                 truth_est = Estimate(t, state.robot_position_mm, np.zeros(3), np.zeros((3, 3)), True, "truth")
             op = operator.poll(t) if operator is not None else None

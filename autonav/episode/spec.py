@@ -30,13 +30,18 @@ SPEC_SCHEMA = 1
 
 @dataclass(frozen=True)
 class PerceptionSpec:
-    """Simulated X-ray frames through the detector and tracker (``"xray"``), or the true position (``"truth"``)."""
+    """Simulated X-ray frames through the detector and tracker (``"xray"``), or the true position (``"truth"``).
+
+    ``planes``: 1 (single-plane fluoroscopy, depth from the estimator's prior) or 2 (biplane: a
+    lateral C-arm at 90 degrees gives the depth, :mod:`autonav.perception.biplane`).
+    """
 
     kind: str = "xray"
     detector: str = "learned"
     mode: str = "cine"
     dose_photons_per_px: float = 2000.0
     auto_calibrate: bool = True
+    planes: int = 1
 
     def __post_init__(self) -> None:
         if self.kind not in PERCEPTIONS:
@@ -47,6 +52,8 @@ class PerceptionSpec:
             raise SettingsError(f"mode must be 'cine' or 'ds', got {self.mode!r}")
         if not (self.dose_photons_per_px > 0 and math.isfinite(self.dose_photons_per_px)):
             raise SettingsError("dose_photons_per_px must be positive")
+        if isinstance(self.planes, bool) or self.planes not in (1, 2):
+            raise SettingsError(f"planes must be 1 (single plane) or 2 (biplane), got {self.planes!r}")
 
 
 DEPTHS = ("lumen", "centerline", "start")
@@ -308,6 +315,8 @@ class EpisodeSpec:
         """Stable id: the first 16 hex digits of the SHA-256 of the canonical JSON, sinks left out."""
         d = self.to_dict()
         d.pop("sinks")
+        if d["perception"].get("planes") == 1:
+            d["perception"].pop("planes")  # added later: single-plane specs keep the ids they had
         return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 

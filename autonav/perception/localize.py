@@ -14,6 +14,7 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,6 +84,15 @@ class Localization:
     held: bool
     detect_ms: float
     track_ms: float
+
+
+class FrameLocalizer(Protocol):
+    """The perception stage as the navigator uses it: one frame in, its :class:`Localization` out."""
+
+    @property
+    def tracker(self) -> Tracker: ...
+
+    def step(self, frame: Frame) -> Localization: ...
 
 
 def _erase(image: NDArray[np.uint8], d: Detection) -> NDArray[np.uint8]:

@@ -69,6 +69,11 @@ class XRaySettings:
     ``detector_gap_mm``: the flat-panel detector lies this far below the phantom block (tube
     above, detector under the table). A magnet under the detector, where the arm holds it in the
     closed loop, is outside the beam; one beside or above the phantom shadows the image.
+
+    ``abc_anatomy_mean``: where the brightness control meters. None: the mean of the open field
+    is kept at 0.6. A number: the mean over the phantom block is kept at it (the dose rises
+    with the gain, as a C-arm raises mA for thicker anatomy): the lateral plane of a biplane
+    system looks through the whole block's width and is metered on it.
     """
 
     dose_photons_per_px: float = 2000.0
@@ -82,6 +87,7 @@ class XRaySettings:
     mode: str = "cine"
     pps: float | None = None
     abc: bool = True  # automatic brightness control (the gain jump when the magnet enters)
+    abc_anatomy_mean: float | None = None
     detector_gap_mm: float = 15.0
     webcam: WebcamSettings | None = None
 
@@ -90,6 +96,9 @@ class XRaySettings:
             raise SettingsError("dose must be positive, blur >= 0, vignetting in [0, 1)")
         if self.mode not in ("cine", "ds"):
             raise SettingsError(f"mode must be 'cine' or 'ds', got {self.mode!r}")
+        a = self.abc_anatomy_mean
+        if a is not None and not (isinstance(a, (int, float)) and 0.0 < a <= 1.0):
+            raise SettingsError(f"abc_anatomy_mean must be in (0, 1] or None, got {a!r}")
 
 
 def world_calibration(world: World) -> Calibration:
@@ -144,10 +153,20 @@ class XRayCamera:
         r = np.hypot(uu - w / 2, vv - h / 2) / math.hypot(w / 2, h / 2)
         self._vignette = 1.0 - self.s.vignetting * r**2
         self._static_I = (np.exp(-mu) * self._vignette).astype(np.float32)
+        self._block = inside_block if bool(inside_block.any()) else np.ones_like(inside_block)
         self._gamma_lut = np.round((np.arange(4096) / 4095.0) ** self.s.display_gamma * 255).astype(np.uint8)
         self._mask_log: FloatArray | None = None
         self._pulse = -1
         self._last: Frame | None = None
+
+    def anatomy_mean(self) -> float:
+        """The mean intensity over the phantom block of a frame without robot or magnet, after the brightness control."""
+        static = self._static_I
+        if not self.s.abc:
+            return float(static[self._block].mean())
+        if self.s.abc_anatomy_mean is not None:
+            return float(self.s.abc_anatomy_mean)
+        return float(static[self._block].mean()) * 0.6 / max(float(static.mean()), 1e-6)
 
     def reset(self, seed: int = 0) -> None:
         """Start a new clip: fresh noise from ``seed``, no held image, no subtraction mask
@@ -321,7 +340,9 @@ class XRayCamera:
                 self._attenuate(intensity, self._clip_mu(c))
         occluder = None if magnet_mm is None else self._magnet_mu(np.asarray(magnet_mm, float))
         self._attenuate(intensity, occluder)
-        if self.s.abc:
+        if self.s.abc and self.s.abc_anatomy_mean is not None:
+            intensity *= np.float32(self.s.abc_anatomy_mean / max(float(intensity[self._block].mean()), 1e-6))
+        elif self.s.abc:
             # Brightness control keeps the mean of the open field constant: an occluder raises the gain.
             total, n = float(intensity.sum(dtype=np.float64)), intensity.size
             if occluder is not None:
