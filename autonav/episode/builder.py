@@ -6,6 +6,7 @@ world); what is not given is built from the spec.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,7 +180,7 @@ def build_episode(
                     seed=spec.seed + 7919,  # its own quantum noise, from the run's seed
                 )
                 lat_cal = (
-                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919)
+                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919, lateral=True)
                     if per.auto_calibrate
                     else world_calibration(lw)
                 )
@@ -235,15 +236,25 @@ def _start_depth(w: World) -> DepthModel:
 
 
 def _set_up_calibration(
-    cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int
+    cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int, lateral: bool = False
 ) -> Calibration:
     """The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
     the C-arm image of the phantom taken at set-up); the camera's clip then starts afresh."""
     first = cam.render(-period, -1, None, heading)
-    mm = np.array([f.position_mm for f in w.fiducials])
-    dia = np.array([f.diameter_mm for f in w.fiducials])
+    fids = list(w.fiducials)
+    if lateral:
+        # Fiducials placed for the frontal view may lie one behind the other along the lateral
+        # beam: one shadow. Only those that image apart from every one kept before are matched.
+        kept: list = []
+        for f in fids:
+            if all(math.dist(f.position_mm[:2], g.position_mm[:2]) > f.diameter_mm + g.diameter_mm for g in kept):
+                kept.append(f)
+        fids = kept
+    mm = np.array([f.position_mm for f in fids])
+    dia = np.array([f.diameter_mm for f in fids])
     if len(mm) < 2:
-        raise CalibrationError(f"world {w.id} has {len(mm)} fiducial(s): automatic calibration needs 2")
+        view = "the lateral plane sees" if lateral else f"world {w.id} has"
+        raise CalibrationError(f"{view} {len(mm)} separate fiducial(s): automatic calibration needs 2")
     cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
     cam.reset(seed=seed)
     return cal

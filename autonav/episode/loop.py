@@ -376,6 +376,8 @@ def summarize(
             "perception": spec.perception.kind,
             "detector": spec.perception.detector if xray else None,
             "mode": spec.perception.mode if xray else None,
+            "planes": spec.perception.planes if xray else None,
+            "depth": spec.estimator.depth if xray else None,
             "seed": spec.seed,
         },
         version=__version__,

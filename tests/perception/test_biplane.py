@@ -134,3 +134,19 @@ def test_planes_are_validated_and_single_plane_specs_keep_their_ids() -> None:
     assert s1.id == "30f18f7b59501ded"  # its id before `planes` existed: stored benchmark runs still match
     assert s1.id != s2.id
     assert EpisodeSpec.from_toml(s2.to_toml()).perception.planes == 2
+
+
+def test_fiducials_one_behind_the_other_in_the_lateral_view_still_calibrate_it(worlds) -> None:
+    """maze-v1's F1 and F3 share x: along its lateral beam (y, across the maze's longer x) they
+    cast one shadow. The lateral plane is calibrated on the fiducials it sees apart, and maps
+    the image as its true geometry does."""
+    from autonav.sim.xray import world_calibration
+
+    w = worlds["maze-v1"]
+    ep = build_episode(RunSettings(planes=2).spec(w.id), world=w)
+    assert ep.lateral is not None and ep.lateral.beam_axis == "y"
+    got = ep.localizer.lateral.cal
+    true = world_calibration(ep.lateral.world)
+    lo, hi = ep.lateral.world.lumen.mesh.bounds
+    corners = np.array([[lo[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    assert got.twin_to_image(corners) == pytest.approx(true.twin_to_image(corners), abs=0.5)  # px
