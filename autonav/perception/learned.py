@@ -75,7 +75,8 @@ class LearnedSettings:
     window_cells : int
         Half-width k of the soft-argmax window, in output cells ((2k+1)^2 cells).
     scale : float
-        Resampling applied before the net (0 < scale <= 1; < 1 searches at reduced resolution).
+        Resampling applied before the net (0 < scale <= 4; < 1 searches at reduced resolution,
+        > 1 enlarges a robot smaller than the net was trained on).
     threads : int
         onnxruntime intra-op threads (1 is fastest for a net this small on a loaded machine).
     invert : bool
@@ -93,6 +94,10 @@ class LearnedSettings:
         3 px: a robot is seen in both, a noise pattern seldom (on held-out robot-free helix
         frames at low dose, DS, this took false detections from 10/540 to 0/540 and cost 3 %
         of the detections at 100 photons/px).
+    tile_px : int
+        Where a search of the whole frame (no ``roi``) finds nothing, tiles of this side (px of the net's input,
+        overlapping by a quarter) are searched again, each standardised on its own as the
+        training crops were (0: never).
     """
 
     model_path: Path | None = None
@@ -105,16 +110,19 @@ class LearnedSettings:
     views: int = 1
     view_px: int = 0
     require_agreement: bool = True
+    tile_px: int = 128
 
     def __post_init__(self) -> None:
         if not (0.0 < self.presence_threshold < 1.0):
             raise SettingsError(f"presence_threshold must be in (0, 1), got {self.presence_threshold}")
-        if self.window_cells < 1 or not (0.0 < self.scale <= 1.0) or self.threads < 1 or self.extent_px <= 0:
-            raise SettingsError("window_cells >= 1, 0 < scale <= 1, threads >= 1 and extent_px > 0 required")
+        if self.window_cells < 1 or not (0.0 < self.scale <= 4.0) or self.threads < 1 or self.extent_px <= 0:
+            raise SettingsError("window_cells >= 1, 0 < scale <= 4, threads >= 1 and extent_px > 0 required")
         if self.views not in (1, 2, 4):
             raise SettingsError(f"views must be 1, 2 or 4, got {self.views}")
         if self.view_px < 0 or self.view_px % 4:
             raise SettingsError(f"view_px must be 0 or a positive multiple of 4, got {self.view_px}")
+        if self.tile_px != 0 and (self.tile_px < 32 or self.tile_px % 4):
+            raise SettingsError(f"tile_px must be 0 or a multiple of 4 of at least 32, got {self.tile_px}")
         if self.model_path is not None and not Path(self.model_path).is_file():
             raise SettingsError(f"{self.model_path}: model file not found")
 
@@ -261,6 +269,29 @@ class LearnedDetector:
         out[:] = sub & ok_v[:, None] & ok_u[None, :]
         return out
 
+    def _locate_tiles(self, img: NDArray[np.uint8], x0: int, y0: int, sx: float, sy: float) -> tuple[FloatArray, float]:
+        """The best answer over overlapping tiles of ``img`` (the net's input, resampled by sx, sy), px of ``img``."""
+        t = int(self.s.tile_px)
+        step = max(8, 2 * ((3 * t // 4) // 2))  # even: keeps the output cell grid
+        h, w = img.shape
+        ys = list(range(0, max(h - t, 0) + 1, step)) or [0]
+        xs = list(range(0, max(w - t, 0) + 1, step)) or [0]
+        if ys[-1] + t < h:
+            ys.append(2 * (max(h - t, 0) // 2))
+        if xs[-1] + t < w:
+            xs.append(2 * (max(w - t, 0) // 2))
+        best_c, best_p = np.zeros(2), 0.0
+        for ty in ys:
+            for tx in xs:
+                tile = np.ascontiguousarray(img[ty : ty + t, tx : tx + t])
+                allowed = self._cells_allowed(tile.shape, x0 + int(round(tx / sx)), y0 + int(round(ty / sy)), sx, sy)
+                if allowed is not None and not allowed.any():
+                    continue  # no lumen under this tile: the robot cannot be there
+                c, p = self._locate(tile, allowed)
+                if p > best_p:
+                    best_c, best_p = c + (tx, ty), p
+        return best_c, best_p
+
     def _locate(self, img: NDArray[np.uint8], allowed: NDArray[np.bool_] | None = None) -> tuple[FloatArray, float]:
         c, presence = decode(self.logits(img), self.s.window_cells, allowed)
         n_views = self.s.views
@@ -304,9 +335,11 @@ class LearnedDetector:
         if roi is not None and (img.shape[0] < 8 or img.shape[1] < 8):
             return Detection(None, None, 0.0, self.name)
         s = self.s.scale if scale is None else scale
-        if s < 1.0:
+        if s != 1.0:
             small = cv2.resize(  # type: ignore[assignment]
-                img, (max(8, round(img.shape[1] * s)), max(8, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
+                img,
+                (max(8, round(img.shape[1] * s)), max(8, round(img.shape[0] * s))),
+                interpolation=cv2.INTER_AREA if s < 1.0 else cv2.INTER_LINEAR,
             )
             sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
             c, presence = self._locate(
@@ -314,7 +347,19 @@ class LearnedDetector:
             )
             c = np.array([(c[0] + 0.5) / sx - 0.5, (c[1] + 0.5) / sy - 0.5])
         else:
+            small, sx, sy = img, 1.0, 1.0
             c, presence = self._locate(img, self._cells_allowed(img.shape, x0, y0, 1.0, 1.0))
+        tiles = roi is None and self.s.tile_px and max(small.shape) > self.s.tile_px
+        if presence < self.s.presence_threshold and tiles:
+            # The net standardises its input by the image's own mean and spread. Over a whole
+            # frame, fiducials, the block's edge and the open field widen that spread far beyond
+            # the training crops', and a faint robot falls below the threshold there although a
+            # crop around it finds it (a 1 mm helix in a 3-D tree: presence 0.02 in the frame,
+            # 0.9 in a 96 px window). Tiles of about the training crops' size look again.
+            ct, pt = self._locate_tiles(np.asarray(small, dtype=np.uint8), x0, y0, sx, sy)
+            if pt > presence:
+                c = np.array([(ct[0] + 0.5) / sx - 0.5, (ct[1] + 0.5) / sy - 0.5])
+                presence = pt
         if presence < self.s.presence_threshold:
             return Detection(None, None, presence, self.name)
         center = c + (x0, y0)

@@ -36,9 +36,10 @@ class SearchSettings:
     Attributes
     ----------
     acquire_scale : float
-        Resampling of the full frame while acquiring (0 < s <= 1).
+        Resampling of the full frame while acquiring (0 < s <= 4).
     window_scale : float
-        Resampling of the tracking window (1: full resolution).
+        Resampling of the tracking window (1: full resolution; > 1 enlarges a robot smaller
+        than the detector was trained on).
     window_px : int
         Minimum side of the tracking window, px (full resolution).
     sigma_window : float
@@ -51,8 +52,8 @@ class SearchSettings:
     sigma_window: float = 4.0
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.acquire_scale <= 1.0) or not (0.0 < self.window_scale <= 1.0):
-            raise SettingsError("acquire_scale and window_scale must be in (0, 1]")
+        if not (0.0 < self.acquire_scale <= 4.0) or not (0.0 < self.window_scale <= 4.0):
+            raise SettingsError("acquire_scale and window_scale must be in (0, 4]")
         if self.window_px < 16 or self.sigma_window <= 0:
             raise SettingsError("window_px >= 16 and sigma_window > 0 required")
 
@@ -243,18 +244,24 @@ def robot_extent_px(world: World, calibration: Calibration) -> float:
 
 BEAD_PX = 21.0  # the learned net's bead size (experiments/detector_data.py: 16.5-28 px)
 HELIX_MAX_DIAMETER_PX = 12.0
+HELIX_MIN_DIAMETER_PX = 5.0  # the net's helices were 3.5-12 px across; below 5 it misses most
+HELIX_SMALL_TARGET_PX = 7.0
 
 
 def detector_scale(world: World, calibration: Calibration) -> float:
-    """Resampling that shows the robot at the size the learned net was trained on (<= 1).
+    """Resampling that shows the robot at the size the learned net was trained on.
 
     A bead is shown about 21 px across, so that a fiducial (a smaller opaque disc) is never
-    mistaken for it; a helix at full resolution unless it is wider than 12 px.
+    mistaken for it (<= 1); a helix at full resolution unless it is wider than 12 px, or
+    narrower than 5 px: then enlarged (at most twice) to 7 px, the middle of the net's
+    training sizes (a 1 mm helix at 0.27 mm per pixel is 3.7 px across).
     """
     rb = world.robot
     d_px = rb.diameter_mm * calibration.px_per_mm
     if rb.kind == "bead":
         return float(max(0.25, min(1.0, BEAD_PX / d_px)))
+    if d_px < HELIX_MIN_DIAMETER_PX:
+        return float(min(2.0, HELIX_SMALL_TARGET_PX / d_px))
     return float(max(0.25, min(1.0, HELIX_MAX_DIAMETER_PX / d_px)))
 
 

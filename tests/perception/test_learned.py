@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -157,3 +158,42 @@ def test_a_detection_the_turned_view_does_not_confirm_is_refused(monkeypatch):
             assert d.center_px == pytest.approx([20.0, 26.0], abs=0.05)
         else:
             assert d.confidence < 0.8
+
+
+@pytest.fixture(scope="module")
+def faint_tree(tmp_path_factory):
+    """A 3-D Murray tree (depth 3, 1 mm helix at 0.27 mm per pixel: 3.7 px across) in a block
+    132 mm deep: the helix is faint beside the fiducials and the block's edges."""
+    from autonav.world import load_world
+    from autonav.worldgen.tree import MurrayParams, generate_murray
+
+    folder = tmp_path_factory.mktemp("tree") / "murray-3d"
+    m = MurrayParams(depth=3, root_diameter_mm=6.5227, asymmetry=0.8221, split_deg=69.363, three_d=True)
+    generate_murray(m, 9001).write(folder)
+    return load_world(folder / "world.toml")
+
+
+def test_a_faint_small_helix_is_enlarged_and_found_by_tiles_where_the_whole_frame_misses_it(faint_tree):
+    from autonav.perception.localize import make_localizer
+
+    w = faint_tree
+    cal = world_calibration(w)
+    d_px = w.robot.diameter_mm * cal.px_per_mm
+    assert d_px < 5.0 and detector_scale(w, cal) == pytest.approx(7.0 / d_px)  # enlarged to 7 px
+    loc = make_localizer(w, cal)
+    det = loc.detector
+    untiled = LearnedDetector(replace(det.s, tile_px=0))
+    untiled.allowed = det.allowed
+    p = np.array(w.start.position_mm, float)
+    found = missed_untiled = 0
+    for seed in range(3):
+        f = XRayCamera(w, seed=seed).render(0.0, 0, p, np.array([1.0, 0.0, 0.0]))
+        d = det(f.image, None, loc.s.acquire_scale)
+        if d.found and np.linalg.norm(d.center_px - f.truth_center_px) < 2.0:
+            found += 1
+        missed_untiled += not untiled(f.image, None, loc.s.acquire_scale).found
+        empty = XRayCamera(w, seed=seed).render(0.0, 0, None, np.array([1.0, 0.0, 0.0]))
+        assert not det(empty.image, None, loc.s.acquire_scale).found  # tiles do not see a robot that is not there
+    assert found == 3 and missed_untiled == 3
+    with pytest.raises(SettingsError, match="tile_px"):
+        LearnedSettings(tile_px=30)
