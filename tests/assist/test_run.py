@@ -56,9 +56,10 @@ def test_a_forbidden_branch_is_not_entered_even_by_an_operator_pushing_into_it(b
     # the pusher longer than 22 s to get there.)
     teleop = _run(branch, "END_B2", "teleop", "pusher", ("END_B2",), max_time_s=45.0)
     assert teleop["forbidden_entries"] >= 1
-    # Seed 2: there the pusher gets into the branch's doorway against the guidance (on seeds 0
-    # and 1 it stalls at the carina, short of the gate's margin, and the gate never has to act).
-    held = _run(branch, "END_B2", "assist", "pusher", ("END_B2",), max_time_s=45.0, seed=2)
+    # Seed 1: there the pusher gets into the branch's doorway against the guidance and the gate
+    # acts 58 times (on seeds 2, 4, 5 and 6, slowed at the undecided fork, it stalls at the
+    # carina, short of the gate's margin, and the gate never has to act).
+    held = _run(branch, "END_B2", "assist", "pusher", ("END_B2",), max_time_s=45.0, seed=1)
     assert held["forbidden_entries"] == 0 and not held["success"]
     assert held["reason"] == "goal not reached in 45 s"
     assert held["interventions"] >= 1 and held["wall_penetrations"] == 0
