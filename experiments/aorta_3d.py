@@ -68,10 +68,13 @@ def _one(job: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
     row = {"goal": goal, "depth": depth, "controller": controller, "flow": flow, "planes": planes, "seed": seed}
     row.update({k: s.get(k) for k in KEYS})
     # Depth error once the robot has settled from its start in mid-lumen onto the floor (after 1 s).
-    t = np.asarray(log.t_s)
-    e = np.asarray(log.estimate_mm) - np.asarray(log.truth_mm)
-    ok = np.asarray(log.estimate_valid) & (t > 1.0)
-    row["twin_error_depth_rms_settled_mm"] = round(float(np.sqrt(np.mean(e[ok, 2] ** 2))), 4) if ok.any() else None
+    # The run's own depth errors pair each estimate with the truth its frame showed (log.truth_mm
+    # is the state after the step, one period later); they are kept for the valid frames only.
+    valid = np.asarray(log.estimate_valid, bool)
+    t_frame = np.asarray(log.t_s)[valid] - float(s["frame_period_s"])
+    e = np.asarray(log.twin_depth_error_mm)
+    ok = t_frame > 1.0
+    row["twin_error_depth_rms_settled_mm"] = round(float(np.sqrt(np.mean(e[ok] ** 2))), 4) if ok.any() else None
     return row
 
 
