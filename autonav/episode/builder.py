@@ -22,7 +22,7 @@ from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
 from autonav.perception.biplane import BiplaneLocalizer, LateralDepth, LateralView, lateral_view
 from autonav.perception.calibrate import Calibration, find_fiducials
-from autonav.perception.localize import FrameLocalizer, make_localizer
+from autonav.perception.localize import FrameLocalizer, make_localizer, start_depth
 from autonav.perception.raydepth import LumenDepth
 from autonav.perception.track import ConstantDepth, DepthModel
 from autonav.sim.faults import FaultInjector
@@ -180,11 +180,11 @@ def build_episode(
                     seed=spec.seed + 7919,  # its own quantum noise, from the run's seed
                 )
                 lat_cal = (
-                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919, lateral=True)
+                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919)
                     if per.auto_calibrate
                     else world_calibration(lw)
                 )
-                lat_depth = LateralDepth(depth if depth is not None else _start_depth(w))
+                lat_depth = LateralDepth(depth if depth is not None else start_depth(w))
                 lo, hi = lw.lumen.mesh.bounds
                 lat_loc = make_localizer(
                     lw,
@@ -229,32 +229,27 @@ def build_episode(
     )
 
 
-def _start_depth(w: World) -> DepthModel:
-    """make_localizer's own prior: the start's depth, known to a sixth of the lumen's depth extent."""
-    lo, hi = w.lumen.mesh.bounds
-    return ConstantDepth(float(w.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
-
-
 def _set_up_calibration(
-    cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int, lateral: bool = False
+    cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int
 ) -> Calibration:
     """The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
-    the C-arm image of the phantom taken at set-up); the camera's clip then starts afresh."""
+    the C-arm image of the phantom taken at set-up); the camera's clip then starts afresh.
+
+    Only fiducials that image apart from every one kept before are matched: two that lie one
+    behind the other along the beam (frontal fiducials seen by a biplane system's lateral
+    plane) cast one shadow.
+    """
     first = cam.render(-period, -1, None, heading)
-    fids = list(w.fiducials)
-    if lateral:
-        # Fiducials placed for the frontal view may lie one behind the other along the lateral
-        # beam: one shadow. Only those that image apart from every one kept before are matched.
-        kept: list = []
-        for f in fids:
-            if all(math.dist(f.position_mm[:2], g.position_mm[:2]) > f.diameter_mm + g.diameter_mm for g in kept):
-                kept.append(f)
-        fids = kept
+    fids: list = []
+    for f in w.fiducials:
+        if all(math.dist(f.position_mm[:2], g.position_mm[:2]) > f.diameter_mm + g.diameter_mm for g in fids):
+            fids.append(f)
     mm = np.array([f.position_mm for f in fids])
     dia = np.array([f.diameter_mm for f in fids])
     if len(mm) < 2:
-        view = "the lateral plane sees" if lateral else f"world {w.id} has"
-        raise CalibrationError(f"{view} {len(mm)} separate fiducial(s): automatic calibration needs 2")
+        raise CalibrationError(
+            f"world {w.id} has {len(mm)} fiducial(s) that image apart: automatic calibration needs 2"
+        )
     cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
     cam.reset(seed=seed)
     return cal

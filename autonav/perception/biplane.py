@@ -29,6 +29,7 @@ from autonav.errors import SettingsError
 from autonav.geometry import LumenMesh
 from autonav.messages import Frame
 from autonav.perception.localize import Localization, Localizer
+from autonav.perception.raydepth import nearest_chain
 from autonav.perception.track import DepthModel, Tracker
 from autonav.world import ImagingSpec, NamedPoint, TruthPiece, World
 
@@ -137,8 +138,6 @@ class LateralDepth:
         self.max_age_s = float(max_age_s)
         self.now_s = -math.inf
         self._seen: tuple[float, float, float] | None = None  # (t_s, z_mm, sigma_mm)
-        self.used_lateral = 0
-        self.used_fallback = 0
 
     def observe(self, t_s: float, z_mm: float | None, sigma_mm: float = 0.0) -> None:
         """The frame at ``t_s``: the lateral plane's depth (twin z, mm) with its sigma, or None unseen."""
@@ -156,7 +155,6 @@ class LateralDepth:
     def __call__(self, x_mm: float, y_mm: float, sigma_xy_mm: float = 0.0) -> tuple[float, float]:
         z_f, s_f = self.fallback(x_mm, y_mm, sigma_xy_mm)
         if self._seen is not None and self.now_s - self._seen[0] <= self.max_age_s:
-            self.used_lateral += 1
             z, sz = self._seen[1], self._seen[2]
             chains = getattr(self.fallback, "chains", None)
             if callable(chains):
@@ -165,13 +163,10 @@ class LateralDepth:
                 # fast at the start, would otherwise put it below the floor).
                 ch = chains(x_mm, y_mm)
                 if ch:
-                    spans = [sorted((float(c.near_mm[2]), float(c.far_mm[2]))) for c in ch]
-                    a, b = min(
-                        spans, key=lambda ab: 0.0 if ab[0] <= z <= ab[1] else min(abs(z - ab[0]), abs(z - ab[1]))
-                    )
+                    c = nearest_chain(ch, z)
+                    a, b = sorted((float(c.near_mm[2]), float(c.far_mm[2])))
                     z = min(max(z, a), b)
             return z, sz
-        self.used_fallback += 1
         return z_f, s_f
 
 
@@ -212,7 +207,8 @@ class BiplaneLocalizer:
         return self.frontal.step(frame)
 
     def __getattr__(self, name: str) -> Any:
-        # Anything not biplane-specific is the frontal plane's (the tracker, the calibration).
-        if name in ("frontal", "lateral", "depth", "last_lateral", "tracker"):
+        # Anything not biplane-specific is the frontal plane's (the calibration, the detector).
+        # Only reached for names the instance lacks; "frontal" itself before __init__ set it.
+        if name == "frontal":
             raise AttributeError(name)
         return getattr(self.frontal, name)

@@ -295,6 +295,12 @@ def make_detector(world: World, calibration: Calibration, kind: str = "learned",
     raise SettingsError(f"unknown detector {kind!r} (learned, classical)")
 
 
+def start_depth(world: World) -> ConstantDepth:
+    """The default depth prior: the start's depth, known to a sixth of the lumen's depth extent (mm)."""
+    lo, hi = world.lumen.mesh.bounds
+    return ConstantDepth(float(world.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
+
+
 def make_localizer(
     world: World,
     calibration: Calibration,
@@ -325,8 +331,7 @@ def make_localizer(
     )
     if tracker is None:
         if depth is None:
-            lo, hi = world.lumen.mesh.bounds
-            depth = ConstantDepth(float(world.start.position_mm[2]), max(float(hi[2] - lo[2]) / 6.0, 0.1))
+            depth = start_depth(world)
         # Measurement noise from the detector's accuracy: about half a pixel.
         tracker = Tracker(TrackerSettings(measurement_sigma_mm=max(0.02, 0.5 / calibration.px_per_mm)), depth)
     return Localizer(

@@ -57,6 +57,16 @@ class Chain:
         return float(np.linalg.norm(self.far_mm - self.near_mm))
 
 
+def nearest_chain(chains: list[Chain], z_mm: float) -> Chain:
+    """The chain holding depth ``z_mm`` (twin z, mm), else the one whose end is nearest it."""
+
+    def gap(ch: Chain) -> float:
+        a, b = sorted((float(ch.near_mm[2]), float(ch.far_mm[2])))
+        return 0.0 if a <= z_mm <= b else min(abs(z_mm - a), abs(z_mm - b))
+
+    return min(chains, key=gap)
+
+
 def ray_chains(
     geometry: LumenGeometry,
     origins_mm: FloatArray,
@@ -210,14 +220,6 @@ class LumenDepth:
         end = ch.far_mm if float(u @ self.beam) > 0 else ch.near_mm
         return float(end[2]), True
 
-    @staticmethod
-    def _pick(chains: list[Chain], z_ref: float) -> Chain:
-        def gap(ch: Chain) -> float:
-            a, b = sorted((float(ch.near_mm[2]), float(ch.far_mm[2])))
-            return 0.0 if a <= z_ref <= b else min(abs(z_ref - a), abs(z_ref - b))
-
-        return min(chains, key=gap)
-
     def __call__(self, x_mm: float, y_mm: float, sigma_xy_mm: float = 0.0) -> tuple[float, float]:
         """Depth z of the robot seen at (x, y), mm, and its standard deviation, mm.
 
@@ -235,12 +237,12 @@ class LumenDepth:
         if not rays[0]:
             out = (self._z, self._sigma_none)
         else:
-            ch = self._pick(rays[0], self._z)
+            ch = nearest_chain(rays[0], self._z)
             z, rest = self._resting(ch)
             if not rest:
                 var = ch.length_mm**2 / 12.0
             else:
-                zs = np.array([self._resting(self._pick(r, z))[0] for r in rays[1:] if r])
+                zs = np.array([self._resting(nearest_chain(r, z))[0] for r in rays[1:] if r])
                 slope_var = float(np.mean(np.square(zs - z))) if len(zs) else ch.length_mm**2 / 12.0
                 var = slope_var + self._sigma_end**2
             self._z = z
