@@ -30,6 +30,10 @@ _EXACT_CHECK_FACES = 50_000
 # many samples, the k-d tree's worst case; leaves of 64 made those queries 2-3x faster than the
 # default 16 on boxes, cones, trees and blobs (the nearest sample is the same).
 _WALL_LEAF = 64
+# Voxels across the thinnest channel when the pitch is picked automatically. Four lose a
+# cone's tip and split a joint on the held-out suite (measured); six cost 1.7x the voxels of
+# five for deviations under 0.01 r either way.
+CHANNEL_VOXELS = 5.0
 
 
 @dataclass(frozen=True)
@@ -766,14 +770,14 @@ def wall_spacing(pitch_mm: float) -> float:
 
 
 def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxels: float = 1.5e6) -> float:
-    """Voxel pitch that resolves the thinnest channel with about 5 voxels, capped in count.
+    """Voxel pitch that resolves the thinnest channel with ``CHANNEL_VOXELS`` (5) voxels, capped in count.
 
     Two caps: the dense grid (the bounding box, ``max_voxels``: memory) and the voxels inside
     the lumen (``max_inside_voxels``: the work of thinning and tracing). A sparse 3-D tree
     fills little of its box, so the box cap allows it a finer pitch than a compact lumen.
     """
     thin = thinnest_diameter(lumen)
-    pitch = float(np.clip(thin / 5.0, 0.05, 1.0))
+    pitch = float(np.clip(thin / CHANNEL_VOXELS, 0.05, 1.0))
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
     # The caps win over the 1 mm ceiling, so a lumen metres long still gets a grid that fits.
     return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))
@@ -891,10 +895,11 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     inside = np.argwhere(mask)
     # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     sdf = np.full(mask.shape, -band_vox * pitch)
-    if len(inside) <= 200_000 and len(inside) * 8 <= mask.size:
+    if len(inside) * 150 <= mask.size:
         # A sparse tree fills little of its box: the exact distance to the wall samples at its
-        # few inside centres costs less than a Euclidean transform of the whole box (k-d tree
-        # queries cost about 15 us each, a box voxel's transform about 0.1 us).
+        # few inside centres costs less than a Euclidean transform of the whole box and the band
+        # test on it. Measured per point: a deep k-d tree query 4-6 us, a query within the band
+        # about 1.3 us, the transform and the band test about 0.025 us a box voxel.
         sdf[mask] = tree.query(origin + inside * pitch)[0]
         band = ndimage.binary_dilation(mask, iterations=band_vox) & ~mask
     else:

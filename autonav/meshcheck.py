@@ -126,7 +126,7 @@ def _candidate_pairs(tri: FloatArray, leaf: int = 4, block: int = 1_000_000) -> 
 
 def _crosses(d: FloatArray, eps: float) -> NDArray[np.bool_]:
     """Whether each triangle crosses a plane: signed vertex distances ``d`` (k, 3) on both sides."""
-    return np.asarray((d > eps).any(axis=1) & (d < -eps).any(axis=1))
+    return np.asarray((d.max(axis=1) > eps) & (d.min(axis=1) < -eps))
 
 
 def _plane_interval(t: FloatArray, d: FloatArray, direction: FloatArray, eps: float) -> tuple[FloatArray, FloatArray]:
@@ -189,18 +189,18 @@ def self_intersections(
     for k0 in range(0, len(cand), chunk):
         pr = cand[k0 : k0 + chunk]
         i, j = pr[:, 0], pr[:, 1]
+        # Only pairs where each face crosses the other's plane can cross, and most candidates do
+        # not: one plane test first, the other on what it leaves, the shared-vertex test last.
+        d_j = np.einsum("kab,kb->ka", tri[j], n[i]) - c[i][:, None]  # T_j's vertices vs plane i
+        keep = _crosses(d_j, eps)
+        pr, i, j, d_j = pr[keep], i[keep], j[keep], d_j[keep]
+        d_i = np.einsum("kab,kb->ka", tri[i], n[j]) - c[j][:, None]
+        keep = _crosses(d_i, eps)
+        pr, i, j, d_i, d_j = pr[keep], i[keep], j[keep], d_i[keep], d_j[keep]
         # Neighbours in the surface share a vertex; their contact is the surface itself.
         share = (f[i][:, :, None] == f[j][:, None, :]).any(axis=(1, 2))
         keep = ~share & good[i] & good[j]
-        pr, i, j = pr[keep], i[keep], j[keep]
-        if not len(pr):
-            continue
-        d_i = np.einsum("kab,kb->ka", tri[i], n[j]) - c[j][:, None]  # T_i's vertices vs plane j
-        d_j = np.einsum("kab,kb->ka", tri[j], n[i]) - c[i][:, None]
-        # Only pairs where each face crosses the other's plane can cross (most candidates do not):
-        # drop the rest before the intervals, the test's costly part.
-        both = _crosses(d_i, eps) & _crosses(d_j, eps)
-        pr, i, j, d_i, d_j = pr[both], i[both], j[both], d_i[both], d_j[both]
+        pr, i, j, d_i, d_j = pr[keep], i[keep], j[keep], d_i[keep], d_j[keep]
         if not len(pr):
             continue
         line = np.cross(n[i], n[j])

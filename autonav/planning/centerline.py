@@ -44,6 +44,7 @@ from autonav.geometry import (
     prepare_lumen,
     surface_samples,
     wall_spacing,
+    winding_number,
 )
 
 FloatArray = NDArray[np.float64]
@@ -56,7 +57,7 @@ class CenterlineSettings:
     Attributes
     ----------
     pitch_mm : float or None
-        Voxel edge, mm. None picks a sixth of the thinnest channel diameter (at most 1 mm), coarser
+        Voxel edge, mm. None picks a fifth of the thinnest channel diameter (at most 1 mm), coarser
         where the voxel caps need it.
     max_voxels : float
         Cap on the voxel count of the dense grid (the bounding box) when the pitch is picked
@@ -617,6 +618,55 @@ def _ridge_ascent(
     return p
 
 
+def _climb_inscribed(geo: LumenGeometry, pts: FloatArray, max_moves: int = 16) -> FloatArray:
+    """Move each point to the deepest voxel centre inside its own inscribed ball, while that is much deeper.
+
+    A junction's voxel cluster can sit on the ridge of a branch that leads into the joint, where
+    the exact-distance ascent (one nearest wall point a step) zigzags across the ridge and stalls
+    short of the joint's largest inscribed sphere (a side branch's joint at a 1 mm pitch stopped
+    1.8 mm off the trunk's axis). A move needs a centre at least 1.25x as deep, and stays within a
+    voxel of the current ball, so the point climbs within its joint and never jumps to another
+    lumen part.
+
+    Parameters
+    ----------
+    geo : LumenGeometry
+    pts : (n, 3) float, mm, twin frame
+
+    Returns
+    -------
+    (n, 3) float, mm
+    """
+    out = np.array(pts, float)
+    values = np.asarray(geo.sdf.values_mm)
+    shape = np.array(values.shape)
+    for i in range(len(out)):
+        p = out[i]
+        depth = float(geo.sdf(p[None])[0])
+        for _ in range(max_moves):
+            r = depth + geo.pitch_mm  # the ball and a voxel: the centres are a voxel apart
+            c = (p - geo.origin_mm) / geo.pitch_mm
+            lo = np.clip(np.floor(c - r / geo.pitch_mm).astype(int), 0, shape - 1)
+            hi = np.clip(np.ceil(c + r / geo.pitch_mm).astype(int) + 1, 1, shape)
+            block = values[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+            ijk = np.stack(np.meshgrid(*(np.arange(a, b) for a, b in zip(lo, hi, strict=True)), indexing="ij"), -1)
+            centres = geo.origin_mm + ijk.reshape(-1, 3) * geo.pitch_mm
+            dist = np.linalg.norm(centres - p, axis=1)
+            v = np.where(dist <= r, block.ravel(), -np.inf)
+            # Along a plateau (a tube's axis) the field's noise must not drag the point: the
+            # nearest of the centres about as deep as the deepest, and only for a clear gain.
+            k = int(np.argmin(np.where(v >= v.max() - 0.05 * geo.pitch_mm, dist, np.inf)))
+            # Only a clear gain: a joint where a trunk narrows into its branches is a little
+            # shallower than the trunk behind it (branch-v1's: 2.76 against 3.0 mm), and moving
+            # it there would run its branches' first points along the trunk; a cluster stalled
+            # on a branch's ridge sits far below the joint's sphere (1.97 against 3.0 mm).
+            if v[k] <= max(1.25 * depth, depth + 0.1 * geo.pitch_mm):
+                break
+            p, depth = centres[k], float(v[k])
+        out[i] = p
+    return out
+
+
 def _wall_hit(geo: LumenGeometry, p: FloatArray, e: FloatArray, max_mm: FloatArray) -> FloatArray:
     """Distance from points p (n, 3) along unit directions e (n, 3) to the wall, mm; inf beyond ``max_mm``.
 
@@ -879,6 +929,70 @@ def surface_genus(mesh: trimesh.Trimesh) -> int | None:
     if twice < 0 or twice % 2:
         return None
     return int(twice // 2)
+
+
+def _split_edge(g: nx.MultiGraph, u: int, v: int, k: int, i: int, node: int) -> None:
+    """Split edge (u, v, k) at its polyline's point ``i`` (not an end) by a new junction ``node``."""
+    d = g.edges[u, v, k]
+    pts = d["points_mm"]
+    first, other = (u, v) if d["u0"] == u else (v, u)
+    g.remove_edge(u, v, k)
+    g.add_node(node, position_mm=pts[i].copy(), radius_mm=0.0, kind="junction", weight=1.0, open_end=False)
+    g.add_edge(first, node, points_mm=pts[: i + 1], u0=first)
+    g.add_edge(node, other, points_mm=pts[i:], u0=node)
+
+
+def _bridge_components(g: nx.MultiGraph, shells: int | None, mesh: trimesh.Trimesh, pitch: float) -> int:
+    """Join skeleton pieces that one closed shell of the surface holds together; returns the joins made.
+
+    A channel thinner than the voxel pitch somewhere along it (a Murray tree's twig at the box
+    cap's pitch) falls apart in the voxels, and its far part became a piece of its own: a lumen
+    of one shell has one connected centerline. Each extra piece, smallest first, is joined to
+    the rest by the shortest straight segment between their points that the exact inside test
+    (the winding number) keeps inside the lumen all along; a piece with none stays as it is.
+    """
+    from scipy.spatial import cKDTree
+
+    if shells is None:
+        return 0
+    joins = 0
+    tried: set[int] = set()
+    while nx.number_connected_components(g) > shells:
+        comps = sorted(nx.connected_components(g), key=len)
+        comp = next((c for c in comps if min(c) not in tried), None)
+        if comp is None or len(comps) - len(tried) <= 0:
+            break
+        tried.add(min(comp))
+        # Every point of the graph: (position, edge or None, index, node or None).
+        own, rest = [], []
+        for n, dn in g.nodes(data=True):
+            (own if n in comp else rest).append((dn["position_mm"], None, -1, n))
+        for u, v, kk, de in g.edges(keys=True, data=True):
+            pts = de["points_mm"]
+            for i in range(1, len(pts) - 1):
+                (own if u in comp else rest).append((pts[i], (u, v, kk), i, None))
+        if not rest:
+            break
+        rp = np.array([r[0] for r in rest])
+        op = np.array([o[0] for o in own])
+        dist, j = cKDTree(rp).query(op, k=min(4, len(rp)))
+        dist, j = np.atleast_2d(dist.T).T.reshape(len(op), -1), np.atleast_2d(j.T).T.reshape(len(op), -1)
+        order = np.argsort(dist, axis=None)[:40]
+        for flat in order:
+            a, b = own[flat // dist.shape[1]], rest[int(j.flat[flat])]
+            seg = a[0] + np.linspace(0.0, 1.0, max(3, int(np.ceil(dist.flat[flat] / (0.25 * pitch))) + 1))[:, None] * (b[0] - a[0])
+            if np.all(winding_number(mesh, seg) > 0.5):
+                ends = []
+                for p, e, i, n in (a, b):
+                    if n is None:
+                        n = max(g.nodes) + 1
+                        _split_edge(g, *e, i, n)
+                    ends.append(n)
+                g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
+                joins += 1
+                tried.clear()
+                break
+    return joins
 
 
 def _cycle_rank(g: nx.MultiGraph) -> int:
@@ -1163,7 +1277,9 @@ def extract_centerline(
         if a == b and len(path) <= 3:
             continue
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
-    # Isolated single voxels (a component that thinned to one point) stay as end nodes.
+    # Isolated single voxels (a component that thinned to one point) stay as end nodes, joined
+    # to the rest where the surface is one shell.
+    _bridge_components(g, lumen.mesh.body_count, lumen.mesh, pitch)
     radius = _radius_fn(geo, flat)
     if flat:  # judge a flat phantom's junctions by their in-plane radius too
         for n in g.nodes:
@@ -1184,6 +1300,8 @@ def extract_centerline(
     junc = [n for n in g.nodes if g.nodes[n]["kind"] == "junction"]
     if junc:
         jp = np.array([g.nodes[n]["position_mm"] for n in junc])
+        if s.refine_iterations:
+            jp = _climb_inscribed(geo, jp)
         jp = _ridge_ascent(geo, jp, None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         for n, p in zip(junc, jp, strict=True):
             g.nodes[n]["position_mm"] = p

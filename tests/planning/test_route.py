@@ -261,3 +261,24 @@ def test_the_way_through_a_junction_is_straight(side_branch):
     on = plan_route(cl, start, np.array([75.0, 0.0, 0.0]), 0.75)
     assert np.abs(on.points_mm[:, 1]).max() <= 0.2
     assert r.min_radius_mm >= 0.75 + r.margin_mm and on.min_radius_mm >= 0.75 + on.margin_mm
+
+
+def test_a_joint_node_reaches_the_trunk_axis_at_a_coarse_pitch():
+    # At a 1 mm pitch the side branch's junction cluster lies on the branch's ridge, 1.9 mm off
+    # the trunk's axis; the exact-distance ascent alone stalled there (1.8 mm off, its sphere
+    # 2.1 mm against the joint's 3 mm) and the route turned 2.4 mm late.
+    from tests.planning.conftest import tube, union
+
+    from autonav.planning.centerline import CenterlineSettings
+
+    j = np.array([40.0, 0.0, 0.0])
+    end = j + 30.0 * np.array([math.cos(math.radians(-30.0)), math.sin(math.radians(-30.0)), 0.0])
+    mesh = union(tube((0, 0, 0), (80, 0, 0), 3.0), tube(j, end, 2.5))
+    cl = extract_centerline(mesh, CenterlineSettings(pitch_mm=1.0))
+    (n,) = cl.junctions
+    node = cl.graph.nodes[n]
+    assert abs(node["position_mm"][1]) <= 0.3 and abs(node["position_mm"][2]) <= 0.3
+    assert node["radius_mm"] >= 2.9  # the trunk's 3 mm, not a sphere squeezed toward the branch
+    start, into = np.array([5.0, 0.0, 0.0]), end - 2.0 * (end - j) / np.linalg.norm(end - j)
+    r = plan_route(cl, start, into, 0.75)
+    assert max(_axis_distance(p, np.array([start, j, into])) for p in r.points_mm) <= 0.6
