@@ -942,14 +942,49 @@ def _split_edge(g: nx.MultiGraph, u: int, v: int, k: int, i: int, node: int) -> 
     g.add_edge(node, other, points_mm=pts[i:], u0=node)
 
 
-def _bridge_components(g: nx.MultiGraph, shells: int | None, mesh: trimesh.Trimesh, pitch: float) -> int:
+def _inside_path(geo: LumenGeometry, a: FloatArray, b: FloatArray) -> FloatArray | None:
+    """A polyline from ``a`` to ``b`` (mm) inside the lumen by the exact inside test, or None.
+
+    The straight segment, sampled at a quarter voxel; a sample outside moves to the deepest
+    inside point (exact wall distance) of a disc of one voxel around it in the plane normal to
+    the segment, since the voxel centres of a channel thinner than the pitch lie off its axis
+    by up to half a voxel. The result, sampled once more between its points, must be inside.
+    """
+    mesh, pitch = geo.lumen.mesh, geo.pitch_mm
+    length = float(np.linalg.norm(b - a))
+    if length < 1e-9:
+        return None
+    n = max(3, int(np.ceil(length / (0.25 * pitch))) + 1)
+    seg = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    out = np.flatnonzero(winding_number(mesh, seg) <= 0.5)
+    if len(out):
+        e = (b - a) / length
+        e1 = np.cross(e, [1.0, 0.0, 0.0] if abs(e[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(e, e1)
+        ang = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+        ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+        offs = np.vstack([np.zeros(3)] + [f * pitch * ring for f in (0.25, 0.5, 0.75, 1.0)])
+        cand = seg[out][:, None, :] + offs[None]
+        flat = cand.reshape(-1, 3)
+        ok = (winding_number(mesh, flat) > 0.5).reshape(len(out), len(offs))
+        if not ok.any(axis=1).all():
+            return None
+        depth = np.where(ok, geo.wall_distance(flat).reshape(ok.shape), -np.inf)
+        seg[out] = cand[np.arange(len(out)), np.argmax(depth, axis=1)]
+    mid = 0.5 * (seg[1:] + seg[:-1])
+    return seg if bool(np.all(winding_number(mesh, mid) > 0.5)) else None
+
+
+def _bridge_components(g: nx.MultiGraph, shells: int | None, geo: LumenGeometry) -> int:
     """Join skeleton pieces that one closed shell of the surface holds together; returns the joins made.
 
     A channel thinner than the voxel pitch somewhere along it (a Murray tree's twig at the box
     cap's pitch) falls apart in the voxels, and its far part became a piece of its own: a lumen
     of one shell has one connected centerline. Each extra piece, smallest first, is joined to
-    the rest by the shortest straight segment between their points that the exact inside test
-    (the winding number) keeps inside the lumen all along; a piece with none stays as it is.
+    the rest by the shortest path between their points that the exact inside test (the winding
+    number) keeps inside the lumen all along (:func:`_inside_path`); a piece with none stays as
+    it is.
     """
     from scipy.spatial import cKDTree
 
@@ -960,31 +995,31 @@ def _bridge_components(g: nx.MultiGraph, shells: int | None, mesh: trimesh.Trime
     while nx.number_connected_components(g) > shells:
         comps = sorted(nx.connected_components(g), key=len)
         comp = next((c for c in comps if min(c) not in tried), None)
-        if comp is None or len(comps) - len(tried) <= 0:
+        if comp is None:  # every piece tried since the last join
             break
         tried.add(min(comp))
-        # Every point of the graph: (position, edge or None, index, node or None).
-        own, rest = [], []
+        # Every point of the graph: (position, edge, index on it, node), node -1 on an edge.
+        own: list[tuple[FloatArray, tuple[int, int, int], int, int]] = []
+        rest: list[tuple[FloatArray, tuple[int, int, int], int, int]] = []
         for n, dn in g.nodes(data=True):
-            (own if n in comp else rest).append((dn["position_mm"], None, -1, n))
+            (own if n in comp else rest).append((dn["position_mm"], (-1, -1, -1), -1, n))
         for u, v, kk, de in g.edges(keys=True, data=True):
             pts = de["points_mm"]
             for i in range(1, len(pts) - 1):
-                (own if u in comp else rest).append((pts[i], (u, v, kk), i, None))
+                (own if u in comp else rest).append((pts[i], (u, v, kk), i, -1))
         if not rest:
             break
         rp = np.array([r[0] for r in rest])
         op = np.array([o[0] for o in own])
         dist, j = cKDTree(rp).query(op, k=min(4, len(rp)))
-        dist, j = np.atleast_2d(dist.T).T.reshape(len(op), -1), np.atleast_2d(j.T).T.reshape(len(op), -1)
-        order = np.argsort(dist, axis=None)[:40]
-        for flat in order:
+        dist, j = dist.reshape(len(op), -1), j.reshape(len(op), -1)  # (n,) when there is one
+        for flat in np.argsort(dist, axis=None)[:8]:
             a, b = own[flat // dist.shape[1]], rest[int(j.flat[flat])]
-            seg = a[0] + np.linspace(0.0, 1.0, max(3, int(np.ceil(dist.flat[flat] / (0.25 * pitch))) + 1))[:, None] * (b[0] - a[0])
-            if np.all(winding_number(mesh, seg) > 0.5):
+            seg = _inside_path(geo, np.asarray(a[0], float), np.asarray(b[0], float))
+            if seg is not None:
                 ends = []
-                for p, e, i, n in (a, b):
-                    if n is None:
+                for _p, e, i, n in (a, b):
+                    if n < 0:
                         n = max(g.nodes) + 1
                         _split_edge(g, *e, i, n)
                     ends.append(n)
@@ -1279,7 +1314,7 @@ def extract_centerline(
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes, joined
     # to the rest where the surface is one shell.
-    _bridge_components(g, lumen.mesh.body_count, lumen.mesh, pitch)
+    _bridge_components(g, lumen.mesh.body_count, geo)
     radius = _radius_fn(geo, flat)
     if flat:  # judge a flat phantom's junctions by their in-plane radius too
         for n in g.nodes:

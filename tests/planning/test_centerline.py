@@ -257,3 +257,19 @@ def test_aorta_against_vmtk(worlds):
     assert s.max_dev_rel <= 0.3
     s_out = score_against_polylines(cl, pts, rad, exclude_junction_radii=1.0)
     assert s_out.max_dev_mm <= 1.5
+
+
+def test_a_neck_thinner_than_the_pitch_keeps_the_graph_in_one_piece():
+    # Two tubes joined by a 0.6 mm neck, voxelized at 0.8 mm: the neck's voxel centres all lie
+    # outside it, so the voxels fall in two pieces, but the surface is one shell, and the
+    # centerline must be one piece from end to end (a Murray twig at the box cap's pitch).
+    mesh = union(tube((0, 0, 0), (30, 0, 0), 2.0), tube((29, 0, 0), (34, 0, 0), 0.3), tube((33, 0, 0), (50, 0, 0), 1.5))
+    for pitch in (0.8, 1.0):
+        cl = extract_centerline(mesh, CenterlineSettings(pitch_mm=pitch))
+        assert cl.components == 1 and len(cl.endpoints) == 2 and not cl.junctions
+        ((_, _, d),) = cl.graph.edges(data=True)
+        off_axis = np.linalg.norm(d["points_mm"][:, 1:], axis=1)
+        in_neck = (d["points_mm"][:, 0] > 29.0) & (d["points_mm"][:, 0] < 34.0)
+        assert off_axis.max() <= 0.5 and off_axis[in_neck].max() <= 0.2  # through the neck
+        assert d["length_mm"] == pytest.approx(46.5, abs=1.5)
+        assert 0.1 <= d["min_radius_mm"] <= 0.3  # the neck's 0.3 mm, a little less between the samples

@@ -267,9 +267,8 @@ def test_a_joint_node_reaches_the_trunk_axis_at_a_coarse_pitch():
     # At a 1 mm pitch the side branch's junction cluster lies on the branch's ridge, 1.9 mm off
     # the trunk's axis; the exact-distance ascent alone stalled there (1.8 mm off, its sphere
     # 2.1 mm against the joint's 3 mm) and the route turned 2.4 mm late.
-    from tests.planning.conftest import tube, union
-
     from autonav.planning.centerline import CenterlineSettings
+    from tests.planning.conftest import tube, union
 
     j = np.array([40.0, 0.0, 0.0])
     end = j + 30.0 * np.array([math.cos(math.radians(-30.0)), math.sin(math.radians(-30.0)), 0.0])
