@@ -1021,7 +1021,7 @@ def _bridge_components(g: nx.MultiGraph, shells: int | None, geo: LumenGeometry)
                 for _p, e, i, n in (a, b):
                     if n < 0:
                         n = max(g.nodes) + 1
-                        _split_edge(g, *e, i, n)
+                        _split_edge(g, e[0], e[1], e[2], i, n)
                     ends.append(n)
                 g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
                 joins += 1
