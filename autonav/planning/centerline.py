@@ -908,12 +908,17 @@ def surface_genus(mesh: trimesh.Trimesh) -> int | None:
     f = np.asarray(mesh.faces, np.int64)
     if len(f) == 0:
         return None
-    _, inv = np.unique(v, axis=0, return_inverse=True)
+    # Row-wise np.unique sorts structured rows: one int64 key per vertex and per edge is
+    # 4-5x faster (0.22 -> 0.05 s on an 80k-face tube), with the same groups.
+    # (+ 0.0 makes -0.0 the same bytes as 0.0)
+    vv = np.ascontiguousarray(v + 0.0).view(np.dtype((np.void, v.dtype.itemsize * 3))).ravel()
+    _, inv = np.unique(vv, return_inverse=True)
     f = inv.reshape(-1)[f]
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     if np.any(e[:, 0] == e[:, 1]):
         return None
-    ue, eid, cnt = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    key = e[:, 0] * (int(f.max()) + 1) + e[:, 1]
+    ue, eid, cnt = np.unique(key, return_inverse=True, return_counts=True)
     if np.any(cnt != 2):
         return None
     n_v = len(np.unique(f))

@@ -273,3 +273,17 @@ def test_a_neck_thinner_than_the_pitch_keeps_the_graph_in_one_piece():
         assert off_axis.max() <= 0.5 and off_axis[in_neck].max() <= 0.2  # through the neck
         assert d["length_mm"] == pytest.approx(46.5, abs=1.5)
         assert 0.1 <= d["min_radius_mm"] <= 0.3  # the neck's 0.3 mm, a little less between the samples
+
+
+def test_surface_genus_of_a_triangle_soup_with_signed_zeros():
+    # An unmerged soup (every face its own three vertices, as an STL reads) whose coincident
+    # vertices differ only in the sign of a zero coordinate is still one torus: one handle.
+    from autonav.planning.centerline import surface_genus
+
+    tor = trimesh.creation.torus(10.0, 3.0)
+    v = tor.triangles.reshape(-1, 3).copy()
+    zero = v[::2] == 0.0
+    assert zero.any()
+    v[::2][zero] = -0.0
+    soup = trimesh.Trimesh(v, np.arange(len(v)).reshape(-1, 3), process=False)
+    assert surface_genus(tor) == 1 and surface_genus(soup) == 1
