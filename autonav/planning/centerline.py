@@ -937,7 +937,8 @@ def surface_genus(mesh: trimesh.Trimesh) -> int | None:
 
 
 def _split_edge(g: nx.MultiGraph, u: int, v: int, k: int, i: int, node: int) -> None:
-    """Split edge (u, v, k) at its polyline's point ``i`` (not an end) by a new junction ``node``."""
+    """Split edge (u, v, k) at its polyline's point ``i`` (not an end) by a new junction ``node``
+    (its ``radius_mm`` left to the caller)."""
     d = g.edges[u, v, k]
     pts = d["points_mm"]
     first, other = (u, v) if d["u0"] == u else (v, u)
@@ -981,7 +982,7 @@ def _inside_path(geo: LumenGeometry, a: FloatArray, b: FloatArray) -> FloatArray
     return seg if bool(np.all(winding_number(mesh, mid) > 0.5)) else None
 
 
-def _bridge_components(g: nx.MultiGraph, shells: int | None, geo: LumenGeometry) -> int:
+def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry) -> int:
     """Join skeleton pieces that one closed shell of the surface holds together; returns the joins made.
 
     A channel thinner than the voxel pitch somewhere along it (a Murray tree's twig at the box
@@ -993,8 +994,6 @@ def _bridge_components(g: nx.MultiGraph, shells: int | None, geo: LumenGeometry)
     """
     from scipy.spatial import cKDTree
 
-    if shells is None:
-        return 0
     joins = 0
     tried: set[int] = set()
     while nx.number_connected_components(g) > shells:
@@ -1027,6 +1026,7 @@ def _bridge_components(g: nx.MultiGraph, shells: int | None, geo: LumenGeometry)
                     if n < 0:
                         n = max(g.nodes) + 1
                         _split_edge(g, e[0], e[1], e[2], i, n)
+                        g.nodes[n]["radius_mm"] = float(geo.sdf(g.nodes[n]["position_mm"][None])[0])
                     ends.append(n)
                 g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
                 joins += 1
