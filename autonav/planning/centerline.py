@@ -982,7 +982,7 @@ def _inside_path(geo: LumenGeometry, a: FloatArray, b: FloatArray) -> FloatArray
     return seg if bool(np.all(winding_number(mesh, mid) > 0.5)) else None
 
 
-def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry) -> int:
+def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry, max_tries: int = 64) -> int:
     """Join skeleton pieces that one closed shell of the surface holds together; returns the joins made.
 
     A channel thinner than the voxel pitch somewhere along it (a Murray tree's twig at the box
@@ -990,48 +990,54 @@ def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry) -> int
     of one shell has one connected centerline. Each extra piece, smallest first, is joined to
     the rest by the shortest path between their points that the exact inside test (the winding
     number) keeps inside the lumen all along (:func:`_inside_path`); a piece with none stays as
-    it is.
+    it is. At most ``max_tries`` pieces are tried (a mesh that voxelizes to specks).
     """
     from scipy.spatial import cKDTree
 
     joins = 0
     tried: set[int] = set()
-    while nx.number_connected_components(g) > shells:
+    for _ in range(max_tries):
         comps = sorted(nx.connected_components(g), key=len)
+        if len(comps) <= shells:
+            break
         comp = next((c for c in comps if min(c) not in tried), None)
         if comp is None:  # every piece tried since the last join
             break
         tried.add(min(comp))
-        # Every point of the graph: (position, edge, index on it, node), node -1 on an edge.
-        own: list[tuple[FloatArray, tuple[int, int, int], int, int]] = []
-        rest: list[tuple[FloatArray, tuple[int, int, int], int, int]] = []
-        for n, dn in g.nodes(data=True):
-            (own if n in comp else rest).append((dn["position_mm"], (-1, -1, -1), -1, n))
-        for u, v, kk, de in g.edges(keys=True, data=True):
-            pts = de["points_mm"]
-            for i in range(1, len(pts) - 1):
-                (own if u in comp else rest).append((pts[i], (u, v, kk), i, -1))
-        if not rest:
+        # Every point of the graph: nodes (edge -1) and the edges' inner points (node -1).
+        nodes = list(g.nodes)
+        edges = list(g.edges(keys=True))
+        inner = [g.edges[e]["points_mm"][1:-1] for e in edges]
+        pos = np.vstack([np.array([g.nodes[n]["position_mm"] for n in nodes]).reshape(-1, 3), *inner])
+        node_of = np.concatenate([np.array(nodes, np.int64), np.full(sum(len(x) for x in inner), -1)])
+        edge_of = np.concatenate([np.full(len(nodes), -1), np.repeat(np.arange(len(edges)), [len(x) for x in inner])])
+        index_on = np.concatenate([np.full(len(nodes), -1), *[np.arange(1, len(x) + 1) for x in inner]]).astype(int)
+        mine = np.concatenate(
+            [[n in comp for n in nodes], np.repeat([e[0] in comp for e in edges], [len(x) for x in inner])]
+        )
+        own, rest = np.flatnonzero(mine), np.flatnonzero(~mine)
+        if not len(rest) or not len(own):
             break
-        rp = np.array([r[0] for r in rest])
-        op = np.array([o[0] for o in own])
-        dist, j = cKDTree(rp).query(op, k=min(4, len(rp)))
-        dist, j = dist.reshape(len(op), -1), j.reshape(len(op), -1)  # (n,) when there is one
+        dist, j = cKDTree(pos[rest]).query(pos[own], k=min(4, len(rest)))
+        dist, j = dist.reshape(len(own), -1), j.reshape(len(own), -1)  # (n,) when there is one
         for flat in np.argsort(dist, axis=None)[:8]:
-            a, b = own[flat // dist.shape[1]], rest[int(j.flat[flat])]
-            seg = _inside_path(geo, np.asarray(a[0], float), np.asarray(b[0], float))
-            if seg is not None:
-                ends = []
-                for _p, e, i, n in (a, b):
-                    if n < 0:
-                        n = max(g.nodes) + 1
-                        _split_edge(g, e[0], e[1], e[2], i, n)
-                        g.nodes[n]["radius_mm"] = float(geo.sdf(g.nodes[n]["position_mm"][None])[0])
-                    ends.append(n)
-                g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
-                joins += 1
-                tried.clear()
-                break
+            a, b = int(own[flat // dist.shape[1]]), int(rest[j.flat[flat]])
+            seg = _inside_path(geo, pos[a], pos[b])
+            if seg is None:
+                continue
+            ends = []
+            for q in (a, b):
+                n = int(node_of[q])
+                if n < 0:
+                    n = max(g.nodes) + 1
+                    eu, ev, ek = edges[int(edge_of[q])]
+                    _split_edge(g, eu, ev, ek, int(index_on[q]), n)
+                    g.nodes[n]["radius_mm"] = float(geo.sdf(g.nodes[n]["position_mm"][None])[0])
+                ends.append(n)
+            g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
+            joins += 1
+            tried.clear()
+            break
     return joins
 
 
