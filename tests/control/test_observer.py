@@ -92,21 +92,13 @@ def test_a_hold_or_a_lost_robot_forgets_the_boost():
     obs = ClimbObserver(rec, cs)
     drive(obs, rec, tilted(20.0), 4.0, 30, cs.period_s)
     assert obs.boost_mm_s > 3.0
-    obs(
-        DesiredMotion.hold(3.0, "robot not seen"),
-        Estimate(3.0, np.zeros(3), np.zeros(3), np.eye(3), False),
-        ARM,
-        tilted(20.0),
-        3.0,
-    )
+    obs(DesiredMotion.hold(3.0, "robot not seen"), Estimate(3.0, np.zeros(3), np.zeros(3), np.eye(3), False), ARM, tilted(20.0), 3.0)
     assert obs.boost_mm_s == 0.0 and np.array_equal(rec.asked[-1], np.zeros(3))
     obs.reset()
     assert rec.resets == 1
 
 
-@pytest.mark.parametrize(
-    "field,value", [("climb_gain_1_s", -1.0), ("climb_boost_max_mm_s", -0.1), ("climb_slope_deg", 0.0)]
-)
+@pytest.mark.parametrize("field,value", [("climb_gain_1_s", -1.0), ("climb_boost_max_mm_s", -0.1), ("climb_slope_deg", 0.0)])
 def test_settings_refuse_bad_values(field, value):
     with pytest.raises(SettingsError, match=field):
         ControlSettings(**{field: value})

@@ -26,10 +26,7 @@ def _l_bend(radius_mm: float, straight_mm: float = 30.0, spacing_mm: float = 0.0
     th = np.arange(0.0, math.pi / 2, spacing_mm / radius_mm)
     b = np.column_stack([straight_mm + radius_mm * np.sin(th), radius_mm * (1 - np.cos(th))])
     c = np.column_stack(
-        [
-            np.full(int(round(straight_mm / spacing_mm)), straight_mm + radius_mm),
-            radius_mm + np.arange(0.0, straight_mm, spacing_mm),
-        ]
+        [np.full(int(round(straight_mm / spacing_mm)), straight_mm + radius_mm), radius_mm + np.arange(0.0, straight_mm, spacing_mm)]
     )
     p = np.vstack([a, b, c])
     return _route(np.column_stack([p, np.zeros(len(p))]))
