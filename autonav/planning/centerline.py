@@ -909,7 +909,7 @@ def surface_genus(mesh: trimesh.Trimesh) -> int | None:
     if len(f) == 0:
         return None
     # Row-wise np.unique sorts structured rows: one int64 key per vertex and per edge is
-    # 4-5x faster (0.22 -> 0.05 s on an 80k-face tube), with the same groups.
+    # 3x faster (the whole function 0.30 -> 0.10 s on an 81k-face tube), with the same groups.
     # (+ 0.0 makes -0.0 the same bytes as 0.0)
     vv = np.ascontiguousarray(v + 0.0).view(np.dtype((np.void, v.dtype.itemsize * 3))).ravel()
     _, inv = np.unique(vv, return_inverse=True)
@@ -936,14 +936,14 @@ def surface_genus(mesh: trimesh.Trimesh) -> int | None:
     return int(twice // 2)
 
 
-def _split_edge(g: nx.MultiGraph, u: int, v: int, k: int, i: int, node: int) -> None:
+def _split_edge(g: nx.MultiGraph, u: int, v: int, k: int, i: int, node: int, radius_mm: float) -> None:
     """Split edge (u, v, k) at its polyline's point ``i`` (not an end) by a new junction ``node``
-    (its ``radius_mm`` left to the caller)."""
+    whose inscribed radius is ``radius_mm``."""
     d = g.edges[u, v, k]
     pts = d["points_mm"]
     first, other = (u, v) if d["u0"] == u else (v, u)
     g.remove_edge(u, v, k)
-    g.add_node(node, position_mm=pts[i].copy(), radius_mm=0.0, kind="junction", weight=1.0, open_end=False)
+    g.add_node(node, position_mm=pts[i].copy(), radius_mm=radius_mm, kind="junction", weight=1.0, open_end=False)
     g.add_edge(first, node, points_mm=pts[: i + 1], u0=first)
     g.add_edge(node, other, points_mm=pts[i:], u0=node)
 
@@ -964,10 +964,9 @@ def _inside_path(geo: LumenGeometry, a: FloatArray, b: FloatArray) -> FloatArray
     seg = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
     out = np.flatnonzero(winding_number(mesh, seg) <= 0.5)
     if len(out):
-        e = (b - a) / length
-        e1 = np.cross(e, [1.0, 0.0, 0.0] if abs(e[0]) < 0.9 else [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(e, e1)
+        from autonav.control.magnetics import perpendicular_basis
+
+        e1, e2 = perpendicular_basis((b - a) / length)
         ang = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
         ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
         offs = np.vstack([np.zeros(3)] + [f * pitch * ring for f in (0.25, 0.5, 0.75, 1.0)])
@@ -982,7 +981,7 @@ def _inside_path(geo: LumenGeometry, a: FloatArray, b: FloatArray) -> FloatArray
     return seg if bool(np.all(winding_number(mesh, mid) > 0.5)) else None
 
 
-def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry, max_tries: int = 64) -> int:
+def _bridge_components(g: nx.MultiGraph, geo: LumenGeometry, max_tries: int = 64) -> int:
     """Join skeleton pieces that one closed shell of the surface holds together; returns the joins made.
 
     A channel thinner than the voxel pitch somewhere along it (a Murray tree's twig at the box
@@ -994,6 +993,9 @@ def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry, max_tr
     """
     from scipy.spatial import cKDTree
 
+    if nx.number_connected_components(g) <= 1:
+        return 0
+    shells = geo.lumen.mesh.body_count
     joins = 0
     tried: set[int] = set()
     for _ in range(max_tries):
@@ -1031,8 +1033,7 @@ def _bridge_components(g: nx.MultiGraph, shells: int, geo: LumenGeometry, max_tr
                 if n < 0:
                     n = max(g.nodes) + 1
                     eu, ev, ek = edges[int(edge_of[q])]
-                    _split_edge(g, eu, ev, ek, int(index_on[q]), n)
-                    g.nodes[n]["radius_mm"] = float(geo.sdf(g.nodes[n]["position_mm"][None])[0])
+                    _split_edge(g, eu, ev, ek, int(index_on[q]), n, float(geo.sdf(pos[q][None])[0]))
                 ends.append(n)
             g.add_edge(ends[0], ends[1], points_mm=seg, u0=ends[0])
             joins += 1
@@ -1325,7 +1326,7 @@ def extract_centerline(
         g.add_edge(a, b, points_mm=xyz[path], u0=a)
     # Isolated single voxels (a component that thinned to one point) stay as end nodes, joined
     # to the rest where the surface is one shell.
-    _bridge_components(g, lumen.mesh.body_count, geo)
+    _bridge_components(g, geo)
     radius = _radius_fn(geo, flat)
     if flat:  # judge a flat phantom's junctions by their in-plane radius too
         for n in g.nodes:
