@@ -384,15 +384,17 @@ class AssistArbiter:
             return _moving(motion, u, "teleop")
         dirs = self.posterior.directions(p)
         post = self.posterior.update(p, u, dt, dirs)
-        k, pk, gap = self.posterior.best()
+        k_map, _pk, _gap = self.posterior.best()
         st.posterior = dict(zip(self.posterior.names, (round(float(x), 4) for x in post), strict=True))
-        st.goal_inferred = self.posterior.names[k]
+        st.goal_inferred = self.posterior.names[k_map]
+        k, shared, lead = way_of_most_mass(post, dirs)
         self._retarget(k)
         d = dirs[k]
-        # Confidence: the lead of the best goal, or (hindsight) the mass of the goals whose way
-        # runs the same way here: on a shared trunk the assist may help before it knows the goal.
-        shared = float(post[(dirs @ d) > 0.95].sum()) if float(np.linalg.norm(d)) > 0 else 0.0
-        conf = min(1.0, max(max(0.0, gap) / 0.5, (shared - 0.5) / 0.45, 0.0))
+        # Confidence: the lead of the way with the most posterior mass over the next way, or
+        # (hindsight) that mass itself: on a shared trunk the assist may help before it knows
+        # the goal, and past a side branch that one goal alone leads by a little it keeps
+        # to the way most goals take (a maze's dead ends are many, each a little likely).
+        conf = min(1.0, max(max(0.0, lead) / 0.5, (shared - 0.5) / 0.45, 0.0))
         nu = float(np.linalg.norm(u))
         agree = max(0.0, float(u @ d) / nu) if nu > 1e-9 else 0.0
         alpha = self.s.authority_max * conf * agree
@@ -450,6 +452,38 @@ class AssistArbiter:
         st.authority, st.in_charge = 1.0, "autonomous"
         st.command_mm_s = np.asarray(motion.velocity_mm_s, float)
         return motion
+
+
+def way_of_most_mass(post: FloatArray, dirs: FloatArray, same: float = 0.95) -> tuple[int, float, float]:
+    """The way (direction from here) that the most posterior mass takes: hindsight's choice.
+
+    Goals whose directions from here agree (cosine > ``same``) share a way until they part.
+    Acting for the expected cost over the goals (QMDP, Javdani et al.) follows the way of
+    most mass, not the one most likely goal: at a side branch whose goal leads the others by
+    a little, the goals on along the corridor together outweigh it.
+
+    Parameters
+    ----------
+    post : (n,) float
+        The posterior over the candidates.
+    dirs : (n, 3) float
+        Unit direction toward each candidate from the robot (zero where there is none).
+
+    Returns
+    -------
+    (k, mass, lead) : the likeliest goal on that way, the way's mass, and its lead over the
+        mass of the best way that parts from it.
+    """
+    post = np.asarray(post, float)
+    valid = np.linalg.norm(dirs, axis=1) > 0
+    agree = (dirs @ dirs.T) > same
+    agree &= valid[:, None] & valid[None, :]
+    mass = np.where(valid, agree.astype(float) @ post, post)
+    # Ties (goals on one way share its mass) go to the likelier goal.
+    k = int(np.lexsort((post, mass))[-1])
+    parts = ~agree[k] if valid[k] else np.arange(len(post)) != k
+    other = float(mass[parts].max()) if parts.any() else 0.0
+    return k, float(mass[k]), float(mass[k]) - other
 
 
 def motion_period(motion: DesiredMotion) -> float:

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autonav.assist.arbiter import AssistArbiter, AssistSettings, GoalPosterior
+from autonav.assist.arbiter import AssistArbiter, AssistSettings, GoalPosterior, way_of_most_mass
+from autonav.assist.field import build_assist_map
+from autonav.episode.assets import WorldAssets
 from autonav.errors import SettingsError
 from autonav.messages import ControlStatus, DesiredMotion, Estimate, OperatorInput
 
@@ -112,6 +114,48 @@ def test_undecided_at_the_fork_the_pace_is_cut_and_on_the_trunk_it_is_not(branch
     assert 0.5 * 6.0 - 1e-6 <= np.linalg.norm(v_fork) < 0.8 * 6.0
     off = AssistArbiter(branch_map, AssistSettings(fork_slowdown=0.0), 0.75)
     assert np.linalg.norm(drive(off, [61.0, 0, 0], u, 3).velocity_mm_s) == pytest.approx(6.0, rel=1e-6)
+
+
+def test_the_way_of_most_mass_outweighs_the_one_likeliest_goal():
+    x, y = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    dirs = np.array([x, x, y, -x, np.zeros(3)])  # two goals on ahead, a side branch, one behind, one here
+    post = np.array([0.25, 0.2, 0.3, 0.15, 0.1])
+    k, mass, lead = way_of_most_mass(post, dirs)
+    assert k == 0  # the likelier of the two goals that share the way
+    assert mass == pytest.approx(0.45)
+    assert lead == pytest.approx(0.45 - 0.3)
+    k, mass, lead = way_of_most_mass(np.array([0.2, 0.2, 0.5, 0.05, 0.05]), dirs)
+    assert (k, mass, lead) == (2, pytest.approx(0.5), pytest.approx(0.1))
+
+
+@pytest.fixture(scope="module")
+def maze_map(worlds):
+    w = worlds["maze-v1"]
+    goals = [(g.name, np.asarray(g.position_mm, float)) for g in w.goals]
+    return build_assist_map(WorldAssets.of(w).centerline, goals, w.robot.radius_mm)
+
+
+def test_past_a_dead_end_the_assist_keeps_to_the_corridor_most_goals_take(maze_map):
+    # maze-v1: the corridor runs along +x at y = 0; a dead end ("end 6") leaves it at x = 24
+    # toward +y. The dead end is the likeliest single goal (0.3), the six goals on along the
+    # corridor hold 0.6 together; an operator's command 40 degrees toward the dead end.
+    arb = AssistArbiter(maze_map, AssistSettings(fork_slowdown=0.0), 0.75)
+    names = arb.posterior.names
+    p0 = np.array([21.0, 0.0, 0.0])
+    dirs = arb.posterior.directions(p0)
+    ahead = [k for k, n in enumerate(names) if n != "end 6" and dirs[k] @ np.array([1.0, 0, 0]) > 0.95]
+    assert len(ahead) >= 3 and dirs[names.index("end 6")][1] > 0.5
+    p = np.full(len(names), 0.1 / (len(names) - 1 - len(ahead)))
+    p[ahead] = 0.6 / len(ahead)
+    p[names.index("end 6")] = 0.3
+    arb.posterior.log_p = np.log(p)
+    u = 6.0 * np.array([np.cos(np.radians(40)), np.sin(np.radians(40)), 0.0])
+    m = arb(policy((6.0, 0.0, 0.0)), est(p0), op(u), 0.0)  # the first frame: no new evidence
+    assert arb.state.goal_inferred == "end 6"  # the inference reports the likeliest goal...
+    v = m.velocity_mm_s
+    # ...the assist keeps to the corridor: half the operator's turn at most (steered toward the
+    # single likeliest goal, the command kept 31 of the operator's 40 degrees).
+    assert np.degrees(np.arctan2(abs(v[1]), v[0])) < 20.0
 
 
 def test_gate_stops_motion_into_a_closed_branch(branch_map):
