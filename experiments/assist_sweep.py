@@ -1,6 +1,7 @@
 """Shared autonomy against teleoperation, simulated operators, many seeds (the shared-autonomy issue's figures).
 
-Run: ``python experiments/assist_sweep.py [--seeds 20] [--jobs 2] [--perception xray|truth] [--parts forbidden]``
+Run: ``python experiments/assist_sweep.py [--seeds 20] [--first-seed 0] [--jobs 2] [--perception xray|truth]
+[--parts forbidden] [--out DIR]``
 (``--parts`` reruns only those parts and keeps the stored runs of the others, same settings).
 
 Three parts, every run the same as ``autonav assist WORLD --operator sim ...`` (X-ray perception
@@ -37,7 +38,7 @@ from autonav.world import World, resolve_world
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plotting import figure, save, style  # noqa: E402
 
-OUT = Path("experiments/out/assist")
+OUT_DEFAULT = Path("experiments/out/assist")
 TARGETS = [("branch-v1", "END_B2"), ("branch-v1", "END_B3"), ("maze-v1", "END")]
 _WORLDS: dict[str, World] = {}
 
@@ -75,30 +76,38 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=0.6)
     ap.add_argument("--lag", type=float, default=0.2)
     ap.add_argument("--parts", default="compare,forbidden,wrong-branch")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
+    ap.add_argument("--out", type=Path, default=OUT_DEFAULT, help="folder for sweep.json and the figure")
     a = ap.parse_args()
+    out = a.out
+    seeds = range(a.first_seed, a.first_seed + a.seeds)
     parts = [x.strip() for x in a.parts.split(",") if x.strip()]
     jobs = []
     for wid, goal in TARGETS:
         for mode in ("teleop", "assist"):
-            jobs += [
-                ("compare", wid, goal, mode, s, "goal", a.perception, a.noise, a.lag, 120.0) for s in range(a.seeds)
-            ]
+            jobs += [("compare", wid, goal, mode, s, "goal", a.perception, a.noise, a.lag, 120.0) for s in seeds]
     for mode in ("teleop", "assist"):
         # Held at the gate it never arrives: 45 s is long past the 20 s a run there takes.
         jobs += [
-            ("forbidden", "branch-v1", "END_B2", mode, s, "pusher", a.perception, a.noise, a.lag, 45.0)
-            for s in range(a.seeds)
+            ("forbidden", "branch-v1", "END_B2", mode, s, "pusher", a.perception, a.noise, a.lag, 45.0) for s in seeds
         ]
     jobs += [
         ("wrong-branch", "branch-v1", "END_B3", "assist", s, "wrong-branch", a.perception, a.noise, a.lag, 120.0)
-        for s in range(a.seeds)
+        for s in seeds
     ]
     jobs = [j for j in jobs if j[0] in parts]
     kept: list[dict] = []
-    if set(parts) != {"compare", "forbidden", "wrong-branch"} and (OUT / "sweep.json").is_file():
-        old = json.loads((OUT / "sweep.json").read_text())
+    if set(parts) != {"compare", "forbidden", "wrong-branch"} and (out / "sweep.json").is_file():
+        old = json.loads((out / "sweep.json").read_text())
         same = {k: old["settings"].get(k) for k in ("seeds", "perception", "noise", "lag")}
-        if same != {"seeds": a.seeds, "perception": a.perception, "noise": a.noise, "lag": a.lag}:
+        same["first_seed"] = old["settings"].get("first_seed", 0)
+        if same != {
+            "seeds": a.seeds,
+            "first_seed": a.first_seed,
+            "perception": a.perception,
+            "noise": a.noise,
+            "lag": a.lag,
+        }:
             sys.exit(f"stored runs have other settings ({same}): rerun every part")
         kept = [r for r in old["runs"] if r["part"] not in parts]
     if a.jobs > 1:
@@ -108,7 +117,10 @@ def main() -> None:
         rows = kept + [_one(j) for j in jobs]
 
     table = []
-    print(f"operator noise {a.noise}, lag {a.lag} s, perception {a.perception}, {a.seeds} seeds; mean +- sd over seeds")
+    print(
+        f"operator noise {a.noise}, lag {a.lag} s, perception {a.perception}, {a.seeds} seeds from {a.first_seed}; "
+        "mean +- sd over seeds"
+    )
     for part in ("compare", "forbidden", "wrong-branch"):
         groups: dict[tuple, list[dict]] = {}
         for r in rows:
@@ -162,15 +174,15 @@ def main() -> None:
             r_lat = pair["assist"]["lateral_error_rms_mm"]["mean"] / pair["teleop"]["lateral_error_rms_mm"]["mean"]
             r_t = pair["assist"]["time_to_goal_s"]["mean"] / pair["teleop"]["time_to_goal_s"]["mean"]
             print(f"  ratio assist/teleop {wid} -> {goal}: lateral error {r_lat:.2f}, time {r_t:.2f}")
-    OUT.mkdir(parents=True, exist_ok=True)
-    settings = {k: v for k, v in vars(a).items() if k != "parts"}
-    (OUT / "sweep.json").write_text(
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {k: v for k, v in vars(a).items() if k not in ("parts", "out")}
+    (out / "sweep.json").write_text(
         json.dumps({"settings": settings, "table": table, "runs": rows}, indent=1, default=str) + "\n"
     )
-    _plot(compare, a)
+    _plot(compare, a, out)
 
 
-def _plot(compare: list[dict], a: argparse.Namespace) -> None:
+def _plot(compare: list[dict], a: argparse.Namespace, out: Path) -> None:
     fig, axes = figure(3, 1, size=(15, 4.4))
     labels = [f"{w.replace('-v1', '')}\n{g}" for w, g in TARGETS]
     x = np.arange(len(TARGETS))
@@ -194,7 +206,7 @@ def _plot(compare: list[dict], a: argparse.Namespace) -> None:
         style(ax, "world and goal", ylabel, legend=key == "side_wall_contact_s")
     save(
         fig,
-        OUT / "assist_vs_teleop.png",
+        out / "assist_vs_teleop.png",
         f"Simulated operator (noise {a.noise}, lag {a.lag} s), {a.perception} perception: mean and sd over {a.seeds} seeds",
     )
 
