@@ -7,7 +7,8 @@ the operator's command, and returns what the actuation map turns into a magnet c
 - ``teleop``: the operator's velocity (capped at the speed limit); the actuation map's limits
   and the supervisor still apply. No inference, no fixtures.
 - ``assist``: *prediction* (a posterior over the candidates, :class:`GoalPosterior`), *arbitration*
-  (authority = confidence x agreement, Dragan & Srinivasa's policy blending), *guidance* (the
+  (toward the way that the most posterior mass takes; authority = confidence x agreement,
+  Dragan & Srinivasa's policy blending), *guidance* (the
   operator's part steered along the centerline, its lateral part damped and pulled back) and
   *forbidden regions* (gates at forbidden or too-narrow branches and the side walls, which the
   operator cannot push through).
@@ -209,8 +210,9 @@ class AssistArbiter:
     settings : AssistSettings
     robot_radius_mm : float
     set_goal : callable or None
-        Called with a candidate's position (mm) when the most likely goal changes, so the
-        policy's route follows the inference (the navigator's ``set_goal``).
+        Called with a candidate's position (mm) when the assist's target changes (the likeliest
+        goal on the way of most posterior mass, :func:`way_of_most_mass`), so the policy's route
+        follows the inference (the navigator's ``set_goal``).
     auto_goal : str or None
         In ``auto``: the goal the operator picked (a candidate name).
     """
