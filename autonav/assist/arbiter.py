@@ -389,14 +389,14 @@ class AssistArbiter:
         k_map, _pk, _gap = self.posterior.best()
         st.posterior = dict(zip(self.posterior.names, (round(float(x), 4) for x in post), strict=True))
         st.goal_inferred = self.posterior.names[k_map]
-        k, shared, lead = way_of_most_mass(post, dirs)
+        k, mass, lead = way_of_most_mass(post, dirs)
         self._retarget(k)
         d = dirs[k]
         # Confidence: the lead of the way with the most posterior mass over the next way, or
         # (hindsight) that mass itself: on a shared trunk the assist may help before it knows
         # the goal, and past a side branch that one goal alone leads by a little it keeps
         # to the way most goals take (a maze's dead ends are many, each a little likely).
-        conf = min(1.0, max(max(0.0, lead) / 0.5, (shared - 0.5) / 0.45, 0.0))
+        conf = min(1.0, max(max(0.0, lead) / 0.5, (mass - 0.5) / 0.45, 0.0))
         nu = float(np.linalg.norm(u))
         agree = max(0.0, float(u @ d) / nu) if nu > 1e-9 else 0.0
         alpha = self.s.authority_max * conf * agree
@@ -422,9 +422,9 @@ class AssistArbiter:
         nv = float(np.linalg.norm(v))
         if agree > 0 and nv > 1e-9:
             pace = nu if motion.status is not ControlStatus.OK else (1.0 - alpha) * nu + alpha * min(nu, na)
-            # Undecided at a fork: the posterior's mass whose way leaves this one (1 - shared)
-            # while the best goal's lead is small. On a shared trunk nothing changes.
-            undecided = min(1.0, max(0.0, 1.0 - shared) / 0.5) * (1.0 - conf)
+            # Undecided at a fork: the posterior's mass whose way leaves this one (1 - mass)
+            # while this way's lead is small. On a shared trunk nothing changes.
+            undecided = min(1.0, max(0.0, 1.0 - mass) / 0.5) * (1.0 - conf)
             v = v * (pace * (1.0 - self.s.fork_slowdown * undecided) / nv)
         v, why = self.constrain(p, self._cap(v), dt or motion_period(motion))
         st.authority, st.command_mm_s, st.fixture = alpha, v, why
