@@ -77,6 +77,8 @@ class RunSettings:
         Background flow down the lumen from the start's end (:class:`~autonav.episode.spec.RigSpec`).
     planes : {1, 2}
         X-ray planes: 1, or 2 for biplane (a lateral C-arm's image gives the depth).
+    magnification : bool
+        Under a cone-beam C-arm, weigh in the depth from the robot's apparent size.
     """
 
     goal: str | None = None
@@ -99,6 +101,7 @@ class RunSettings:
     flow_pulse_hz: float = 0.0
     flow_pulse_amplitude: float = 0.0
     planes: int = 1
+    magnification: bool = True
 
     def __post_init__(self) -> None:
         self.spec("settings")  # validates every field through the component specs
@@ -114,7 +117,7 @@ class RunSettings:
             perception=PerceptionSpec(
                 self.perception, self.detector, self.mode, self.dose_photons_per_px, self.auto_calibrate, self.planes
             ),
-            estimator=EstimatorSpec(depth=self.depth),
+            estimator=EstimatorSpec(depth=self.depth, magnification=self.magnification),
             policy=PolicySpec(self.controller),
             safety=SafetySpec(self.lost_timeout_s),
             rig=RigSpec(

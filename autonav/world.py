@@ -78,8 +78,35 @@ class Fiducial:
 
 
 @dataclass(frozen=True)
+class CArmSpec:
+    """A cone-beam C-arm (``[imaging.carm]``): X-rays from a point source, magnified by depth.
+
+    The image keeps the parallel set-up's framing in the isocenter's plane: a pixel there is
+    ``pixel_size_mm`` and the isocenter images where the parallel camera would put it
+    (:func:`autonav.perception.carm.world_carm` derives the detector's pixel and principal point).
+
+    Attributes
+    ----------
+    sid_mm : float
+        Source to detector distance, mm.
+    sod_mm : float
+        Source to isocenter distance, mm (< ``sid_mm``); the magnification there is sid / sod.
+    lao_deg, cranial_deg : float
+        C-arm angles, degrees (:mod:`autonav.perception.carm`).
+    isocenter_mm : (3,) float or None
+        The point the C-arm turns about, mm, twin frame (None: the lumen's bounding-box centre).
+    """
+
+    sid_mm: float
+    sod_mm: float
+    lao_deg: float = 0.0
+    cranial_deg: float = 0.0
+    isocenter_mm: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
 class ImagingSpec:
-    """Simulated C-arm set-up: a parallel projection along the twin's -z axis.
+    """Simulated C-arm set-up: a parallel projection along the twin's -z axis, or a cone beam (``carm``).
 
     Attributes
     ----------
@@ -93,6 +120,8 @@ class ImagingSpec:
         In-plane rotation of the twin x axis in the image, degrees.
     pulse_rate_pps : float
         X-ray pulses per second.
+    carm : CArmSpec or None
+        A cone-beam C-arm instead of the parallel projection (optional ``[imaging.carm]`` table).
     """
 
     pixel_size_mm: float
@@ -100,6 +129,7 @@ class ImagingSpec:
     phantom_origin_px: tuple[float, float]
     rotation_deg: float
     pulse_rate_pps: float
+    carm: CArmSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -415,6 +445,35 @@ def _imaging(r: _Reader) -> ImagingSpec:
         # The simulator steps once per pulse: a rate beyond a C-arm's would make a run of
         # seconds take millions of steps (1e6 pps never ended).
         pulse_rate_pps=r.num(t, "imaging", "pulse_rate_pps", 15.0, lo=0.5, hi=MAX_PULSE_RATE_PPS, unit="pps"),
+        carm=_carm(r, t),
+    )
+
+
+def _carm(r: _Reader, imaging: dict[str, Any]) -> CArmSpec | None:
+    c = imaging.get("carm")
+    if c is None:
+        return None
+    if not isinstance(c, dict):
+        raise r.err("imaging.carm", "must be a table")
+    pre = "imaging.carm"
+    known = {"sid_mm", "sod_mm", "lao_deg", "cranial_deg", "isocenter_mm"}
+    extra = sorted(set(c) - known)
+    if extra:
+        raise r.err(f"{pre}.{extra[0]}", f"unknown key (known: {', '.join(sorted(known))})")
+    sid = r.num(c, pre, "sid_mm", hi=1e5, unit="mm")
+    sod = r.num(c, pre, "sod_mm", hi=1e5, unit="mm")
+    if not sod < sid:
+        raise r.err(
+            f"{pre}.sod_mm",
+            f"must be less than sid_mm ({sid:g} mm): the patient lies between source and detector, got {sod:g}",
+        )
+    iso = r.vec(c, pre, "isocenter_mm") if "isocenter_mm" in c else None
+    return CArmSpec(
+        sid_mm=sid,
+        sod_mm=sod,
+        lao_deg=r.num(c, pre, "lao_deg", 0.0, positive=False, lo=-120.0, hi=120.0, unit="deg"),
+        cranial_deg=r.num(c, pre, "cranial_deg", 0.0, positive=False, lo=-60.0, hi=60.0, unit="deg"),
+        isocenter_mm=iso,  # type: ignore[arg-type]
     )
 
 

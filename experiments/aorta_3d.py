@@ -7,7 +7,13 @@ the learned detector, the MPC, the lumen depth: the defaults) over ``--seeds`` s
 fluid and in pulsatile flow (3 mm/s mean down the aorta, 1.2 Hz, amplitude 0.5); then, over
 ``--compare-seeds`` seeds, the centerline depth prior (the old default), pure pursuit in
 place of the MPC, in still fluid and in flow, and biplane fluoroscopy (``--planes 2``: a
-lateral C-arm gives the depth) in still fluid and in flow. Prints one row per configuration and goal
+lateral C-arm gives the depth) in still fluid and in flow.
+
+The C-arm (``--cameras``): ``ap`` is aorta-v1's own cone-beam C-arm (SID 1000 mm, SOD 900 mm,
+antero-posterior); ``oblique`` the same turned LAO 25 and cranial 10 degrees (over ``--seeds``);
+``parallel`` the parallel camera of the worlds before the cone beam; ``plane-map`` the oblique
+cone beam with each detection mapped through the isocenter plane's homography instead of its
+ray (what localization would be without the projection). Prints one row per configuration and goal
 (success, time, lateral error, wall contact, penetrations, the twin's in-plane and depth error,
 branch assignment) and writes experiments/out/aorta3d/ (table.json, runs.csv, aorta3d.png:
 depth error and lateral error per configuration, mean +- one standard deviation over seeds).
@@ -17,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -25,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+import autonav.runner
+from autonav.episode.builder import build_episode
 from autonav.runner import RunSettings, run_episode
 from autonav.world import World, resolve_world
 
@@ -44,16 +53,43 @@ KEYS = (
     "branch_assignment_accuracy",
     "commands_beyond_limits",
 )
-_WORLD: list[World] = []
+_WORLDS: dict[str, World] = {}
+OBLIQUE = {"lao_deg": 25.0, "cranial_deg": 10.0}
 
 
-def _one(job: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
-    goal, depth, controller, flow, planes, seed = job
-    if not _WORLD:
-        _WORLD.append(resolve_world("aorta-v1"))
+def _world(camera: str) -> World:
+    """aorta-v1 under the named C-arm (built once per process)."""
+    if camera not in _WORLDS:
+        w = resolve_world("aorta-v1")
+        carm = w.imaging.carm
+        if carm is None:
+            raise SystemExit("aorta-v1 has no [imaging.carm]: regenerate it (python worlds/generate.py)")
+        if camera == "parallel":
+            w = dataclasses.replace(w, imaging=dataclasses.replace(w.imaging, carm=None))
+        elif camera in ("oblique", "plane-map"):
+            w = dataclasses.replace(
+                w, imaging=dataclasses.replace(w.imaging, carm=dataclasses.replace(carm, **OBLIQUE))
+            )
+        elif camera != "ap":
+            raise SystemExit(f"unknown camera {camera!r}")
+        _WORLDS[camera] = w
+    return _WORLDS[camera]
+
+
+def _plane_map_episode(*args: Any, **kw: Any) -> Any:
+    """build_episode, then the localizer maps detections through the isocenter plane (no rays)."""
+    ep = build_episode(*args, **kw)
+    if ep.localizer is not None:
+        ep.localizer.projection = None  # type: ignore[attr-defined]
+    return ep
+
+
+def _one(job: tuple[str, str, str, str, int, str, int]) -> dict[str, Any]:
+    goal, depth, controller, flow, planes, camera, seed = job
+    autonav.runner.build_episode = _plane_map_episode if camera == "plane-map" else build_episode  # type: ignore[assignment]
     m, hz, amp = FLOW[flow]
     s, log = run_episode(
-        _WORLD[0],
+        _world(camera),
         RunSettings(
             goal=goal,
             controller=controller,
@@ -65,7 +101,15 @@ def _one(job: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
             flow_pulse_amplitude=amp,
         ),
     )
-    row = {"goal": goal, "depth": depth, "controller": controller, "flow": flow, "planes": planes, "seed": seed}
+    row = {
+        "goal": goal,
+        "depth": depth,
+        "controller": controller,
+        "flow": flow,
+        "planes": planes,
+        "camera": camera,
+        "seed": seed,
+    }
     row.update({k: s.get(k) for k in KEYS})
     # Depth error once the robot has settled from its start in mid-lumen onto the floor (after 1 s).
     # The run's own depth errors pair each estimate with the truth its frame showed (log.truth_mm
@@ -89,16 +133,23 @@ def main() -> None:
     ap.add_argument("--compare-seeds", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default="experiments/out/aorta3d")
+    ap.add_argument("--cameras", default="ap,oblique,parallel,plane-map", help="C-arm configurations to run")
     a = ap.parse_args()
-    configs = [("lumen", "mpc", "still", 1, a.seeds), ("lumen", "mpc", "pulsatile", 1, a.seeds)]
+    cams = [c.strip() for c in a.cameras.split(",") if c.strip()]
+    configs = [("lumen", "mpc", "still", 1, "ap", a.seeds), ("lumen", "mpc", "pulsatile", 1, "ap", a.seeds)]
     configs += [
-        ("centerline", "mpc", "still", 1, a.compare_seeds),
-        ("lumen", "pursuit", "still", 1, a.compare_seeds),
-        ("lumen", "pursuit", "pulsatile", 1, a.compare_seeds),
-        ("lumen", "mpc", "still", 2, a.compare_seeds),
-        ("lumen", "mpc", "pulsatile", 2, a.compare_seeds),
+        ("centerline", "mpc", "still", 1, "ap", a.compare_seeds),
+        ("lumen", "pursuit", "still", 1, "ap", a.compare_seeds),
+        ("lumen", "pursuit", "pulsatile", 1, "ap", a.compare_seeds),
+        ("lumen", "mpc", "still", 2, "ap", a.compare_seeds),
+        ("lumen", "mpc", "pulsatile", 2, "ap", a.compare_seeds),
     ]
-    jobs = [(g, d, c, f, pl, s) for d, c, f, pl, n in configs for g in GOALS for s in range(n)]
+    if "ap" not in cams:
+        configs = []
+    configs += [("lumen", "mpc", "still", 1, "oblique", a.seeds)] if "oblique" in cams else []
+    configs += [("lumen", "mpc", "still", 1, "parallel", a.compare_seeds)] if "parallel" in cams else []
+    configs += [("lumen", "mpc", "still", 1, "plane-map", a.compare_seeds)] if "plane-map" in cams else []
+    jobs = [(g, d, c, f, pl, cam, s) for d, c, f, pl, cam, n in configs for g in GOALS for s in range(n)]
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(_one, jobs))
     out = Path(a.out)
@@ -108,10 +159,13 @@ def main() -> None:
         wr.writeheader()
         wr.writerows(rows)
     table = []
-    for d, c, f, pl, _ in configs:
+    for d, c, f, pl, cam, _ in configs:
         for g in GOALS:
             rs = [
-                r for r in rows if (r["depth"], r["controller"], r["flow"], r["planes"], r["goal"]) == (d, c, f, pl, g)
+                r
+                for r in rows
+                if (r["depth"], r["controller"], r["flow"], r["planes"], r["camera"], r["goal"])
+                == (d, c, f, pl, cam, g)
             ]
             ok = [r for r in rs if r["success"]]
             row: dict[str, Any] = {
@@ -120,6 +174,7 @@ def main() -> None:
                 "controller": c,
                 "flow": f,
                 "planes": pl,
+                "camera": cam,
                 "success": f"{len(ok)}/{len(rs)}",
                 "wall_penetrations": sum(int(r["wall_penetrations"]) for r in rs),
                 "commands_beyond_limits": sum(int(r["commands_beyond_limits"]) for r in rs),
@@ -143,7 +198,7 @@ def main() -> None:
     (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
     fig, (ax1, ax2) = figure(2)
     labels = [
-        f"{'biplane' if r['planes'] == 2 else r['depth']}\n{r['controller']}\n{r['flow']}"
+        f"{'biplane' if r['planes'] == 2 else r['depth']}\n{r['controller']}\n{r['flow']}\n{r['camera']}"
         for r in table
         if r["goal"] == GOALS[0]
     ]
@@ -159,7 +214,7 @@ def main() -> None:
         (ax2, "lateral error from the route (image plane), RMS, mm", "Tracking of the route"),
     ):
         ax.set_xticks(x, labels, fontsize=8)
-        style(ax, "depth prior (or biplane) / controller / flow", ylab, title)
+        style(ax, "depth prior (or biplane) / controller / flow / C-arm", ylab, title)
     save(fig, out / "aorta3d.png")
 
 

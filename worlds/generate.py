@@ -207,11 +207,19 @@ def aorta_spec(src: Path) -> tuple[Spec, dict]:
         },
         start=("INLET", tuple(np.round(start, 3).tolist())),
         goals=goals,
+        # Four fiducials at two depths, well inside the field at any C-arm angle the README
+        # uses: the cone beam's pose is fitted to them (two would fix a parallel camera only).
+        # Beside the lumen in x and 6 mm below and above it, they image off the lumen in the
+        # frontal and in the lateral plane (a fiducial over the lumen is a robot-like blob).
         fiducials=[
-            ("F1", (round(lo[0] - 5, 1), round(lo[1] - 5, 1), round(lo[2], 1)), 2.0),
-            ("F2", (round(hi[0] + 5, 1), round(hi[1] + 5, 1), round(lo[2], 1)), 2.0),
+            ("F1", (round(lo[0] - 8, 1), round(lo[1] + 8, 1), round(lo[2] - 6, 1)), 2.0),
+            ("F2", (round(hi[0] + 8, 1), round(hi[1] - 8, 1), round(lo[2] - 6, 1)), 2.0),
+            ("F3", (round(lo[0] - 8, 1), round(hi[1] - 8, 1), round(hi[2] + 6, 1)), 2.0),
+            ("F4", (round(hi[0] + 8, 1), round(lo[1] + 8, 1), round(hi[2] + 6, 1)), 2.0),
         ],
-        imaging=imaging_for(mesh.bounds, 0.2, pps=15.0),
+        # A cone-beam C-arm in the antero-posterior view: the detector 100 mm below the
+        # isocenter (under the table), the source 900 mm above it (magnification 1.11).
+        imaging={**imaging_for(mesh.bounds, 0.2, pps=15.0), "carm": {"sid_mm": 1000.0, "sod_mm": 900.0}},
         pieces=[],
     )
     return spec, cl

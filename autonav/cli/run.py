@@ -88,6 +88,7 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
         faults=FaultSettings.parse(a.faults),
         depth=a.depth,
         planes=a.planes,
+        magnification=a.magnification,
         flow_mean_mm_s=a.flow,
         flow_pulse_hz=a.flow_pulse_hz,
         flow_pulse_amplitude=a.flow_pulse_amplitude,
@@ -273,6 +274,12 @@ def register(sub: Any) -> None:
         default=1,
         help="X-ray planes: 1 (single plane, depth from --depth) or 2 (biplane: a lateral C-arm at 90 degrees "
         "gives the depth, at twice the dose; --depth only where the lateral view has lost the robot)",
+    )
+    p.add_argument(
+        "--no-magnification",
+        dest="magnification",
+        action="store_false",
+        help="under a world's cone-beam C-arm, do not weigh in the depth from the robot's apparent size",
     )
     p.add_argument("--mode", choices=["cine", "ds"], default="cine", help="C-arm display: cine or digital subtraction")
     p.add_argument(

@@ -22,12 +22,13 @@ from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
 from autonav.perception.biplane import BiplaneLocalizer, LateralDepth, LateralView, lateral_view
 from autonav.perception.calibrate import Calibration, find_fiducials
+from autonav.perception.carm import Projection, fit_pose, world_carm
 from autonav.perception.localize import FrameLocalizer, make_localizer, start_depth
 from autonav.perception.raydepth import LumenDepth
 from autonav.perception.track import ConstantDepth, DepthModel
 from autonav.sim.faults import FaultInjector
 from autonav.sim.simulator import SimSettings, SimState, Simulator
-from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
+from autonav.sim.xray import XRayCamera, XRaySettings, plane_calibration, world_calibration
 from autonav.world import NamedPoint, World, resolve_world
 
 FloatArray = NDArray[np.float64]
@@ -55,6 +56,7 @@ class Episode:
     infeasible: str | None  # why no feasible route exists (the run is refused), or None
     lateral_camera: XRayCamera | None = None  # biplane: the lateral C-arm, rendering lateral.world
     lateral: LateralView | None = None  # biplane: the lateral plane's turn of the world
+    projection: Projection | None = None  # a cone-beam C-arm's calibrated projection (calibration: its isocenter plane)
 
     @property
     def goal_label(self) -> str:
@@ -65,6 +67,13 @@ def _offset_calibration(cal: Calibration, offset_mm: FloatArray) -> Calibration:
     """The calibration with the twin shifted by ``offset_mm`` (a calibration error)."""
     T = cal.T_image_twin @ np.array([[1.0, 0, offset_mm[0]], [0, 1.0, offset_mm[1]], [0, 0, 1.0]])
     return Calibration(T, cal.kind, cal.residual_rms_px, cal.tre_mm)
+
+
+def _offset_projection(proj: Projection, offset_mm: FloatArray) -> Projection:
+    """The projection with the twin shifted by ``offset_mm`` in x-y (the same calibration error)."""
+    S = np.eye(4)
+    S[0, 3], S[1, 3] = float(offset_mm[0]), float(offset_mm[1])
+    return Projection(np.asarray(proj.P_image_twin, float) @ S, proj.rms_px)
 
 
 def build_episode(
@@ -142,6 +151,8 @@ def build_episode(
     lat_cam: XRayCamera | None = None
     lateral: LateralView | None = None
     cal = world_calibration(w)
+    carm = world_carm(w)
+    proj = None if carm is None else carm.projection
     loc = localizer
     per = spec.perception
     if per.kind == "xray" and infeasible is None:
@@ -149,10 +160,11 @@ def build_episode(
             w, XRaySettings(dose_photons_per_px=per.dose_photons_per_px, mode=per.mode, pps=pps), seed=spec.seed
         )
         if per.auto_calibrate:
-            cal = _set_up_calibration(cam, w, period, state.robot_heading, spec.seed)
+            cal, proj = _set_up_calibration(cam, w, period, state.robot_heading, spec.seed)
         off = faults.calibration_offset_mm()
         if off is not None:
             cal = _offset_calibration(cal, off)
+            proj = None if proj is None else _offset_projection(proj, off)
         if loc is None:
             # "start": make_localizer's own prior, the start's depth (known to a sixth of the lumen's depth).
             depth: DepthModel | None = None
@@ -180,7 +192,7 @@ def build_episode(
                     seed=spec.seed + 7919,  # its own quantum noise, from the run's seed
                 )
                 lat_cal = (
-                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919)
+                    _set_up_calibration(lat_cam, lw, period, state.robot_heading, spec.seed + 7919)[0]
                     if per.auto_calibrate
                     else world_calibration(lw)
                 )
@@ -192,9 +204,13 @@ def build_episode(
                     per.detector,
                     depth=ConstantDepth(0.5 * float(lo[2] + hi[2]), float(hi[2] - lo[2]) + 1.0),
                 )
-                loc = BiplaneLocalizer(make_localizer(w, cal, per.detector, depth=lat_depth), lat_loc, lat_depth)
+                loc = BiplaneLocalizer(
+                    make_localizer(w, cal, per.detector, depth=lat_depth, projection=proj), lat_loc, lat_depth
+                )
             else:
-                loc = make_localizer(w, cal, per.detector, depth=depth)
+                loc = make_localizer(
+                    w, cal, per.detector, depth=depth, projection=proj, magnification=spec.estimator.magnification
+                )
     supervisor = Supervisor(limits, SupervisorSettings(spec.safety.lost_timeout_s))
     nav = Navigator(
         wa.centerline,
@@ -226,18 +242,23 @@ def build_episode(
         infeasible,
         lat_cam,
         lateral,
+        proj if per.kind == "xray" else None,
     )
 
 
 def _set_up_calibration(
     cam: XRayCamera, w: World, period: float, heading: NDArray[np.float64], seed: int
-) -> Calibration:
+) -> tuple[Calibration, Projection | None]:
     """The seed's workflow: fiducials in the first image, before the robot moves (no robot drawn:
     the C-arm image of the phantom taken at set-up); the camera's clip then starts afresh.
 
     Only fiducials that image apart from every one kept before are matched: two that lie one
     behind the other along the beam (frontal fiducials seen by a biplane system's lateral
     plane) cast one shadow.
+
+    A cone-beam C-arm's pose is then fitted to the matched fiducials with its intrinsics
+    known (:func:`~autonav.perception.carm.fit_pose`, four fiducials or more): returned with
+    the map of its isocenter's plane. A parallel camera returns None for the projection.
     """
     first = cam.render(-period, -1, None, heading)
     fids: list = []
@@ -250,6 +271,15 @@ def _set_up_calibration(
         raise CalibrationError(
             f"world {w.id} has {len(mm)} fiducial(s) that image apart: automatic calibration needs 2"
         )
-    cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+    cal, px = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
     cam.reset(seed=seed)
-    return cal
+    carm = world_carm(w)
+    if carm is None:
+        return cal, None
+    if len(mm) < 4:
+        raise CalibrationError(
+            f"world {w.id} images through a cone-beam C-arm and has {len(mm)} fiducials that image apart: "
+            "its pose calibration needs 4 (not all on one line)"
+        )
+    proj = fit_pose(px, mm, carm)
+    return plane_calibration(proj, float(carm.isocenter_mm[2]), "pose"), proj

@@ -66,10 +66,15 @@ class EstimatorSpec:
     ``depth``: ``lumen`` (along the beam, the robot's chain of the lumen and the wall its load
     presses it onto: :class:`~autonav.perception.raydepth.LumenDepth`), ``centerline`` (the
     centerline's depth under the estimate) or ``start`` (the start's depth).
+
+    ``magnification``: under a cone-beam C-arm, weigh in the depth the robot's apparent size
+    gives (:class:`~autonav.perception.magnification.MagnificationCue`); no effect under the
+    parallel camera, nor with two planes.
     """
 
     kind: str = "kalman"
     depth: str = "lumen"
+    magnification: bool = True
 
     def __post_init__(self) -> None:
         if self.kind != "kalman":
@@ -317,6 +322,8 @@ class EpisodeSpec:
         d.pop("sinks")
         if d["perception"].get("planes") == 1:
             d["perception"].pop("planes")  # added later: single-plane specs keep the ids they had
+        if d["estimator"].get("magnification") is True:
+            d["estimator"].pop("magnification")  # added later too, on by default
         return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 

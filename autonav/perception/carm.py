@@ -26,12 +26,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from autonav.errors import CalibrationError, SettingsError
+
+if TYPE_CHECKING:
+    from autonav.world import World
 
 FloatArray = NDArray[np.float64]
 
@@ -141,6 +145,9 @@ class CArm:
         Width and height, px.
     principal_point_px : (2,) float or None
         Where the central ray meets the image, px (the image's centre when None).
+    image_rotation_deg : float
+        The image turned about the central ray, degrees (a world's ``imaging.rotation_deg``:
+        positive turns the twin's x axis from image +u towards image -v).
     """
 
     sid_mm: float = 1000.0
@@ -151,9 +158,18 @@ class CArm:
     detector_pixel_mm: float = 0.3
     image_size_px: tuple[int, int] = (640, 480)
     principal_point_px: tuple[float, float] | None = None
+    image_rotation_deg: float = 0.0
 
     def __post_init__(self) -> None:
-        nums = (self.sid_mm, self.sod_mm, self.lao_deg, self.cranial_deg, self.detector_pixel_mm, *self.isocenter_mm)
+        nums = (
+            self.sid_mm,
+            self.sod_mm,
+            self.lao_deg,
+            self.cranial_deg,
+            self.detector_pixel_mm,
+            self.image_rotation_deg,
+            *self.isocenter_mm,
+        )
         if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in nums) or len(self.isocenter_mm) != 3:
             raise SettingsError("C-arm: distances, angles, pixel and isocenter must be finite numbers")
         if not (0 < self.sod_mm < self.sid_mm <= 1e7):
@@ -169,7 +185,10 @@ class CArm:
     @property
     def rotation(self) -> FloatArray:
         """Rows: the image's u and v axes and the central ray's direction, twin frame (3, 3)."""
-        base = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+        a = math.radians(self.image_rotation_deg)
+        c, sn = math.cos(a), math.sin(a)
+        # u = c x - s y, v = -(s x + c y) at no C-arm angle: world_calibration's in-plane turn.
+        base = np.array([[c, -sn, 0.0], [-sn, -c, 0.0], [0.0, 0.0, -1.0]])
         # The C-arm turned by Q (LAO about y, then cranial about x): its axes are Q's images of the base's.
         Q = _rot_x(-self.cranial_deg) @ _rot_y(self.lao_deg)
         return np.asarray(base @ Q.T, float)
@@ -311,3 +330,34 @@ def decompose(proj: Projection) -> tuple[FloatArray, FloatArray, FloatArray]:
     K, R = K @ S, S @ R
     K = K / K[2, 2]
     return K, R, proj.source_mm
+
+
+def world_carm(world: World) -> CArm | None:
+    """The cone-beam C-arm of a world's ``[imaging.carm]``, or None for the parallel camera.
+
+    Framed like the parallel camera in the isocenter's plane: a pixel there is
+    ``imaging.pixel_size_mm`` (detector pixel = that x sid / sod) and the isocenter images
+    where :func:`autonav.sim.xray.world_calibration` puts it (the principal point).
+    """
+    im = world.imaging
+    spec = im.carm
+    if spec is None:
+        return None
+    lo, hi = world.lumen.mesh.bounds
+    iso = np.asarray(spec.isocenter_mm if spec.isocenter_mm is not None else 0.5 * (lo + hi), float)
+    s = 1.0 / im.pixel_size_mm
+    a = math.radians(im.rotation_deg)
+    c, sn = math.cos(a), math.sin(a)
+    ox, oy = im.phantom_origin_px
+    pp = (float(s * (c * iso[0] - sn * iso[1]) + ox), float(-s * (sn * iso[0] + c * iso[1]) + oy))
+    return CArm(
+        sid_mm=spec.sid_mm,
+        sod_mm=spec.sod_mm,
+        isocenter_mm=(float(iso[0]), float(iso[1]), float(iso[2])),
+        lao_deg=spec.lao_deg,
+        cranial_deg=spec.cranial_deg,
+        detector_pixel_mm=im.pixel_size_mm * spec.sid_mm / spec.sod_mm,
+        image_size_px=(int(im.image_size_px[0]), int(im.image_size_px[1])),
+        principal_point_px=pp,
+        image_rotation_deg=im.rotation_deg,
+    )

@@ -19,10 +19,12 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from autonav.errors import SettingsError
+from autonav.errors import SettingsError, TrackingError
 from autonav.messages import Detection, Estimate, Frame
 from autonav.perception.calibrate import Calibration
+from autonav.perception.carm import Projection
 from autonav.perception.detect import Detector
+from autonav.perception.magnification import FusedDepth, MagnificationCue, MagnificationSettings, shadow_size_px
 from autonav.perception.track import ConstantDepth, DepthModel, Tracker, TrackerSettings
 from autonav.world import World
 
@@ -151,9 +153,15 @@ class Localizer:
         tracker: Tracker | None = None,
         settings: SearchSettings | None = None,
         footprint: NDArray[np.bool_] | None = None,
+        projection: Projection | None = None,
+        magnification: MagnificationCue | None = None,
     ) -> None:
         self.detector = detector
         self.cal = calibration
+        # A cone-beam C-arm: a detection is a ray, met with the depth model (ray_point).
+        self.projection = projection
+        # Depth from the robot's apparent size (cone beam only), fed to a FusedDepth tracker depth.
+        self.magnification = magnification
         self.tracker = tracker or Tracker()
         self.s = settings or SearchSettings()
         self.footprint = footprint
@@ -199,8 +207,12 @@ class Localizer:
         if pred.valid:
             # Predict to this frame's time for the window centre.
             dt = max(0.0, t_s - pred.time_s)
-            p = pred.position_mm[:2] + pred.velocity_mm_s[:2] * dt
-            c = self.cal.twin_to_image(p[None])[0]
+            p = pred.position_mm + pred.velocity_mm_s * dt
+            c = (
+                self.cal.twin_to_image(p[None, :2])[0]
+                if self.projection is None
+                else self.projection.project(p[None])[0]
+            )
             sig_mm = math.sqrt(max(float(np.trace(pred.covariance_mm2[:2, :2])), 0.0))
             roi = self._window(c, sig_mm * self.cal.px_per_mm, image.shape)
             d = self.detector(image, roi, self.s.window_scale)
@@ -225,14 +237,84 @@ class Localizer:
         else:
             det, mode = self.detect(frame.image, frame.time_s)
         meas = None
+        depth = self.tracker.depth
+        if isinstance(depth, FusedDepth):
+            depth.now(frame.time_s)
         if det.center_px is not None:
-            xy = self.cal.image_to_twin(det.center_px[None])[0]
-            meas = np.array([xy[0], xy[1], np.nan])
+            if self.projection is not None:
+                meas = ray_point(self.projection, det.center_px, self.tracker.depth, self.tracker.current(frame.time_s))
+            else:
+                xy = self.cal.image_to_twin(det.center_px[None])[0]
+                meas = np.array([xy[0], xy[1], np.nan])
+            if self.magnification is not None and meas is not None and not held:
+                self._magnify(frame, det.center_px, meas)
         t1 = time.perf_counter()
         est = self.tracker.update(frame.time_s, meas, frame_id=key)
         t2 = time.perf_counter()
         self._last_key, self._last_det = key, det
         return Localization(det, meas, est, mode, held, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
+
+    def _magnify(self, frame: Frame, center_px: FloatArray, point_mm: FloatArray) -> None:
+        """The robot's size in this frame: calibrates the cue, and gives the tracker's depth its depth."""
+        cue = self.magnification
+        if cue is None:
+            return
+        size = shadow_size_px(frame.image, center_px, cue.s.half_window_px)
+        if size is None:
+            return
+        depth = self.tracker.depth
+        prior = depth.prior if isinstance(depth, FusedDepth) else depth
+        _, sigma = prior(float(point_mm[0]), float(point_mm[1]), 0.0)
+        got = cue.observe(size, point_mm, sigma)
+        if got is not None and isinstance(depth, FusedDepth):
+            z, sz = cue.z_on_ray(got[0], got[1], center_px)
+            depth.observe(frame.time_s, z, sz)
+
+
+def ray_point(
+    projection: Projection, center_px: FloatArray, depth: DepthModel, prior: Estimate | None = None, iterations: int = 4
+) -> FloatArray:
+    """Where the ray behind a pixel meets the depth model: (3,) mm, twin frame.
+
+    Under a cone beam the twin x-y of a detection depends on its depth (off the central ray a
+    depth error moves it sideways by about the error times the ray's slope, 0.03-0.1 here).
+    Starting at the prior's depth (or the isocenter's plane's), the point on the ray at depth z
+    and the depth model's z there are iterated to their fixed point; the ray's slope is small,
+    so a few steps settle it to well under a micrometre.
+    """
+    src, dirs = projection.rays(np.asarray(center_px, float)[None])
+    d = dirs[0]
+    if abs(float(d[2])) < 1e-6:
+        raise TrackingError("the ray behind the detection runs along the twin's x-y plane: no depth fixes it")
+    ok = prior is not None and prior.valid and math.isfinite(float(prior.position_mm[2]))
+    # Without a track the iteration starts in the twin's z = 0 plane and takes two steps more.
+    z = float(prior.position_mm[2]) if ok and prior is not None else 0.0
+    p = src + d * ((z - src[2]) / d[2])
+    for _ in range(iterations + (0 if ok else 2)):
+        z = float(depth(float(p[0]), float(p[1]), 0.0)[0])
+        p = src + d * ((z - src[2]) / d[2])
+    return np.asarray(p, float)
+
+
+def projected_footprint(world: World, projection: Projection, margin_mm: float = 1.5) -> NDArray[np.bool_]:
+    """(h, w) bool: pixels whose ray crosses the lumen (grown by ``margin_mm``), under a cone beam."""
+    import cv2
+
+    geo = world.geometry
+    mask = np.asarray(geo.mask)
+    idx = np.argwhere(mask)
+    w, h = world.imaging.image_size_px
+    out = np.zeros((h, w), np.uint8)
+    if len(idx):
+        pts = geo.origin_mm + (idx + 0.5) * geo.pitch_mm
+        uv = np.round(projection.project(pts)).astype(np.int64)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        out[uv[ok, 1], uv[ok, 0]] = 1
+        ppm = float(projection.px_per_mm(pts.mean(axis=0)[None])[0])
+        grow = int(math.ceil((margin_mm + geo.pitch_mm) * ppm))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+        return np.asarray(cv2.dilate(out, kernel) > 0, dtype=bool)
+    return np.asarray(out > 0, dtype=bool)
 
 
 def robot_extent_px(world: World, calibration: Calibration) -> float:
@@ -309,6 +391,8 @@ def make_localizer(
     tracker: Tracker | None = None,
     use_footprint: bool = True,
     depth: DepthModel | None = None,
+    projection: Projection | None = None,
+    magnification: bool = False,
 ) -> Localizer:
     """The perception stage for a world: detector, search sized to its robot, tracker.
 
@@ -317,7 +401,11 @@ def make_localizer(
     resolution for the classical detector, and tracking searches a window around the
     prediction. With ``use_footprint`` detections outside the lumen's image footprint are
     refused (the robot cannot be there). ``depth`` gives the tracker's z (default: the
-    start's depth, known to a sixth of the lumen's depth extent).
+    start's depth, known to a sixth of the lumen's depth extent). ``projection``: a cone-beam
+    C-arm's calibrated projection; each detection's ray is then met with the depth model
+    (:func:`ray_point`) and the footprint is the lumen's projection; with ``magnification``
+    the robot's apparent size gives a second depth (:class:`MagnificationCue`), weighed with
+    the depth prior's by their variances (:class:`FusedDepth`).
     """
     det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
     ext = robot_extent_px(world, calibration)
@@ -329,9 +417,14 @@ def make_localizer(
         if world.robot.kind == "helix" and det.name == "learned"
         else int(max(64, 3 * ext + 32))
     )
+    cue = None
+    if magnification and projection is not None:
+        cue = MagnificationCue(projection, MagnificationSettings(half_window_px=int(math.ceil(0.75 * ext)) + 6))
     if tracker is None:
         if depth is None:
             depth = start_depth(world)
+        if cue is not None:
+            depth = FusedDepth(depth)
         # Measurement noise from the detector's accuracy: about half a pixel.
         tracker = Tracker(TrackerSettings(measurement_sigma_mm=max(0.02, 0.5 / calibration.px_per_mm)), depth)
     return Localizer(
@@ -339,5 +432,13 @@ def make_localizer(
         calibration,
         tracker,
         SearchSettings(acquire_scale=scale, window_scale=scale if det.name == "learned" else 1.0, window_px=win),
-        footprint=lumen_footprint(world, calibration) if use_footprint else None,
+        footprint=(
+            None
+            if not use_footprint
+            else lumen_footprint(world, calibration)
+            if projection is None
+            else projected_footprint(world, projection)
+        ),
+        projection=projection,
+        magnification=cue,
     )

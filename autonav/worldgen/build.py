@@ -186,7 +186,11 @@ def write_world(spec: WorldSpec, out: Path, meshes: dict[str, str], generator: s
                 "[[[fiducials]]]", "[[fiducials]]"
             )
         )
-    lines.append(_table("imaging", spec.imaging))
+    imaging = {k: v for k, v in spec.imaging.items() if k != "carm"}
+    lines.append(_table("imaging", imaging))
+    carm = spec.imaging.get("carm")
+    if carm is not None:  # a cone-beam C-arm (the parallel camera when absent)
+        lines.append(_table("imaging.carm", carm))  # type: ignore[arg-type]
     lines.append(_table("magnet", spec.magnet))
     if spec.lumen is None:
         raise ValueError(f"world {spec.id}: no lumen mesh to place the arm by")
