@@ -225,6 +225,19 @@ class World:
         names = [self.start.name] + [g.name for g in self.goals]
         raise WorldError(str(self.path), "", f"no point named {name!r} (have {names})")
 
+    def _imaging_summary(self) -> dict[str, Any]:
+        im = self.imaging
+        out: dict[str, Any] = {
+            "projection": "parallel" if im.carm is None else "cone-beam",
+            "pixel_size_mm": im.pixel_size_mm,
+            "image_size_px": list(im.image_size_px),
+            "pulse_rate_pps": im.pulse_rate_pps,
+        }
+        if im.carm is not None:
+            c = im.carm
+            out.update(sid_mm=c.sid_mm, sod_mm=c.sod_mm, lao_deg=c.lao_deg, cranial_deg=c.cranial_deg)
+        return out
+
     def summary(self) -> dict[str, Any]:
         """JSON-ready description (the shape ``autonav worlds --json`` prints)."""
         m = self._lumen.mesh
@@ -241,6 +254,7 @@ class World:
             "goals": [g.name for g in self.goals],
             "goal_positions_mm": {g.name: list(g.position_mm) for g in self.goals},
             "fiducials": [f.name for f in self.fiducials],
+            "imaging": self._imaging_summary(),
             "mesh": {
                 "twin": self.twin_mesh_path.name if self.twin_mesh_path else None,
                 "lumen": self.lumen_mesh_path.name if self.lumen_mesh_path else None,

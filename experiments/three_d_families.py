@@ -13,6 +13,10 @@ Dask LocalCluster on 127.0.0.1. Prints per family and depth prior: success with 
 Wilson interval, time, lateral error, the twin's in-plane and depth error and branch
 assignment, and writes DIR (runs.csv, table.json, depth_vs_diameter.png: each run's depth RMS
 against the lumen diameter along its route).
+
+``--carm`` images every world through a cone-beam C-arm instead (antero-posterior, SID 1000 mm,
+SOD 900 mm, isocenter at the lumen's centre) with four fiducials at two depths beside the
+lumen for its pose calibration; ``--configs lumen,biplane`` runs only those configurations.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 from autonav.bench.execute import local_cluster
 from autonav.errors import AutonavError
 from autonav.runner import RunSettings, run_episode
-from autonav.world import load_world
+from autonav.world import CArmSpec, Fiducial, World, load_world
 from autonav.worldgen.tree import MurrayParams, generate_murray
 from autonav.worldgen.tube import TubeParams, generate_tube
 
@@ -74,9 +78,32 @@ def _draw(family: str, i: int, out: Path) -> tuple[Path, list[str]]:
     return folder / "world.toml", goals
 
 
-def _run(job: tuple[str, str, int, str, str]) -> dict[str, Any]:
-    path, family, i, goal, depth = job
+def with_carm(w: World) -> World:
+    """``w`` imaged through an AP cone-beam C-arm, with four fiducials at two depths for its pose.
+
+    They lie 5 mm beside the lumen's box in x and 5 mm below and above it, so that they image
+    off the lumen in the frontal and the lateral plane, inside the field that
+    :func:`autonav.worldgen.build.imaging_around` leaves around the lumen.
+    """
+    import dataclasses
+
+    lo, hi = w.lumen.mesh.bounds
+    ys = (lo[1] + 0.2 * (hi[1] - lo[1]), hi[1] - 0.2 * (hi[1] - lo[1]))
+    corners = [(lo[0] - 5, ys[0], lo[2] - 5), (hi[0] + 5, ys[1], lo[2] - 5)]
+    corners += [(lo[0] - 5, ys[1], hi[2] + 5), (hi[0] + 5, ys[0], hi[2] + 5)]
+    fids = tuple(
+        Fiducial(f"C{k + 1}", tuple(round(float(c), 3) for c in p), 2.0)  # type: ignore[arg-type]
+        for k, p in enumerate(corners)
+    )
+    carm = CArmSpec(sid_mm=1000.0, sod_mm=900.0)
+    return dataclasses.replace(w, fiducials=fids, imaging=dataclasses.replace(w.imaging, carm=carm))
+
+
+def _run(job: tuple[str, str, int, str, str, bool]) -> dict[str, Any]:
+    path, family, i, goal, depth, carm = job
     w = load_world(path)
+    if carm:
+        w = with_carm(w)
     try:
         prior, planes = DEPTHS[depth]
         s, _ = run_episode(w, RunSettings(goal=goal, depth=prior, planes=planes, max_time_s=90.0))
@@ -129,14 +156,20 @@ def main() -> None:
     ap.add_argument("--worlds", type=int, default=8, help="worlds per family")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="experiments/out/three_d")
+    ap.add_argument("--carm", action="store_true", help="image through a cone-beam C-arm (four fiducials)")
+    ap.add_argument("--configs", default=",".join(DEPTHS), help="configurations to run")
     a = ap.parse_args()
+    configs = [c.strip() for c in a.configs.split(",") if c.strip()]
+    bad = sorted(set(configs) - set(DEPTHS))
+    if bad:
+        raise SystemExit(f"unknown configuration {bad[0]!r} ({', '.join(DEPTHS)})")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
     for fam in ("tube-3d", "murray-3d"):
         for i in range(a.worlds):
             path, goals = _draw(fam, i, out)
-            jobs += [(str(path), fam, i, g, d) for g in goals for d in DEPTHS]
+            jobs += [(str(path), fam, i, g, d, a.carm) for g in goals for d in configs]
     from distributed import Client
 
     with local_cluster(a.workers) as cluster, Client(cluster) as client:
@@ -148,7 +181,7 @@ def main() -> None:
         wr.writerows(rows)
     table = []
     for fam in ("tube-3d", "murray-3d"):
-        for d in DEPTHS:
+        for d in configs:
             rs = [r for r in rows if r["family"] == fam and r["depth"] == d]
             ok = [r for r in rs if r["success"]]
 
@@ -176,7 +209,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
     (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
     fig, ax = figure()
-    for k, d in enumerate(DEPTHS):
+    for k, d in enumerate(configs):
         pts = [
             (r["lumen_diameter_mm"], r["twin_error_depth_rms_mm"])
             for r in rows

@@ -11,6 +11,9 @@ the depth ``f k / s`` with that scatter as its standard deviation. A 5 mm bead a
 pixel scatters about 0.1 % (about 1 mm of depth at 900 mm from the source), the aorta's 2 mm
 helix about 1.3 % (11 mm): the cue matters where the lumen prior is unsure (a ray that misses
 the lumen, a load across the beam), and :class:`FusedDepth` weighs it by its variance there.
+The half-shadow contour of an opaque bead lies a fixed fraction of a pixel outside its rim, so
+the measured size grows about 0.87 times as fast as the magnification: a depth Delta from where
+the cue calibrated is read about 0.13 Delta short of it.
 """
 
 from __future__ import annotations

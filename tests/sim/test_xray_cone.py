@@ -129,6 +129,7 @@ def test_the_carm_table_is_read_and_bad_values_are_named(world_copy) -> None:
     p = world_copy("aorta-v1")
     w = load_world(p)
     assert w.imaging.carm == CArmSpec(sid_mm=1000.0, sod_mm=900.0)
+    assert w.summary()["imaging"]["projection"] == "cone-beam" and w.summary()["imaging"]["sod_mm"] == 900.0
     text = p.read_text()
     p.write_text(text.replace("sod_mm = 900.0", "sod_mm = 1200.0"))
     with pytest.raises(WorldError, match=r"imaging\.carm\.sod_mm.*less than sid_mm"):
