@@ -63,12 +63,15 @@ def cmd_track(a: argparse.Namespace) -> int:
     from autonav.errors import CalibrationError, FrameError
     from autonav.fileio import check_writable, commit, temp_beside
     from autonav.perception.calibrate import find_fiducials, load_calibration
+    from autonav.perception.carm import fit_pose, world_carm
     from autonav.perception.localize import make_localizer
     from autonav.perception.sources import open_source
-    from autonav.sim.xray import world_calibration
+    from autonav.sim.xray import plane_calibration, world_calibration
     from autonav.world import resolve_world
 
     w = resolve_world(a.world)
+    carm = world_carm(w)
+    proj = None
     for path, what in ((a.out, "--out"), (a.video, "--video")):
         if path:
             check_writable(path, what)  # before the frames are processed, not after
@@ -80,12 +83,31 @@ def cmd_track(a: argparse.Namespace) -> int:
             raise CalibrationError(f"{a.source}: no frame to calibrate from")
         mm = np.array([f.position_mm for f in w.fiducials]).reshape(-1, 3)
         dia = np.array([f.diameter_mm for f in w.fiducials])
-        cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+        cal, px = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+        if carm is not None:  # a cone-beam C-arm: its pose from the fiducials (four or more)
+            if len(mm) < 4:
+                raise CalibrationError(
+                    f"world {w.id} images through a cone-beam C-arm and has {len(mm)} fiducials: "
+                    "its pose calibration needs 4 (not all on one line)"
+                )
+            proj = fit_pose(px, mm, carm)
+            cal = plane_calibration(proj, float(carm.isocenter_mm[2]), "pose")
     elif a.calib:
-        cal = load_calibration(a.calib)
+        cal = load_calibration(a.calib)  # a 2-D map: detections are mapped through it, no rays
     else:
         cal = world_calibration(w)
-    loc = make_localizer(w, cal, a.detector)
+        proj = None if carm is None else carm.projection
+    depth = None
+    if proj is not None:
+        # Each detection's ray meets the lumen where the robot rests (on the wall the default
+        # magnet placement's load presses it onto).
+        from autonav.control.settings import ControlSettings
+        from autonav.episode.assets import WorldAssets
+        from autonav.perception.raydepth import LumenDepth
+
+        load = WorldAssets.of(w).contact_model(ControlSettings().magnet_offset_mm).load_direction
+        depth = LumenDepth(w.geometry, w.robot.radius_mm, np.asarray(w.start.position_mm, float), load)
+    loc = make_localizer(w, cal, a.detector, depth=depth, projection=proj)
     writer = None
     rows = []
 
@@ -110,6 +132,8 @@ def cmd_track(a: argparse.Namespace) -> int:
                     "v_px": None if d.center_px is None else round(float(d.center_px[1]), 3),
                     "x_mm": round(float(est.position_mm[0]), 4) if est.valid else None,
                     "y_mm": round(float(est.position_mm[1]), 4) if est.valid else None,
+                    # Depth: the lumen's along each ray under a cone beam, else the depth prior's.
+                    "z_mm": round(float(est.position_mm[2]), 4) if est.valid else None,
                     "speed_mm_s": round(v["instant_mm_s"], 4),
                     "speed_1s_mm_s": round(v["avg_1s_mm_s"], 4),
                     "speed_10s_mm_s": round(v["avg_10s_mm_s"], 4),

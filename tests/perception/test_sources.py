@@ -48,6 +48,35 @@ def test_track_an_image_folder_against_truth(tmp_path, worlds):
     assert float(rows[-1]["speed_1s_mm_s"]) == pytest.approx(5.0, abs=1.0)
 
 
+def test_track_a_cone_beam_clip_in_3d(tmp_path, worlds):
+    """aorta-v1's C-arm: the pose from its four fiducials, each detection's ray met with the lumen's floor."""
+    from autonav.perception.raydepth import LumenDepth
+
+    w = worlds["aorta-v1"]
+    floor = LumenDepth(w.geometry, w.robot.radius_mm, np.asarray(w.start.position_mm, float))
+    cam = XRayCamera(w, XRaySettings(pps=15.0), seed=3)
+    d = tmp_path / "frames"
+    d.mkdir()
+    truth = []
+    for k in range(20):
+        x, y = 221.9, 168.0 - 4.0 * k / 15.0  # down the aorta at 4 mm/s, resting on its floor
+        p = np.array([x, y, floor(x, y)[0]])
+        truth.append(p)
+        cv2.imwrite(str(d / f"f{k:04d}.png"), cam.render(k / 15.0, k, p, np.array([0.0, -1.0, 0.0])).image)
+    out = tmp_path / "track.csv"
+    r = subprocess.run(
+        [sys.executable, "-m", "autonav", "track", str(d), "--world", "aorta-v1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(out.open()))
+    got = np.array([[float(r_["x_mm"]), float(r_["y_mm"]), float(r_["z_mm"])] for r_ in rows[5:]])
+    err = np.linalg.norm(got - np.array(truth)[5:], axis=1)
+    assert np.median(err) < 0.2  # in 3-D: the depth too, from one plane
+
+
 def test_video_roundtrip_and_truncated_video(tmp_path, worlds):
     frames, _ = clip(worlds["maze-v1"], n=12)
     path = tmp_path / "clip.avi"
