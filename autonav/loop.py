@@ -77,8 +77,8 @@ class Supervisor:
         self.stopped_reason = None
 
     def hold(self, arm: ArmState, t_s: float) -> MagnetCommand:
-        """No rotation; the magnet stays at the arm's current pose."""
-        return hold_command(arm, t_s)
+        """No rotation; the magnet stays at the arm's current pose (the nearest allowed one)."""
+        return hold_command(arm, t_s, self.limits)
 
     def __call__(
         self,

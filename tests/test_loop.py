@@ -92,6 +92,21 @@ def test_supervisor_stops_when_lost_and_resumes(limits):
         SupervisorSettings(lost_timeout_s=0.0)
 
 
+def test_a_hold_where_the_arm_cut_the_keepout_corner_is_a_command_the_arm_accepts(limits):
+    """The arm steps straight between allowed poses; around the keep-out margin's rounded corner a
+    step cuts it by a few hundredths of a millimetre. Holding there must not be refused (that
+    ended a run with CommandLimitError from the command sink)."""
+    corner = np.asarray(limits.keepout_hi_mm, float)
+    d = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
+    arm = ArmState(corner + d * (limits.min_distance_mm - 0.05), np.array([0.0, 0.0, 1.0]), 0.0, 0.0)
+    assert limits.keepout_distance(arm.position_mm) == pytest.approx(limits.min_distance_mm - 0.05)
+    sup = Supervisor(limits, SupervisorSettings(lost_timeout_s=0.5))
+    cmd, why = sup(1.0, None, arm, last_seen_s=None)
+    assert why == "robot not found" and cmd.frequency_hz == 0.0
+    assert limits.violations(cmd) == []
+    assert float(np.linalg.norm(cmd.position_mm - arm.position_mm)) == pytest.approx(0.05, abs=1e-6)
+
+
 def test_navigator_plans_from_the_first_estimate_and_holds_when_the_robot_vanishes(worlds, limits):
     w = worlds["branch-v1"]
     cal = world_calibration(w)

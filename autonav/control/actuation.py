@@ -47,9 +47,15 @@ def current_field_axis(robot_mm: FloatArray, arm: ArmState) -> FloatArray:
     return np.asarray(mg.field_axis_for_magnet_axis((robot_mm - arm.position_mm) * 1e-3, arm.axis))
 
 
-def hold_command(arm: ArmState, t_s: float) -> MagnetCommand:
-    """No rotation; the magnet stays at the arm's current pose."""
-    return MagnetCommand(arm.position_mm, arm.axis, 0.0, t_s)
+def hold_command(arm: ArmState, t_s: float, limits: ArmLimits | None = None) -> MagnetCommand:
+    """No rotation; the magnet stays at the arm's current pose (moved into ``limits``' workspace).
+
+    The arm follows straight steps between commanded poses, and a step around the keep-out
+    margin's rounded corner cuts it by up to a few hundredths of a millimetre: a hold at that
+    pose would itself be refused, so with ``limits`` it holds at the nearest allowed pose.
+    """
+    pos = arm.position_mm if limits is None else limits.project_workspace(arm.position_mm)
+    return MagnetCommand(pos, arm.axis, 0.0, t_s)
 
 
 @dataclass(frozen=True)
@@ -172,7 +178,7 @@ class ActuationMap:
         """The :class:`~autonav.control.protocols.Actuator` stage: hold unless the motion is OK."""
         t0 = time.perf_counter()
         if motion.status is not ControlStatus.OK:
-            return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
+            return Actuation(hold_command(arm, t_s, self.limits), motion.status, motion.detail)
         p = est.position_mm
         v = np.asarray(motion.velocity_mm_s, float)
         speed = float(np.linalg.norm(v))

@@ -253,7 +253,7 @@ class NonlinearMPC:
         if motion.status is not ControlStatus.OK:
             self._warm = None
             self._f_last = 0.0
-            return Actuation(hold_command(arm, t_s), motion.status, motion.detail)
+            return Actuation(hold_command(arm, t_s, self.act.limits), motion.status, motion.detail)
         p, x0 = self._params(motion, est, arm, contact)
         ubg = np.array(self._ubg_p(p)).ravel()
         N = self.N
@@ -280,7 +280,7 @@ class NonlinearMPC:
             self._warm = None
             self._f_last = 0.0
             return Actuation(
-                hold_command(arm, t_s),
+                hold_command(arm, t_s, self.act.limits),
                 ControlStatus.FALLBACK,
                 f"{self.last_solver} {st.get('return_status', 'failed')}, magnet held, rotation stopped",
                 1e3 * (time.perf_counter() - t0),
