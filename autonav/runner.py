@@ -19,6 +19,7 @@ from autonav.episode.loop import Clock, FrameRecord, OperatorSource, RunSink, ru
 from autonav.episode.metrics import RunLog, lateral_errors
 from autonav.episode.spec import (
     PERCEPTIONS,
+    ActuationSpec,
     EpisodeSpec,
     EstimatorSpec,
     PerceptionSpec,
@@ -79,6 +80,8 @@ class RunSettings:
         X-ray planes: 1, or 2 for biplane (a lateral C-arm's image gives the depth).
     magnification : bool
         Under a cone-beam C-arm, weigh in the depth from the robot's apparent size.
+    placement : {"below", "above", "auto"}
+        Where the magnet rides (:class:`~autonav.episode.spec.ActuationSpec`).
     """
 
     goal: str | None = None
@@ -102,6 +105,7 @@ class RunSettings:
     flow_pulse_amplitude: float = 0.0
     planes: int = 1
     magnification: bool = True
+    placement: str = "below"
 
     def __post_init__(self) -> None:
         self.spec("settings")  # validates every field through the component specs
@@ -119,6 +123,7 @@ class RunSettings:
             ),
             estimator=EstimatorSpec(depth=self.depth, magnification=self.magnification),
             policy=PolicySpec(self.controller),
+            actuation=ActuationSpec(placement=self.placement),
             safety=SafetySpec(self.lost_timeout_s),
             rig=RigSpec(
                 self.field_model,

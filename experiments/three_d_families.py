@@ -16,7 +16,9 @@ against the lumen diameter along its route).
 
 ``--carm`` images every world through a cone-beam C-arm instead (antero-posterior, SID 1000 mm,
 SOD 900 mm, isocenter at the lumen's centre) with four fiducials at two depths beside the
-lumen for its pose calibration; ``--configs lumen,biplane`` runs only those configurations.
+lumen for its pose calibration; ``--configs lumen,biplane`` runs only those configurations;
+``--families murray-3d`` only that family; ``--placement auto`` (or ``above``) lets the magnet ride
+above the robot (``autonav run --placement``); ``--seed0 9500`` draws another block of worlds.
 """
 
 from __future__ import annotations
@@ -46,10 +48,10 @@ DEPTHS = {"lumen": ("lumen", 1), "centerline": ("centerline", 1), "biplane": ("l
 SEED0 = 9000
 
 
-def _draw(family: str, i: int, out: Path) -> tuple[Path, list[str]]:
+def _draw(family: str, i: int, out: Path, seed0: int = SEED0) -> tuple[Path, list[str]]:
     """World folder and goals of draw i of a family (parameters from the seed's generator)."""
-    rng = np.random.default_rng(SEED0 + 100 * (family == "murray-3d") + i)
-    seed = SEED0 + i
+    rng = np.random.default_rng(seed0 + 100 * (family == "murray-3d") + i)
+    seed = seed0 + i
     if family == "tube-3d":
         p = TubeParams(
             bends=int(rng.integers(1, 5)),
@@ -99,14 +101,14 @@ def with_carm(w: World) -> World:
     return dataclasses.replace(w, fiducials=fids, imaging=dataclasses.replace(w.imaging, carm=carm))
 
 
-def _run(job: tuple[str, str, int, str, str, bool]) -> dict[str, Any]:
-    path, family, i, goal, depth, carm = job
+def _run(job: tuple[str, str, int, str, str, bool, str]) -> dict[str, Any]:
+    path, family, i, goal, depth, carm, placement = job
     w = load_world(path)
     if carm:
         w = with_carm(w)
     try:
         prior, planes = DEPTHS[depth]
-        s, _ = run_episode(w, RunSettings(goal=goal, depth=prior, planes=planes, max_time_s=90.0))
+        s, _ = run_episode(w, RunSettings(goal=goal, depth=prior, planes=planes, max_time_s=90.0, placement=placement))
     except AutonavError as exc:  # a run that cannot start (the fiducials not found) is a failure, kept
         s = {"success": False, "reason": f"error: {exc}".splitlines()[0]}
     route_r = None
@@ -123,6 +125,7 @@ def _run(job: tuple[str, str, int, str, str, bool]) -> dict[str, Any]:
         "goal": goal,
         "depth": depth,
         "robot_diameter_mm": w.robot.diameter_mm,
+        "magnet_placement": (s.get("settings") or {}).get("magnet_placement"),
         "lumen_diameter_mm": round(2 * route_r, 3) if route_r else None,
         **{
             k: s.get(k)
@@ -158,7 +161,11 @@ def main() -> None:
     ap.add_argument("--out", default="experiments/out/three_d")
     ap.add_argument("--carm", action="store_true", help="image through a cone-beam C-arm (four fiducials)")
     ap.add_argument("--configs", default=",".join(DEPTHS), help="configurations to run")
+    ap.add_argument("--families", default="tube-3d,murray-3d")
+    ap.add_argument("--placement", default="below", choices=["below", "above", "auto"])
+    ap.add_argument("--seed0", type=int, default=SEED0, help="first seed of the block of worlds drawn")
     a = ap.parse_args()
+    fams = [f.strip() for f in a.families.split(",") if f.strip()]
     configs = [c.strip() for c in a.configs.split(",") if c.strip()]
     bad = sorted(set(configs) - set(DEPTHS))
     if bad:
@@ -166,10 +173,10 @@ def main() -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
-    for fam in ("tube-3d", "murray-3d"):
+    for fam in fams:
         for i in range(a.worlds):
-            path, goals = _draw(fam, i, out)
-            jobs += [(str(path), fam, i, g, d, a.carm) for g in goals for d in configs]
+            path, goals = _draw(fam, i, out, a.seed0)
+            jobs += [(str(path), fam, i, g, d, a.carm, a.placement) for g in goals for d in configs]
     from distributed import Client
 
     with local_cluster(a.workers) as cluster, Client(cluster) as client:
@@ -180,7 +187,7 @@ def main() -> None:
         wr.writeheader()
         wr.writerows(rows)
     table = []
-    for fam in ("tube-3d", "murray-3d"):
+    for fam in fams:
         for d in configs:
             rs = [r for r in rows if r["family"] == fam and r["depth"] == d]
             ok = [r for r in rs if r["success"]]

@@ -89,6 +89,7 @@ def _run(a: argparse.Namespace, made: dict[str, Any]) -> int:
         depth=a.depth,
         planes=a.planes,
         magnification=a.magnification,
+        placement=a.placement,
         flow_mean_mm_s=a.flow,
         flow_pulse_hz=a.flow_pulse_hz,
         flow_pulse_amplitude=a.flow_pulse_amplitude,
@@ -274,6 +275,14 @@ def register(sub: Any) -> None:
         default=1,
         help="X-ray planes: 1 (single plane, depth from --depth) or 2 (biplane: a lateral C-arm at 90 degrees "
         "gives the depth, at twice the dose; --depth only where the lateral view has lost the robot)",
+    )
+    p.add_argument(
+        "--placement",
+        choices=["below", "above", "auto"],
+        default="below",
+        help="where the magnet rides: below the robot (it rolls on the floor), above it and to its side "
+        "(it rides the ceiling), or auto: above only where the route takes a branch that rises above the "
+        "other at a joint (experimental)",
     )
     p.add_argument(
         "--no-magnification",

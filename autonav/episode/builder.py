@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autonav.control.arm import ArmLimits
+from autonav.control.placement import Placement, choose_offset
 from autonav.control.robots import params_from_spec
 from autonav.control.settings import ControlSettings, MPCSettings
 from autonav.control.stack import ControlStack, make_control
@@ -57,6 +58,7 @@ class Episode:
     lateral_camera: XRayCamera | None = None  # biplane: the lateral C-arm, rendering lateral.world
     lateral: LateralView | None = None  # biplane: the lateral plane's turn of the world
     projection: Projection | None = None  # a cone-beam C-arm's calibrated projection (calibration: its isocenter plane)
+    placement: Placement | None = None  # where the magnet rides, when chosen from the route (placement "auto")
 
     @property
     def goal_label(self) -> str:
@@ -102,6 +104,12 @@ def build_episode(
     cs = control_settings or ControlSettings(period_s=period)
     if abs(cs.period_s - period) > 1e-12:
         cs = ControlSettings(**{**cs.__dict__, "period_s": period})
+    placement = None
+    if spec.actuation.placement != "below":
+        # Where the magnet rides, from the route planned from the world's start.
+        placement = _placement(wa, w, goals, cs.magnet_offset_mm, force=spec.actuation.placement == "above")
+        if placement is not None and placement.above:
+            cs = ControlSettings(**{**cs.__dict__, "magnet_offset_mm": placement.offset_mm})
     robot = params_from_spec(w.robot, w.fluid.viscosity_Pa_s)
     limits = ArmLimits.from_world(w)
     stack = control or make_control(
@@ -243,7 +251,28 @@ def build_episode(
         lat_cam,
         lateral,
         proj if per.kind == "xray" else None,
+        placement,
     )
+
+
+def _placement(
+    wa: WorldAssets, w: World, goals: list[NamedPoint], below_mm: tuple[float, float, float], force: bool
+) -> Placement | None:
+    """The magnet's placement for the route through ``goals`` (None when no route is planned: the
+    feasibility check that follows names why)."""
+    from autonav.errors import InfeasibleRouteError, NoRouteError
+    from autonav.planning.route import plan_route
+
+    pts = []
+    frm = np.asarray(w.start.position_mm, float)
+    try:
+        for g in goals:
+            r = plan_route(wa.centerline, frm, np.asarray(g.position_mm, float), w.robot, index=wa.route_index)
+            pts.append(np.asarray(r.points_mm, float))
+            frm = np.asarray(g.position_mm, float)
+    except (InfeasibleRouteError, NoRouteError):
+        return None
+    return choose_offset(wa.centerline, np.vstack(pts), below_mm, force_above=force)
 
 
 def _set_up_calibration(

@@ -377,6 +377,8 @@ def summarize(
             "detector": spec.perception.detector if xray else None,
             "mode": spec.perception.mode if xray else None,
             "planes": spec.perception.planes if xray else None,
+            "magnet_offset_mm": [round(float(v), 3) for v in ep.control_settings.magnet_offset_mm],
+            "magnet_placement": "above" if float(ep.control_settings.magnet_offset_mm[2]) > 0 else "below",
             "depth": spec.estimator.depth if xray else None,
             "seed": spec.seed,
         },
