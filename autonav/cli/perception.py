@@ -63,7 +63,7 @@ def cmd_track(a: argparse.Namespace) -> int:
     from autonav.errors import CalibrationError, FrameError
     from autonav.fileio import check_writable, commit, temp_beside
     from autonav.perception.calibrate import find_fiducials, load_calibration
-    from autonav.perception.carm import fit_pose, world_carm
+    from autonav.perception.carm import calibrate_carm, world_carm
     from autonav.perception.localize import make_localizer
     from autonav.perception.sources import open_source
     from autonav.sim.xray import plane_calibration, world_calibration
@@ -83,15 +83,11 @@ def cmd_track(a: argparse.Namespace) -> int:
             raise CalibrationError(f"{a.source}: no frame to calibrate from")
         mm = np.array([f.position_mm for f in w.fiducials]).reshape(-1, 3)
         dia = np.array([f.diameter_mm for f in w.fiducials])
-        cal, px = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
         if carm is not None:  # a cone-beam C-arm: its pose from the fiducials (four or more)
-            if len(mm) < 4:
-                raise CalibrationError(
-                    f"world {w.id} images through a cone-beam C-arm and has {len(mm)} fiducials: "
-                    "its pose calibration needs 4 (not all on one line)"
-                )
-            proj = fit_pose(px, mm, carm)
+            proj, _ = calibrate_carm(first.image, mm, carm)
             cal = plane_calibration(proj, float(carm.isocenter_mm[2]), "pose")
+        else:
+            cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
     elif a.calib:
         cal = load_calibration(a.calib)  # a 2-D map: detections are mapped through it, no rays
     else:

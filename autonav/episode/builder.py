@@ -23,7 +23,7 @@ from autonav.errors import CalibrationError
 from autonav.loop import Navigator, NavigatorSettings, Supervisor, SupervisorSettings
 from autonav.perception.biplane import BiplaneLocalizer, LateralDepth, LateralView, lateral_view
 from autonav.perception.calibrate import Calibration, find_fiducials
-from autonav.perception.carm import Projection, fit_pose, world_carm
+from autonav.perception.carm import Projection, calibrate_carm, world_carm
 from autonav.perception.localize import FrameLocalizer, make_localizer, start_depth
 from autonav.perception.raydepth import LumenDepth
 from autonav.perception.track import ConstantDepth, DepthModel
@@ -300,15 +300,16 @@ def _set_up_calibration(
         raise CalibrationError(
             f"world {w.id} has {len(mm)} fiducial(s) that image apart: automatic calibration needs 2"
         )
-    cal, px = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
-    cam.reset(seed=seed)
     carm = world_carm(w)
     if carm is None:
+        cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
+        cam.reset(seed=seed)
         return cal, None
     if len(mm) < 4:
         raise CalibrationError(
             f"world {w.id} images through a cone-beam C-arm and has {len(mm)} fiducials that image apart: "
             "its pose calibration needs 4 (not all on one line)"
         )
-    proj = fit_pose(px, mm, carm)
+    proj, _ = calibrate_carm(first.image, mm, carm)
+    cam.reset(seed=seed)
     return plane_calibration(proj, float(carm.isocenter_mm[2]), "pose"), proj

@@ -361,3 +361,76 @@ def world_carm(world: World) -> CArm | None:
         principal_point_px=pp,
         image_rotation_deg=im.rotation_deg,
     )
+
+
+# A fitted C-arm pose whose fiducials reproject worse than this is refused: the blobs matched
+# are not the fiducials, or the C-arm is not where its nominal geometry says.
+MAX_POSE_RMS_PX = 2.0
+
+
+def calibrate_carm(
+    image: NDArray[np.uint8],
+    fiducials_mm: FloatArray,
+    carm: CArm,
+    search_px: float = 40.0,
+) -> tuple[Projection, FloatArray]:
+    """The C-arm's pose from one frame: each fiducial is the blob nearest where the nominal pose images it.
+
+    A C-arm reports its angles and distances, so the nominal projection puts every fiducial
+    within a few pixels of its image; matching by that prediction holds at any angle (a
+    similarity fit between image and twin, as :func:`~autonav.perception.calibrate.find_fiducials`
+    does, matches wrongly when the view is oblique). The pose is then fitted with the intrinsics
+    known (:func:`fit_pose`).
+
+    Parameters
+    ----------
+    image : (h, w) uint8
+        A frame of the phantom (dense objects dark).
+    fiducials_mm : (n, 3) float, mm, twin frame
+        n >= 4, not all on one line.
+    carm : CArm
+        The nominal geometry.
+    search_px : float
+        How far from its predicted pixel a fiducial's blob may lie, px.
+
+    Returns
+    -------
+    projection : Projection
+    fiducials_px : (n, 2) float, px
+
+    Raises
+    ------
+    CalibrationError
+        A fiducial outside the image or not found near its prediction, two fiducials on one blob,
+        or a pose that does not fit them (reprojection RMS over 2 px).
+    """
+    from autonav.perception.calibrate import blob_candidates
+
+    mm = np.asarray(fiducials_mm, float).reshape(-1, 3)
+    if len(mm) < 4:
+        raise CalibrationError(f"a C-arm's pose needs at least 4 fiducials, got {len(mm)}")
+    pred = carm.projection.project(mm)
+    h, w = np.asarray(image).shape[:2]
+    cand = blob_candidates(image, top=max(12, 4 * len(mm)))
+    px = np.zeros((len(mm), 2))
+    used: set[int] = set()
+    for i, p in enumerate(pred):
+        if not (0 <= p[0] < w and 0 <= p[1] < h):
+            raise CalibrationError(f"fiducial {i + 1} images outside the frame at ({p[0]:.0f}, {p[1]:.0f}) px")
+        d = np.hypot(cand[:, 0] - p[0], cand[:, 1] - p[1]) if len(cand) else np.array([])
+        if len(d) == 0 or float(d.min()) > search_px:
+            raise CalibrationError(
+                f"fiducial {i + 1} not found within {search_px:g} px of ({p[0]:.0f}, {p[1]:.0f}) px, where the C-arm's "
+                "nominal pose images it"
+            )
+        k = int(np.argmin(d))
+        if k in used:
+            raise CalibrationError(f"fiducials image onto one blob near ({p[0]:.0f}, {p[1]:.0f}) px")
+        used.add(k)
+        px[i] = cand[k, :2]
+    proj = fit_pose(px, mm, carm)
+    if proj.rms_px > MAX_POSE_RMS_PX:
+        raise CalibrationError(
+            f"no C-arm pose fits the fiducials (reprojection RMS {proj.rms_px:.1f} px > {MAX_POSE_RMS_PX:g} px)"
+        )
+    return proj, px

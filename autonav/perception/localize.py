@@ -277,10 +277,12 @@ def ray_point(
     """Where the ray behind a pixel meets the depth model: (3,) mm, twin frame.
 
     Under a cone beam the twin x-y of a detection depends on its depth (off the central ray a
-    depth error moves it sideways by about the error times the ray's slope, 0.03-0.1 here).
-    Starting at the prior's depth (or the isocenter's plane's), the point on the ray at depth z
-    and the depth model's z there are iterated to their fixed point; the ray's slope is small,
-    so a few steps settle it to well under a micrometre.
+    depth error moves it sideways by about the error times the ray's slope, 0.03-0.1 in an
+    antero-posterior view, 0.5 at LAO 25). Starting at the prior's depth (the twin's z = 0
+    without one), the point on the ray at depth z and the depth model's z there are iterated to
+    their fixed point. Each step shrinks the error by the ray's slope times the slope of the
+    surface the depth model puts the robot on (a floor: nearly level), so a few steps settle it
+    (tests/sim/test_xray_cone.py: within 0.02 mm at LAO 25, cranial 10).
     """
     src, dirs = projection.rays(np.asarray(center_px, float)[None])
     d = dirs[0]
@@ -323,6 +325,10 @@ def robot_extent_px(world: World, calibration: Calibration) -> float:
     size_mm = max(rb.diameter_mm, rb.length_mm if rb.kind == "helix" else 0.0)
     return size_mm * calibration.px_per_mm
 
+
+# A single plane's depth comes from a depth model along z (the lumen's floor under the robot):
+# the ray meets it at a point only while the beam is within 60 degrees of vertical.
+MIN_BEAM_Z = 0.5
 
 BEAD_PX = 21.0  # the learned net's bead size (experiments/detector_data.py: 16.5-28 px)
 HELIX_MAX_DIAMETER_PX = 12.0
@@ -407,6 +413,12 @@ def make_localizer(
     the robot's apparent size gives a second depth (:class:`MagnificationCue`), weighed with
     the depth prior's by their variances (:class:`FusedDepth`).
     """
+    if projection is not None and abs(float(projection.beam[2])) < MIN_BEAM_Z:
+        tilt = math.degrees(math.acos(min(1.0, abs(float(projection.beam[2])))))
+        raise SettingsError(
+            f"the C-arm's beam is {tilt:.0f} degrees from the twin's vertical: a detection's depth is taken along z, "
+            f"which needs the beam within {math.degrees(math.acos(MIN_BEAM_Z)):.0f} degrees of it"
+        )
     det = make_detector(world, calibration, detector, invert) if isinstance(detector, str) else detector
     ext = robot_extent_px(world, calibration)
     scale = detector_scale(world, calibration) if det.name == "learned" else 0.5

@@ -140,3 +140,27 @@ def test_the_carm_table_is_read_and_bad_values_are_named(world_copy) -> None:
     p.write_text(text.replace("sod_mm = 900.0", "sod_mm = 900.0\nlao_deg = 150.0"))
     with pytest.raises(WorldError, match=r"imaging\.carm\.lao_deg"):
         load_world(p)
+
+
+def test_the_pose_holds_at_an_oblique_view_and_bad_set_ups_are_named(worlds) -> None:
+    from autonav.errors import SettingsError
+    from autonav.perception.carm import calibrate_carm
+    from autonav.perception.localize import make_localizer
+
+    w = _with(worlds["aorta-v1"], lao_deg=45.0, cranial_deg=-15.0)
+    carm = world_carm(w)
+    assert carm is not None
+    cam = XRayCamera(w, XRaySettings())
+    first = cam.render(0.0, 0, None, np.array([0.0, 1.0, 0.0]))
+    mm = np.array([f.position_mm for f in w.fiducials])
+    proj, px = calibrate_carm(first.image, mm, carm)
+    assert proj.rms_px < 1.0
+    assert float(proj.beam @ carm.projection.beam) > np.cos(np.radians(0.5))
+    assert np.abs(px - carm.projection.project(mm)).max() < 1.5
+    blank = np.full_like(first.image, 128)
+    with pytest.raises(CalibrationError, match="fiducial 1 not found within 40 px"):
+        calibrate_carm(blank, mm, carm)
+    steep = world_carm(_with(worlds["aorta-v1"], lao_deg=70.0))
+    assert steep is not None
+    with pytest.raises(SettingsError, match="70 degrees from the twin's vertical"):
+        make_localizer(w, world_calibration(w), "classical", projection=steep.projection)
