@@ -119,6 +119,9 @@ def _one(job: tuple[str, str, str, str, int, str, int]) -> dict[str, Any]:
     e = np.asarray(log.twin_depth_error_mm)
     ok = t_frame > 1.0
     row["twin_error_depth_rms_settled_mm"] = round(float(np.sqrt(np.mean(e[ok] ** 2))), 4) if ok.any() else None
+    # In the image plane too: under an oblique beam the fall's depth error moves the estimate sideways.
+    ei = np.asarray(log.twin_error_mm)
+    row["twin_error_inplane_rms_settled_mm"] = round(float(np.sqrt(np.mean(ei[ok] ** 2))), 4) if ok.any() else None
     return row
 
 
@@ -186,6 +189,7 @@ def main() -> None:
                 "twin_error_inplane_rms_mm",
                 "twin_error_depth_rms_mm",
                 "twin_error_depth_rms_settled_mm",
+                "twin_error_inplane_rms_settled_mm",
                 "branch_assignment_accuracy",
             ):
                 row[k] = _mean_sd([r[k] for r in (ok if k == "time_to_goal_s" else rs)])
