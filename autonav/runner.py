@@ -80,7 +80,7 @@ class RunSettings:
         X-ray planes: 1, or 2 for biplane (a lateral C-arm's image gives the depth).
     magnification : bool
         Under a cone-beam C-arm, weigh in the depth from the robot's apparent size.
-    placement : {"below", "above", "auto"}
+    placement : {"auto", "below", "above"}
         Where the magnet rides (:class:`~autonav.episode.spec.ActuationSpec`).
     """
 
@@ -105,7 +105,7 @@ class RunSettings:
     flow_pulse_amplitude: float = 0.0
     planes: int = 1
     magnification: bool = True
-    placement: str = "below"
+    placement: str = "auto"
 
     def __post_init__(self) -> None:
         self.spec("settings")  # validates every field through the component specs

@@ -17,8 +17,8 @@ against the lumen diameter along its route).
 ``--carm`` images every world through a cone-beam C-arm instead (antero-posterior, SID 1000 mm,
 SOD 900 mm, isocenter at the lumen's centre) with four fiducials at two depths beside the
 lumen for its pose calibration; ``--configs lumen,biplane`` runs only those configurations;
-``--families murray-3d`` only that family; ``--placement auto`` (or ``above``) lets the magnet ride
-above the robot (``autonav run --placement``); ``--seed0 9500`` draws another block of worlds.
+``--families murray-3d`` only that family; ``--placement below`` (or ``above``) instead of the
+default ``auto`` (``autonav run --placement``); ``--seed0 9500`` draws another block of worlds.
 """
 
 from __future__ import annotations
@@ -162,7 +162,7 @@ def main() -> None:
     ap.add_argument("--carm", action="store_true", help="image through a cone-beam C-arm (four fiducials)")
     ap.add_argument("--configs", default=",".join(DEPTHS), help="configurations to run")
     ap.add_argument("--families", default="tube-3d,murray-3d")
-    ap.add_argument("--placement", default="below", choices=["below", "above", "auto"])
+    ap.add_argument("--placement", default="auto", choices=["auto", "below", "above"])
     ap.add_argument("--seed0", type=int, default=SEED0, help="first seed of the block of worlds drawn")
     a = ap.parse_args()
     fams = [f.strip() for f in a.families.split(",") if f.strip()]

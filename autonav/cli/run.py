@@ -278,11 +278,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--placement",
-        choices=["below", "above", "auto"],
-        default="below",
-        help="where the magnet rides: below the robot (it rolls on the floor), above it and to its side "
-        "(it rides the ceiling), or auto: above only where the route takes a branch that rises above the "
-        "other at a joint (experimental)",
+        choices=["auto", "below", "above"],
+        default="auto",
+        help="where the magnet rides: auto (default): below the robot, which rolls on the floor, unless the "
+        "route takes a branch that rises above the other at a joint, then above it and to its side (the robot "
+        "rides the ceiling); below; above",
     )
     p.add_argument(
         "--no-magnification",

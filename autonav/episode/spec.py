@@ -22,7 +22,7 @@ from autonav.errors import SettingsError
 from autonav.sim.faults import FaultSettings
 
 PERCEPTIONS = ("xray", "truth")
-PLACEMENTS = ("below", "above", "auto")
+PLACEMENTS = ("auto", "below", "above")
 DETECTORS = ("learned", "classical")
 MODES = ("cine", "ds")
 FIELD_MODELS = ("cylinder", "dipole")
@@ -111,15 +111,15 @@ class PolicySpec:
 class ActuationSpec:
     """Velocity -> magnet command: ``auto`` (the controller's own: the map, or the NMPC for ``nmpc``), ``map`` or ``nmpc``.
 
-    ``placement``: where the magnet rides. ``below`` keeps it below the robot (the control
-    settings' ``magnet_offset_mm``: the robot rolls on the floor); ``above`` puts it above the
-    robot and to its side (:func:`~autonav.control.placement.choose_offset`: the robot rides
-    the ceiling); ``auto`` chooses above only where the planned route takes a branch that rises
-    above the other at a joint (experimental: measured on generated 3-D trees in the README).
+    ``placement``: where the magnet rides. ``auto`` (the default) keeps it below the robot unless
+    the planned route takes a branch that rises above the other at a joint, and then above it
+    and to its side (:func:`~autonav.control.placement.choose_offset`: the robot rides the
+    ceiling; measured on generated 3-D trees in the README); ``below`` always below (the control
+    settings' ``magnet_offset_mm``: the robot rolls on the floor); ``above`` always above.
     """
 
     kind: str = "auto"
-    placement: str = "below"
+    placement: str = "auto"
 
     def __post_init__(self) -> None:
         if self.kind not in ACTUATIONS:
@@ -335,7 +335,7 @@ class EpisodeSpec:
             d["perception"].pop("planes")  # added later: single-plane specs keep the ids they had
         if d["estimator"].get("magnification") is True:
             d["estimator"].pop("magnification")  # added later too, on by default
-        if d["actuation"].get("placement") == "below":
+        if d["actuation"].get("placement") == "auto":
             d["actuation"].pop("placement")  # and this
         return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
