@@ -3,7 +3,8 @@
 Run: ``python experiments/magnification_depth.py [--seeds 5] [--jobs 2] [--out DIR]``
 
 Closed-loop runs of aorta-v1 to both iliacs (X-ray, one plane, the lumen depth, the MPC) with
-its own 2 mm helix and with a 5 mm bead in its place, each with the magnification cue on (the
+its own 2 mm helix and with a 5 mm bead in its place (40 s at most: the bead rarely arrives, its
+frames are what counts), each with the magnification cue on (the
 default) and off (``--no-magnification``), the C-arm in aorta-v1's antero-posterior view and
 turned LAO 25 / cranial 10. Every frame where the cue gives a depth, its z (the point at that
 depth on the detection's ray) is compared with the truth of that frame, so the table gives the
@@ -71,7 +72,7 @@ def _recording_episode(*args: Any, **kw: Any) -> Any:
                 st = ep.sim.state  # the frame being localized shows this state
                 c = cue.projection.project(np.asarray(st.robot_position_mm, float)[None])[0]
                 z, sz = cue.z_on_ray(got[0], got[1], c)
-                _RECORD.append((float(st.t_s), z, sz, float(st.robot_position_mm[2])))
+                _RECORD.append((float(st.time_s), z, sz, float(st.robot_position_mm[2])))
             return got
 
         cue.observe = observe  # type: ignore[method-assign]
@@ -82,7 +83,9 @@ def _one(job: tuple[str, str, str, bool, int]) -> dict[str, Any]:
     robot, view, goal, mag, seed = job
     autonav.runner.build_episode = _recording_episode  # type: ignore[assignment]
     _RECORD.clear()
-    s, _ = run_episode(_world(robot, view), RunSettings(goal=goal, seed=seed, magnification=mag))
+    # 40 s: the helix arrives in about 9 s; the 5 mm bead is not built for the aorta and rarely
+    # arrives, but its frames are what the cue is measured on.
+    s, _ = run_episode(_world(robot, view), RunSettings(goal=goal, seed=seed, magnification=mag, max_time_s=40.0))
     row: dict[str, Any] = {"robot": robot, "view": view, "goal": goal, "magnification": mag, "seed": seed}
     for k in ("success", "time_to_goal_s", "twin_error_inplane_rms_mm", "twin_error_depth_rms_mm", "wall_penetrations"):
         row[k] = s.get(k)
