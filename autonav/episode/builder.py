@@ -105,8 +105,9 @@ def build_episode(
     if abs(cs.period_s - period) > 1e-12:
         cs = ControlSettings(**{**cs.__dict__, "period_s": period})
     placement = None
-    if spec.actuation.placement != "below":
-        # Where the magnet rides, from the route planned from the world's start.
+    if spec.actuation.placement == "above" or (spec.actuation.placement == "auto" and control_settings is None):
+        # Where the magnet rides, from the route planned from the world's start (control
+        # settings handed in keep their offset under "auto": it is the caller's choice).
         placement = _placement(wa, w, goals, cs.magnet_offset_mm, force=spec.actuation.placement == "above")
         if placement is not None and placement.above:
             cs = ControlSettings(**{**cs.__dict__, "magnet_offset_mm": placement.offset_mm})
@@ -285,9 +286,10 @@ def _set_up_calibration(
     behind the other along the beam (frontal fiducials seen by a biplane system's lateral
     plane) cast one shadow.
 
-    A cone-beam C-arm's pose is then fitted to the matched fiducials with its intrinsics
-    known (:func:`~autonav.perception.carm.fit_pose`, four fiducials or more): returned with
-    the map of its isocenter's plane. A parallel camera returns None for the projection.
+    A cone-beam C-arm's pose is fitted instead, its fiducials matched where its nominal pose
+    images them (:func:`~autonav.perception.carm.calibrate_carm`, four fiducials or more):
+    returned with the map of its isocenter's plane. A parallel camera returns None for the
+    projection.
     """
     first = cam.render(-period, -1, None, heading)
     fids: list = []

@@ -115,7 +115,8 @@ class ActuationSpec:
     the planned route takes a branch that rises above the other at a joint, and then above it
     and to its side (:func:`~autonav.control.placement.choose_offset`: the robot rides the
     ceiling; measured on generated 3-D trees in the README); ``below`` always below (the control
-    settings' ``magnet_offset_mm``: the robot rolls on the floor); ``above`` always above.
+    settings' ``magnet_offset_mm``: the robot rolls on the floor); ``above`` always above. Control
+    settings handed to the builder keep their own ``magnet_offset_mm`` under ``auto``.
     """
 
     kind: str = "auto"
