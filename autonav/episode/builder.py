@@ -307,11 +307,6 @@ def _set_up_calibration(
         cal, _ = find_fiducials(first.image, mm, dia, prior=world_calibration(w))
         cam.reset(seed=seed)
         return cal, None
-    if len(mm) < 4:
-        raise CalibrationError(
-            f"world {w.id} images through a cone-beam C-arm and has {len(mm)} fiducials that image apart: "
-            "its pose calibration needs 4 (not all on one line)"
-        )
     proj, _ = calibrate_carm(first.image, mm, carm)
     cam.reset(seed=seed)
     return plane_calibration(proj, float(carm.isocenter_mm[2]), "pose"), proj

@@ -408,7 +408,10 @@ def calibrate_carm(
 
     mm = np.asarray(fiducials_mm, float).reshape(-1, 3)
     if len(mm) < 4:
-        raise CalibrationError(f"a C-arm's pose needs at least 4 fiducials, got {len(mm)}")
+        raise CalibrationError(
+            f"the cone-beam C-arm's pose calibration needs 4 fiducials that image apart (not all on one line), "
+            f"got {len(mm)}"
+        )
     pred = carm.projection.project(mm)
     h, w = np.asarray(image).shape[:2]
     cand = blob_candidates(image, top=max(12, 4 * len(mm)))

@@ -153,7 +153,6 @@ class FusedDepth:
             raise SettingsError(f"max_age_s must be positive, got {max_age_s}")
         self.prior = prior
         self.max_age_s = float(max_age_s)
-        self.used = 0  # estimates the cue moved by more than a micrometre
         self.reset()
 
     def reset(self) -> None:
@@ -178,7 +177,4 @@ class FusedDepth:
         if cue is None or self._t - cue[0] > self.max_age_s:
             return z, s
         wp, wc = 1.0 / max(s * s, 1e-12), 1.0 / (cue[2] * cue[2])
-        zf = (wp * z + wc * cue[1]) / (wp + wc)
-        if abs(zf - z) > 1e-3:
-            self.used += 1
-        return zf, math.sqrt(1.0 / (wp + wc))
+        return (wp * z + wc * cue[1]) / (wp + wc), math.sqrt(1.0 / (wp + wc))
