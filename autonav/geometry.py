@@ -565,7 +565,11 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     """Deterministic points on the surface, about ``spacing_mm`` apart, (n, 3) mm.
 
     Each triangle gets a barycentric grid sized by its longest edge and its height,
-    so long sliver faces of CAD meshes are covered without subdividing them.
+    so long sliver faces of CAD meshes are covered without subdividing them. Each point is
+    kept once: a grid's top row collapses onto its apex and neighbours share edges, and those
+    copies (55-65 % of the points on swept tubes, cones and trees) only slowed every k-d tree
+    query deep in the lumen. With ``return_faces`` also the face of each point, (n,) int (for a
+    point shared by several faces, one of them).
     """
     tri = mesh.triangles
     e = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
@@ -580,7 +584,7 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     height = area2 / np.maximum(long_, 1e-12)
     nu = np.maximum(1, np.ceil(long_ / spacing_mm)).astype(int)
     nv = np.maximum(1, np.ceil(height / spacing_mm)).astype(int)
-    cnt = (nu + 1) * (nv + 1)
+    cnt = (nu + 1) * nv  # rows 0 .. nv - 1; the apex (row nv, nu + 1 copies of it) once below
     ti = np.repeat(np.arange(len(tri)), cnt)
     start = np.cumsum(cnt) - cnt
     local = np.arange(len(ti)) - np.repeat(start, cnt)
@@ -589,8 +593,16 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     v = j / nv[ti]  # towards the apex
     # Along the base, shrink with height so the points stay inside the triangle.
     u = (i / nu[ti]) * (1 - v)
-    pts = a[ti] + u[:, None] * (b[ti] - a[ti]) + v[:, None] * (c[ti] - a[ti])
-    return (pts, ti) if return_faces else pts
+    pts = np.vstack([a[ti] + u[:, None] * (b[ti] - a[ti]) + v[:, None] * (c[ti] - a[ti]), c])
+    ti = np.concatenate([ti, np.arange(len(tri))])
+    # One point per cell of 2**-20 of the extent (1e-4 mm for a 100 mm lumen): the copies differ
+    # by rounding only; 21 bits an axis fit one int64 key.
+    lo = pts.min(axis=0)
+    cell = max(float(np.ptp(pts, axis=0).max()), 1e-9) * 2.0**-20
+    q = np.round((pts - lo) / cell).astype(np.int64)
+    _, first = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_index=True)
+    first.sort()
+    return (pts[first], ti[first]) if return_faces else pts[first]
 
 
 class CoarseWalls:
