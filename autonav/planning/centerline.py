@@ -243,20 +243,27 @@ class _BallCover:
         best = np.argmin(ex_k, axis=1)
         self.excess[rows] = np.minimum(self.excess[rows], ex_k[np.arange(len(rows)), best])
 
-    def lost(self, shape: tuple[int, ...]) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.float32]]:
+    def lost(
+        self, shape: tuple[int, ...]
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.float32], tuple[slice, ...]]:
         """Lost voxels (outside the balls by more than max(2, 0.75 r)) and their excess and r.
 
-        Returns (lost, excess, r_near) on the full grid; excess and r_near are set only where lost.
+        Returns (lost, excess, r_near, box) on the full grid; excess and r_near are set only
+        where lost, and ``box`` bounds the lost voxels (empty slices when there are none).
         """
         rows = np.flatnonzero(self.excess > np.maximum(2.0, 0.75 * self.r_near))
-        at = tuple(self.inside[rows].T)
+        ijk = self.inside[rows]
+        at = tuple(ijk.T)
         lost = np.zeros(shape, bool)
         lost[at] = True
         excess = np.zeros(shape, np.float32)
         r_near = np.zeros(shape, np.float32)
         excess[at] = self.excess[rows]
         r_near[at] = self.r_near[rows]
-        return lost, excess, r_near
+        if not len(rows):
+            return lost, excess, r_near, tuple(slice(0, 0) for _ in shape)
+        lo, hi = ijk.min(axis=0), ijk.max(axis=0) + 1
+        return lost, excess, r_near, tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
 
 
 class _SideWalls:
@@ -332,12 +339,21 @@ def _recover_lost_branches(
 ) -> NDArray[np.int64]:
     """Add to ``sk`` a path from each lost branch to the skeleton; returns the voxels added (m, 3)."""
     # A lost branch sticks out of the skeleton's balls by more than its own radius.
-    lost, excess, r_near = cover.lost(mask.shape)
-    if not lost.any():
+    lost, excess, r_near, crop = cover.lost(mask.shape)
+    if not lost[crop].any():
         return np.zeros((0, 3), np.int64)
-    lab, n = ndimage.label(lost, structure=np.ones((3, 3, 3)))
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
-    boxes = ndimage.find_objects(lab)
+    # Labelled within the lost voxels' bounding box (the same labels, in the same raster order, as
+    # on the whole grid, whose passes were most of the recovery's time in a large sparse box).
+    lab = np.zeros(mask.shape, np.int32)
+    lab_c, n = ndimage.label(lost[crop], structure=np.ones((3, 3, 3)))
+    lab[crop] = lab_c
+    sizes = np.bincount(lab_c.ravel(), minlength=n + 1)
+    boxes = [
+        None
+        if b is None
+        else tuple(slice(s_.start + c_.start, s_.stop + c_.start) for s_, c_ in zip(b, crop, strict=True))
+        for b in ndimage.find_objects(lab_c)
+    ]
     added: list[NDArray[np.int64]] = []
     for c in range(1, n + 1):
         box = boxes[c - 1]
