@@ -712,7 +712,9 @@ def _wall_hit(geo: LumenGeometry, p: FloatArray, e: FloatArray, max_mm: FloatArr
     return hit
 
 
-def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArray) -> FloatArray:
+def _centre_between_walls(
+    geo: LumenGeometry, p: FloatArray, tangents: FloatArray, branches: list[tuple[int, int]] | None = None
+) -> FloatArray:
     """Move points to the midpoint between opposite walls along two axes of their normal plane.
 
     The wall distance is flat along the long side of a rectangular corridor (its medial axis
@@ -720,9 +722,25 @@ def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArra
     between the walls, taken horizontally and then vertically in the normal plane, are the
     corridor's centre, and also the centre of a round tube. An axis is left alone where a wall
     is farther than 1.6 local radii (a junction or an opening beside the point).
+
+    Parameters
+    ----------
+    geo : LumenGeometry
+    p : (n, 3) float, mm, twin frame
+        Points of one or more branches, each branch's points in order along it.
+    tangents : (n, 3) float
+        Unit tangents at the points.
+    branches : list of (start, stop), optional
+        Row ranges of ``p`` that are one branch each (default: all of ``p`` is one). The wall
+        hits of all branches are cast together; whether and how a branch moves is its own.
+
+    Returns
+    -------
+    (n, 3) float, mm
     """
     if len(p) == 0:
         return p
+    spans = [(0, len(p))] if branches is None else [(a, b) for a, b in branches if b > a]
     out = p.copy()
     r = geo.wall_distance(out)
     z = np.array([0.0, 0.0, 1.0])
@@ -737,30 +755,37 @@ def _centre_between_walls(geo: LumenGeometry, p: FloatArray, tangents: FloatArra
         a = _wall_hit(geo, out, e, cap)
         b = _wall_hit(geo, out, -e, cap)
         with np.errstate(invalid="ignore"):
-            shift = 0.5 * (a - b)
-        ok = np.isfinite(shift)
-        # A branch whose points sit on a flat ridge (a rectangular corridor) is off centre by a
-        # share of its radius along the whole branch; in a round or square channel the shifts
-        # are the trilinear field's noise, and the exact-distance ascent is the better estimate.
-        if not ok.any() or np.median(np.abs(shift[ok])) <= 0.02 * float(np.median(r)):
+            shift_all = 0.5 * (a - b)
+        move = np.zeros_like(out)
+        for lo, hi in spans:
+            shift, rb, ob = shift_all[lo:hi], r[lo:hi], out[lo:hi]
+            ok = np.isfinite(shift)
+            # A branch whose points sit on a flat ridge (a rectangular corridor) is off centre by a
+            # share of its radius along the whole branch; in a round or square channel the shifts
+            # are the trilinear field's noise, and the exact-distance ascent is the better estimate.
+            if not ok.any() or np.median(np.abs(shift[ok])) <= 0.02 * float(np.median(rb)):
+                continue
+            mv = np.where(ok, shift, 0.0)[:, None] * e[lo:hi]
+            # The offset along a flat ridge varies slowly; per-point wall hits are noisy at the
+            # voxel scale, so the moves are smoothed along the branch first (binomial passes
+            # spanning about a radius).
+            if len(ob) > 2:
+                step = float(np.median(np.linalg.norm(np.diff(ob, axis=0), axis=1)))
+                span = float(np.median(rb)) / max(step, 1e-6)
+                for _ in range(int(np.clip(span**2, 1, 50))):
+                    mv[1:-1] = 0.25 * mv[:-2] + 0.5 * mv[1:-1] + 0.25 * mv[2:]
+            move[lo:hi] = mv
+        moving = np.flatnonzero(np.any(move != 0.0, axis=1))
+        if not len(moving):
             continue
-        move = np.where(ok, shift, 0.0)[:, None] * e
-        # The offset along a flat ridge varies slowly; per-point wall hits are noisy at the
-        # voxel scale, so the moves are smoothed along the branch first (binomial passes
-        # spanning about a radius).
-        if len(out) > 2:
-            step = float(np.median(np.linalg.norm(np.diff(out, axis=0), axis=1)))
-            span = float(np.median(r)) / max(step, 1e-6)
-            for _ in range(int(np.clip(span**2, 1, 50))):
-                move[1:-1] = 0.25 * move[:-2] + 0.5 * move[1:-1] + 0.25 * move[2:]
         # Only along a ridge: there the wall distance stays as it is (a flat ridge is a segment of
         # the medial axis), while a move off the axis of a round or square channel loses its own
         # length of it (the shift there is the trilinear field's noise, the ascent the better
         # estimate).
-        size = np.linalg.norm(move, axis=1)
-        along = geo.wall_distance(out + move) >= r - 0.5 * size
-        out[along] += move[along]
-        r = geo.wall_distance(out)
+        size = np.linalg.norm(move[moving], axis=1)
+        along = geo.wall_distance(out[moving] + move[moving]) >= r[moving] - 0.5 * size
+        out[moving[along]] += move[moving[along]]
+        r[moving] = geo.wall_distance(out[moving])
     return out
 
 
@@ -1369,7 +1394,10 @@ def extract_centerline(
         for n, p in zip(junc, jp, strict=True):
             g.nodes[n]["position_mm"] = p
 
-    # Resample, smooth and refine every branch; pin ends to node positions.
+    # Resample, smooth and refine every branch; pin ends to node positions. The refinement moves
+    # each point on its own, so the free points of all branches are refined together (one k-d
+    # tree query and one field lookup per step for all of them, not one per branch).
+    work: list[tuple[dict[str, Any], FloatArray, FloatArray, NDArray[np.bool_]]] = []
     for u, v, _k, d in list(g.edges(keys=True, data=True)):
         pts = _oriented(d, u, u).astype(float)
         pu, pv = g.nodes[u]["position_mm"], g.nodes[v]["position_mm"]
@@ -1382,19 +1410,26 @@ def extract_centerline(
             inner = _smooth(pts, passes=max(1, int(round(2 * pitch / spacing))))
             pts = np.vstack([pts[0], inner[1:-1], pts[-1]])
         tang = _tangents(pts)
-        fixed = np.zeros(len(pts), bool)
-        fixed[0] = g.nodes[u]["kind"] == "junction"
-        fixed[-1] = g.nodes[v]["kind"] == "junction"
-        free = ~fixed
+        free = np.ones(len(pts), bool)
+        free[0] = g.nodes[u]["kind"] != "junction"
+        free[-1] = g.nodes[v]["kind"] != "junction"
+        d["u0"] = u
+        work.append((d, pts, tang, free))
+    if work:
+        fp = np.vstack([w[1][w[3]] for w in work])
+        ft = np.vstack([w[2][w[3]] for w in work])
+        stops = np.cumsum([int(w[3].sum()) for w in work])
+        spans = list(zip((stops - np.diff(np.concatenate([[0], stops]))).tolist(), stops.tolist(), strict=True))
         if side is not None:
             # Flat channel: centre between the side walls in the x-y plane, then between floor and ceiling.
-            pts[free] = _ridge_ascent(side, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
-            pts[free] = _ridge_ascent(_AlongZ(geo), pts[free], None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            fp = _ridge_ascent(side, fp, ft, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            fp = _ridge_ascent(_AlongZ(geo), fp, None, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
         else:
-            pts[free] = _ridge_ascent(geo, pts[free], tang[free], 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
-            pts[free] = _centre_between_walls(geo, pts[free], tang[free])
-        d["points_mm"] = pts
-        d["u0"] = u
+            fp = _ridge_ascent(geo, fp, ft, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
+            fp = _centre_between_walls(geo, fp, ft, spans)
+        for (d, pts, _tang, free), (lo, hi) in zip(work, spans, strict=True):
+            pts[free] = fp[lo:hi]
+            d["points_mm"] = pts
     # End nodes sit where their branch ends.
     for u, v, _k, d in g.edges(keys=True, data=True):
         for node, p in ((u, d["points_mm"][0]), (v, d["points_mm"][-1])):
