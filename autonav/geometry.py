@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
+from scipy import ndimage, sparse
 from scipy.spatial import cKDTree
 
 from autonav.errors import MeshError, NonWatertightMeshError, SelfIntersectingMeshError
@@ -210,6 +210,72 @@ def _inner_shells(shells: list[trimesh.Trimesh]) -> list[int]:
     return inner
 
 
+def wind_consistently(mesh: trimesh.Trimesh) -> bool:
+    """Flip faces in place so that every edge is walked both ways by its two faces.
+
+    A breadth-first 2-colouring of the faces over their shared edges, in array operations:
+    trimesh's ``repair.fix_winding`` walks the same tree one face pair at a time in Python
+    (2.5 s for a 19k-face tube with its caps wound the other way, minutes at 200k faces). Each
+    connected piece keeps the winding of its first face; the caller turns inside out what then
+    encloses a negative volume. Faces are reversed as trimesh does (``[a, b, c] -> [c, b, a]``).
+
+    Returns
+    -------
+    bool
+        True when the winding is now consistent; False (the faces untouched) where an edge is
+        shared by more than two faces or the surface is one-sided (no consistent winding exists).
+    """
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    f = np.asarray(mesh.faces, np.int64)
+    n = len(f)
+    pairs = np.asarray(mesh.face_adjacency, np.int64)
+    if n == 0 or not len(pairs):
+        return bool(mesh.is_winding_consistent)
+    uv = np.asarray(mesh.face_adjacency_edges, np.int64)
+
+    def walks_forward(rows: NDArray[np.int64]) -> NDArray[np.bool_]:
+        g = f[rows]
+        u, v = uv[:, :1], uv[:, 1:]
+        return np.asarray(((g == u) & (np.roll(g, -1, axis=1) == v)).any(axis=1))
+
+    # Two faces that walk their shared edge the same way need opposite flips.
+    differ = walks_forward(pairs[:, 0]) == walks_forward(pairs[:, 1])
+    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    graph = graph + graph.T
+    lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+    key = lo * n + hi
+    order_key = np.argsort(key)
+    parent = np.full(n, -1, np.int64)
+    n_comp, label = connected_components(graph, directed=False)
+    roots = np.unique(label, return_index=True)[1]
+    for root in roots:
+        _, pred = breadth_first_order(graph, int(root), directed=False, return_predecessors=True)
+        mine = label == label[root]
+        parent[mine] = pred[mine]
+    parent[parent < 0] = -1
+    # The flip of each face against its tree parent, then summed (mod 2) up to the root by
+    # pointer jumping: log2(depth) array passes.
+    child = np.flatnonzero(parent >= 0)
+    k = np.minimum(parent[child], child) * n + np.maximum(parent[child], child)
+    at = order_key[np.searchsorted(key[order_key], k)]
+    flip = np.zeros(n, bool)
+    flip[child] = differ[at]
+    up = parent.copy()
+    while (up >= 0).any():
+        has = up >= 0
+        nxt = np.where(has, flip ^ np.where(has, flip[np.maximum(up, 0)], False), flip)
+        up = np.where(has, up[np.maximum(up, 0)], -1)
+        flip = nxt
+    new = f.copy()
+    new[flip] = new[flip][:, ::-1]
+    trial = trimesh.Trimesh(np.asarray(mesh.vertices), new, process=False)
+    if not trial.is_winding_consistent:
+        return False
+    mesh.faces = new
+    return True
+
+
 def _fixed(m: trimesh.Trimesh) -> trimesh.Trimesh:
     c = m.copy()
     if c.volume < 0:
@@ -292,7 +358,8 @@ def prepare_lumen(
                     f"{source}: lumen is not closed and cannot be capped ({_describe_holes(s)})"
                 )
         if not s.is_winding_consistent:
-            trimesh.repair.fix_winding(s)
+            if not wind_consistently(s):
+                trimesh.repair.fix_winding(s)  # shared by over two faces or one-sided: trimesh's own walk
             repairs.append("made face winding consistent")
         if s.volume < 0:
             s.invert()

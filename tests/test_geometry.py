@@ -1,5 +1,5 @@
 """Geometry helpers against closed forms: winding number, inside distance, thinned wall samples,
-and the self-intersection check's candidate pairs against brute force."""
+the self-intersection check's candidate pairs against brute force, and the face winding repair."""
 
 from __future__ import annotations
 
@@ -8,7 +8,14 @@ import pytest
 import trimesh
 from scipy import ndimage
 
-from autonav.geometry import CoarseWalls, inside_distance, surface_samples, winding_number
+from autonav.geometry import (
+    CoarseWalls,
+    inside_distance,
+    prepare_lumen,
+    surface_samples,
+    wind_consistently,
+    winding_number,
+)
 from autonav.meshcheck import _candidate_pairs
 
 
@@ -65,3 +72,41 @@ def test_candidate_pairs_are_exactly_the_overlapping_boxes():
     }
     got = _candidate_pairs(tri)
     assert len(got) == len(brute) and set(map(tuple, got.tolist())) == brute
+
+
+def _flipped(mesh: trimesh.Trimesh, share: float, seed: int) -> trimesh.Trimesh:
+    f = np.asarray(mesh.faces).copy()
+    sel = np.random.default_rng(seed).random(len(f)) < share
+    f[sel] = f[sel][:, ::-1]
+    return trimesh.Trimesh(np.asarray(mesh.vertices), f, process=False)
+
+
+def test_wind_consistently_restores_each_shells_winding_up_to_its_sign():
+    # Two shells: a torus (genus 1) and a sphere beside it, 30 % of the faces turned over.
+    torus = trimesh.creation.torus(20.0, 3.0, major_sections=64, minor_sections=16)
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=5.0)
+    ball.apply_translation([60.0, 0.0, 0.0])
+    good = trimesh.util.concatenate([torus, ball])
+    bad = _flipped(good, 0.3, seed=3)
+    assert not bad.is_winding_consistent
+    assert wind_consistently(bad)
+    assert bad.is_winding_consistent
+    agree = np.einsum("ij,ij->i", bad.face_normals, good.face_normals)
+    shell = np.r_[np.zeros(len(torus.faces), int), np.ones(len(ball.faces), int)]
+    for k in (0, 1):  # each shell all as before or all turned over
+        assert np.all(agree[shell == k] > 0.99) or np.all(agree[shell == k] < -0.99)
+    # The same faces as trimesh's own face-by-face walk, once both are turned outward.
+    ref = _flipped(good, 0.3, seed=3)
+    trimesh.repair.fix_winding(ref)
+    for m in (bad, ref):
+        for piece in m.split(only_watertight=False):
+            assert piece.is_winding_consistent
+    assert np.array_equal(np.sort(bad.faces, axis=1), np.sort(ref.faces, axis=1))
+
+
+def test_prepare_lumen_rewinds_a_tube_whose_faces_are_mixed_and_says_so():
+    tube = trimesh.creation.cylinder(radius=2.0, height=40.0, sections=48)
+    lumen = prepare_lumen(_flipped(tube, 0.5, seed=1), "mixed.stl")
+    assert lumen.mesh.is_winding_consistent and lumen.mesh.volume > 0
+    assert abs(lumen.mesh.volume - tube.volume) < 1e-6 * tube.volume
+    assert "made face winding consistent" in lumen.repairs
