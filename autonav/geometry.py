@@ -92,7 +92,11 @@ def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     repairs: list[str] = []
     n0 = len(mesh.vertices)
     m = mesh.copy()
-    m.merge_vertices(digits_vertex=_MERGE_DIGITS)
+    # Rounded to 1e-6 mm, or to 1e-7 of the diagonal where that is finer: a lumen modelled in
+    # metres (5 mm wide -> 0.005) would otherwise merge the distinct vertices of a boolean seam.
+    diag = float(np.linalg.norm(np.ptp(np.asarray(m.vertices), axis=0))) if n0 else 1.0
+    digits = max(_MERGE_DIGITS, int(np.ceil(-np.log10(max(1e-7 * diag, 1e-300)))))
+    m.merge_vertices(digits_vertex=min(digits, 15))
     if len(m.vertices) < n0:
         repairs.append(f"merged duplicated vertices ({n0} -> {len(m.vertices)})")
     # Only faces that repeat a vertex are dropped: a zero-area sliver with three distinct vertices
@@ -102,6 +106,18 @@ def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     if collapsed.any():
         m.update_faces(~collapsed)
         repairs.append(f"removed {int(collapsed.sum())} faces that repeat a vertex")
+    # A face written twice (STL soups, concatenated exports) makes its edges look shared by four
+    # faces, so the surface would read as not closed: one copy is kept, either winding.
+    f = np.sort(np.asarray(m.faces, np.int64), axis=1)
+    if len(m.vertices) < 2**21:  # one int64 key a face: a 1-D sort, ten times a row-wise one
+        _, first = np.unique((f[:, 0] << 42) | (f[:, 1] << 21) | f[:, 2], return_index=True)
+    else:
+        _, first = np.unique(f, axis=0, return_index=True)
+    if len(first) < len(f):
+        keep = np.zeros(len(f), bool)
+        keep[first] = True
+        m.update_faces(keep)
+        repairs.append(f"removed {len(f) - len(first)} duplicated faces")
     return m, repairs
 
 
@@ -856,7 +872,10 @@ def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxel
     fills little of its box, so the box cap allows it a finer pitch than a compact lumen.
     """
     thin = thinnest_diameter(lumen)
-    pitch = float(np.clip(thin / CHANNEL_VOXELS, 0.05, 1.0))
+    # At least 0.05 mm, or 5e-4 of the diagonal for a lumen under 100 mm across (a model in
+    # metres is still a lumen; the caps below bound the voxels either way).
+    floor = min(0.05, 5e-4 * float(np.linalg.norm(lumen.extents)))
+    pitch = float(np.clip(thin / CHANNEL_VOXELS, floor, 1.0))
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
     # The caps win over the 1 mm ceiling, so a lumen metres long still gets a grid that fits.
     return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))

@@ -94,6 +94,35 @@ def test_zero_area_sliver_faces_are_kept_so_the_surface_stays_closed():
     assert abs(lumen.mesh.volume - 1000.0) < 1e-6
 
 
+def test_a_lumen_modelled_in_metres_is_still_a_lumen(y_junction):
+    # The same Y at 1/1000 scale (a user's model in metres): merging vertices at an absolute
+    # 1e-6 once joined distinct seam vertices and refused it as "not closed".
+    mm = extract_centerline(y_junction)
+    small = y_junction.copy()
+    small.apply_scale(0.001)
+    lumen = prepare_lumen(small, "metres.stl")
+    assert lumen.mesh.is_watertight and len(lumen.mesh.faces) == len(y_junction.faces)
+    m = extract_centerline(lumen)
+    assert (len(m.endpoints), len(m.junctions), _loops(m)) == (len(mm.endpoints), len(mm.junctions), 0) == (3, 1, 0)
+    r = 2.0e-3  # the tubes' radius, in the model's unit
+    for p in m.graph.nodes[m.junctions[0]]["position_mm"], *(m.graph.nodes[e]["position_mm"] for e in m.endpoints):
+        near = min(np.linalg.norm(p - 1e-3 * mm.graph.nodes[n]["position_mm"]) for n in mm.graph.nodes)
+        assert near < 0.3 * r
+
+
+def test_faces_written_twice_are_dropped_and_named(y_junction):
+    f = np.asarray(y_junction.faces)
+    extra = f[:20].copy()
+    extra[:5] = extra[:5, ::-1]  # some copies with the other winding
+    mesh = trimesh.Trimesh(y_junction.vertices, np.vstack([f, extra]), process=False)
+    lumen = prepare_lumen(mesh, "twice.stl")
+    assert lumen.mesh.is_watertight and len(lumen.mesh.faces) == len(f)
+    assert abs(lumen.mesh.volume - y_junction.volume) < 1e-9 * y_junction.volume
+    assert "removed 20 duplicated faces" in lumen.repairs
+    cl = extract_centerline(lumen)
+    assert (len(cl.endpoints), len(cl.junctions)) == (3, 1)
+
+
 def test_two_faces_crossing_far_apart_are_found_and_adjacent_ones_are_not():
     a = trimesh.creation.box([10.0, 10.0, 10.0])
     assert len(self_intersections(a.vertices, a.faces)) == 0
