@@ -864,14 +864,21 @@ def wall_spacing(pitch_mm: float) -> float:
     return float(min(pitch_mm, max(0.5, 0.5 * pitch_mm)))
 
 
-def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxels: float = 1.5e6) -> float:
+def auto_pitch(
+    lumen: trimesh.Trimesh,
+    max_voxels: float = 6e6,
+    max_inside_voxels: float = 1.5e6,
+    *,
+    open_ends_mm: ArrayLike | None = None,
+) -> float:
     """Voxel pitch that resolves the thinnest channel with ``CHANNEL_VOXELS`` (5) voxels, capped in count.
 
     Two caps: the dense grid (the bounding box, ``max_voxels``: memory) and the voxels inside
     the lumen (``max_inside_voxels``: the work of thinning and tracing). A sparse 3-D tree
-    fills little of its box, so the box cap allows it a finer pitch than a compact lumen.
+    fills little of its box, so the box cap allows it a finer pitch than a compact lumen. The
+    caps that close ``open_ends_mm`` (capped vessel ends) do not measure a channel.
     """
-    thin = thinnest_diameter(lumen)
+    thin = thinnest_diameter(lumen, open_ends_mm=open_ends_mm)
     # At least 0.05 mm, or 5e-4 of the diagonal for a lumen under 100 mm across (a model in
     # metres is still a lumen; the caps below bound the voxels either way).
     floor = min(0.05, 5e-4 * float(np.linalg.norm(lumen.extents)))
@@ -881,8 +888,31 @@ def auto_pitch(lumen: trimesh.Trimesh, max_voxels: float = 6e6, max_inside_voxel
     return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))
 
 
+def cap_faces(mesh: trimesh.Trimesh, open_ends_mm: ArrayLike) -> NDArray[np.bool_]:
+    """Faces of the fans that close open vessel ends: those around a cap centre, (m,) bool.
+
+    ``open_ends_mm`` (k, 3) are the centres :func:`prepare_lumen` added (``LumenMesh.open_ends_mm``);
+    each is a vertex of its fan, so the fans are found again after shells are joined.
+    """
+    ends = np.atleast_2d(np.asarray(open_ends_mm, float)).reshape(-1, 3)
+    out = np.zeros(len(mesh.faces), bool)
+    if not len(ends) or not len(mesh.vertices):
+        return out
+    v = np.asarray(mesh.vertices)
+    tol = 1e-7 * max(float(np.linalg.norm(np.ptp(v, axis=0))), 1e-300)
+    d, i = cKDTree(v).query(ends)
+    centre = np.zeros(len(v), bool)
+    centre[i[d <= tol]] = True
+    return np.asarray(centre[np.asarray(mesh.faces)].any(axis=1))
+
+
 def inscribed_radii(
-    mesh: trimesh.Trimesh, probes: int = 3000, samples: int = 30000, iterations: int = 30
+    mesh: trimesh.Trimesh,
+    probes: int = 3000,
+    samples: int = 30000,
+    iterations: int = 30,
+    *,
+    ignore_faces: NDArray[np.bool_] | None = None,
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Radius of the largest inside ball touching the wall at seeded surface points (shrinking ball).
 
@@ -898,7 +928,10 @@ def inscribed_radii(
         The probes.
     radius_mm : (k,) float, mm
     opposite : (k,) bool
-        The final ball touches a wall facing the probe's (normals more than 107 degrees apart).
+        The final ball touches a wall facing the probe's (normals more than 107 degrees apart),
+        and neither the probe nor the contact lies on an ``ignore_faces`` face (a cap: where a
+        cap meets an obliquely cut vessel at an acute angle, the ball in that wedge measures the
+        cut, not the channel).
     """
     pts, fi = trimesh.sample.sample_surface(mesh, samples, seed=0)
     probe_idx = np.random.default_rng(0).choice(len(pts), size=min(probes, len(pts)), replace=False)
@@ -936,12 +969,19 @@ def inscribed_radii(
         if not len(active):
             break
     opposite = (contact >= 0) & (np.einsum("ij,ij->i", n, normals[np.maximum(contact, 0)]) < -0.3)
+    if ignore_faces is not None and ignore_faces.any():
+        on = np.asarray(ignore_faces)[fi]
+        opposite &= ~on[probe_idx] & ~on[np.maximum(contact, 0)]
     return p, r, opposite
 
 
-def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 3000) -> float:
-    """Smallest channel diameter, mm: a low percentile of the inscribed-ball diameters at the wall."""
-    _, r, opposite = inscribed_radii(lumen, probes=samples)
+def thinnest_diameter(lumen: trimesh.Trimesh, samples: int = 3000, *, open_ends_mm: ArrayLike | None = None) -> float:
+    """Smallest channel diameter, mm: a low percentile of the inscribed-ball diameters at the wall.
+
+    Balls on or against the caps of ``open_ends_mm`` (the capped vessel ends) do not count.
+    """
+    ignore = None if open_ends_mm is None else cap_faces(lumen, open_ends_mm)
+    _, r, opposite = inscribed_radii(lumen, probes=samples, ignore_faces=ignore)
     # Balls that touch the opposite wall measure the channel; those squeezed into a corner by
     # the neighbouring wall (normals at right angles) are small near any edge and do not.
     r = r[(r > 1e-6) & opposite]
@@ -983,7 +1023,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     pitch_mm : float, optional
         Voxel edge, mm; chosen from the thinnest channel when omitted.
     """
-    pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh)
+    pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
     mask, origin = voxelize(lumen.mesh, pitch, pad=3)
     if not mask.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")

@@ -1321,7 +1321,7 @@ def extract_centerline(
     if geometry is not None and geometry.lumen is lumen and s.pitch_mm is None and s.max_voxels == default.max_voxels:
         geo = geometry  # built by lumen_geometry(lumen) with the same automatic pitch
     else:
-        geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels))
+        geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm))
     pitch = geo.pitch_mm
     spacing = s.spacing_mm or wall_spacing(pitch)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).

@@ -123,6 +123,26 @@ def test_faces_written_twice_are_dropped_and_named(y_junction):
     assert (len(cl.endpoints), len(cl.junctions)) == (3, 1)
 
 
+def test_an_obliquely_cut_open_vessel_keeps_the_pitch_of_its_channel():
+    # A 4 mm tube open at both ends, one end cut at about 50 degrees (as a hand-trimmed vessel
+    # is). The fan that caps that cut meets the wall at an acute angle, and the balls in that
+    # wedge once set the thinnest channel: 0.4 mm instead of 4 mm, a 0.08 mm pitch and 5 s.
+    c = trimesh.creation.cylinder(radius=2.0, height=40.0, sections=48)
+    v = np.asarray(c.vertices).copy()
+    on_axis = np.hypot(v[:, 0], v[:, 1]) < 1e-9
+    keep = ~on_axis[np.asarray(c.faces)].any(axis=1)  # drop the two cap fans: an open tube
+    low = v[:, 2] < -19.0
+    v[low, 2] += 1.2 * v[low, 0]  # the lower rim now runs from z = -22.4 to -17.6
+    open_tube = trimesh.Trimesh(v, np.asarray(c.faces)[keep], process=False)
+    lumen = prepare_lumen(open_tube, "oblique.stl")
+    assert len(lumen.open_ends_mm) == 2
+    assert 2 * 2.0 * 0.9 < thinnest_diameter(lumen.mesh, open_ends_mm=lumen.open_ends_mm) <= 2 * 2.0 * 1.01
+    cl = extract_centerline(lumen)
+    assert cl.pitch_mm > 0.7  # a fifth of the 4 mm channel, as for the closed tube
+    assert (len(cl.endpoints), len(cl.junctions)) == (2, 0)
+    assert all(cl.graph.nodes[e]["open_end"] for e in cl.endpoints)
+
+
 def test_two_faces_crossing_far_apart_are_found_and_adjacent_ones_are_not():
     a = trimesh.creation.box([10.0, 10.0, 10.0])
     assert len(self_intersections(a.vertices, a.faces)) == 0
