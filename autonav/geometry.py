@@ -121,38 +121,108 @@ def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     return m, repairs
 
 
-def _cap_holes(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, FloatArray]:
-    """Close every boundary loop with a fan around its centroid."""
-    edges = mesh.edges_sorted
-    groups = trimesh.grouping.group_rows(edges, require_count=1)
-    if len(groups) == 0:
-        return mesh, np.zeros((0, 3))
-    boundary = mesh.edges[groups]
-    import networkx as nx
+# A hole whose rim faces lie, on average, within about 30 degrees of its cap's plane is a gap
+# in a wall (a missing face), not a cut through the lumen: around a cut the rim's normals turn
+# all the way round the lumen (mean |cos| = 2/pi sin(tilt) <= 0.64, even for a 90-degree tilt).
+_PINHOLE_COS = 0.85
 
-    g = nx.Graph()
-    g.add_edges_from(boundary.tolist())
-    if any(d != 2 for _, d in g.degree()):
-        raise NonWatertightMeshError("mesh has holes whose edges do not form simple loops; it cannot be capped")
-    verts: list[np.ndarray] = [np.asarray(mesh.vertices)]
-    faces: list[np.ndarray] = [np.asarray(mesh.faces)]
-    centers = []
-    n = len(mesh.vertices)
-    # Orient each fan with the loop direction as the existing faces traverse it.
-    directed = {(int(a), int(b)) for a, b in boundary}
-    for comp in nx.connected_components(g):
-        cyc = [e[0] for e in nx.find_cycle(g.subgraph(comp))]
-        if (cyc[0], cyc[1]) in directed:
-            cyc = cyc[::-1]
-        c = mesh.vertices[cyc].mean(axis=0)
-        centers.append(c)
+
+@dataclass(frozen=True)
+class _Caps:
+    """What closing a surface's holes did: fan centres (mm) of open ends and of pinholes."""
+
+    mesh: trimesh.Trimesh
+    open_ends_mm: FloatArray
+    pinholes_mm: FloatArray
+    pinhole_size_mm: float  # widest pinhole's largest rim-to-centre distance x 2
+
+
+def _boundary_loops(mesh: trimesh.Trimesh) -> list[list[int]]:
+    """The surface's holes as closed vertex loops, each in the direction its faces walk it.
+
+    Built from the directed boundary edges (each walked once, by its one face): from a vertex
+    where a hole's rim touches itself (two holes meeting at a vertex, a figure-eight) the walk
+    takes one of the outgoing edges, which splits the rim into simple loops.
+
+    Raises
+    ------
+    NonWatertightMeshError
+        Where the boundary edges do not close into loops (an edge shared by three faces).
+    """
+    groups = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    if len(groups) == 0:
+        return []
+    edges = np.asarray(mesh.edges)[groups]
+    out: dict[int, list[int]] = {}
+    for a, b in edges.tolist():
+        out.setdefault(a, []).append(b)
+    ins = np.bincount(edges[:, 1], minlength=len(mesh.vertices))
+    outs = np.bincount(edges[:, 0], minlength=len(mesh.vertices))
+    if np.any(ins != outs):
+        raise NonWatertightMeshError("mesh has holes whose edges do not form closed loops; it cannot be capped")
+    loops: list[list[int]] = []
+    for a0 in sorted(out):
+        while out[a0]:
+            path, at = [a0], {a0: 0}
+            v = out[a0].pop()
+            while True:
+                if v in at:  # back at a vertex of this walk: what lies between is one simple loop
+                    i = at[v]
+                    loops.append(path[i:])
+                    for u in path[i + 1 :]:
+                        del at[u]
+                    del path[i + 1 :]
+                    if v == a0 and len(path) == 1:
+                        break
+                else:
+                    at[v] = len(path)
+                    path.append(v)
+                if not out.get(v):
+                    raise NonWatertightMeshError(
+                        "mesh has holes whose edges do not form closed loops; it cannot be capped"
+                    )
+                v = out[v].pop()
+    return loops
+
+
+def _cap_holes(mesh: trimesh.Trimesh) -> _Caps:
+    """Close every hole with a fan around its centroid; open ends and pinholes told apart.
+
+    A fan's faces walk its loop against the rim faces, so the closed surface keeps their winding.
+    """
+    loops = _boundary_loops(mesh)
+    if not loops:
+        return _Caps(mesh, np.zeros((0, 3)), np.zeros((0, 3)), 0.0)
+    v = np.asarray(mesh.vertices)
+    face_of_edge = {}
+    f = np.asarray(mesh.faces)
+    for k, (a, b) in enumerate(np.asarray(mesh.edges).tolist()):
+        face_of_edge[(a, b)] = k // 3
+    normals = np.asarray(mesh.face_normals)
+    verts: list[np.ndarray] = [v]
+    faces: list[np.ndarray] = [f]
+    ends, pins = [], []
+    size = 0.0
+    n = len(v)
+    for loop in loops:
+        ring = np.array(loop)
+        c = v[ring].mean(axis=0)
         verts.append(c[None])
-        loop = np.array(cyc + [cyc[0]])
-        fan = np.column_stack([loop[:-1], loop[1:], np.full(len(cyc), n)])
+        nxt = np.roll(ring, -1)
+        fan = np.column_stack([nxt, ring, np.full(len(ring), n)])  # against the rim's direction
         faces.append(fan)
         n += 1
+        tri = np.stack([v[nxt], v[ring], np.broadcast_to(c, (len(ring), 3))], axis=1)
+        cap_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).sum(axis=0)
+        rim = normals[[face_of_edge[(int(a), int(b))] for a, b in zip(ring, nxt, strict=True)]]
+        cos = float(np.mean(np.abs(rim @ (cap_n / max(float(np.linalg.norm(cap_n)), 1e-300)))))
+        if cos > _PINHOLE_COS:
+            pins.append(c)
+            size = max(size, 2.0 * float(np.linalg.norm(v[ring] - c, axis=1).max()))
+        else:
+            ends.append(c)
     capped = trimesh.Trimesh(np.vstack(verts), np.vstack(faces), process=False)
-    return capped, np.array(centers)
+    return _Caps(capped, np.array(ends).reshape(-1, 3), np.array(pins).reshape(-1, 3), size)
 
 
 def _describe_holes(mesh: trimesh.Trimesh) -> str:
@@ -362,13 +432,23 @@ def prepare_lumen(
         if not s.is_watertight and not cap_open_ends:
             raise NonWatertightMeshError(f"{source}: lumen is not watertight ({_describe_holes(s)})")
         if not s.is_watertight:
+            # Consistent winding first, so that every hole's rim is walked one way round.
+            if not s.is_winding_consistent and wind_consistently(s):
+                repairs.append("made face winding consistent")
             try:
-                s, caps = _cap_holes(s)
+                closed = _cap_holes(s)
             except NonWatertightMeshError as exc:
                 raise NonWatertightMeshError(f"{source}: {exc} ({_describe_holes(s)})") from None
-            if len(caps):
-                open_ends = np.vstack([open_ends, caps])
-                repairs.append(f"capped {len(caps)} open end(s)")
+            s = closed.mesh
+            if len(closed.open_ends_mm):
+                open_ends = np.vstack([open_ends, closed.open_ends_mm])
+                repairs.append(f"capped {len(closed.open_ends_mm)} open end(s)")
+            if len(closed.pinholes_mm):
+                p = closed.pinholes_mm[0]
+                repairs.append(
+                    f"closed {len(closed.pinholes_mm)} hole(s) in the wall, up to {closed.pinhole_size_mm:.2f} mm"
+                    f" across (one near ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm); not open ends"
+                )
             if not s.is_watertight:
                 raise NonWatertightMeshError(
                     f"{source}: lumen is not closed and cannot be capped ({_describe_holes(s)})"

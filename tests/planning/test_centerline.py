@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from autonav.errors import NonWatertightMeshError, SelfIntersectingMeshError, SettingsError
-from autonav.geometry import prepare_lumen
+from autonav.geometry import _boundary_loops, prepare_lumen
 from autonav.planning.centerline import CenterlineSettings, extract_centerline
 from autonav.planning.compare import score_against_pieces, score_against_polylines
 from autonav.world import TruthPiece, worlds_dir
@@ -184,7 +184,7 @@ def test_self_intersecting_shell_is_refused_with_the_place():
     assert abs(xyz[2] + 5.0) < 1e-6 and abs(xyz[0]) <= 10 and abs(xyz[1]) <= 10
 
 
-def test_non_closable_mesh_is_refused(straight_tube):
+def _bow_tie(straight_tube: trimesh.Trimesh) -> trimesh.Trimesh:
     m = straight_tube.copy()
     m.merge_vertices()
     # Remove the faces around two vertices that share a face: the hole's boundary is not a simple loop.
@@ -207,8 +207,37 @@ def test_non_closable_mesh_is_refused(straight_tube):
         keep2 = np.ones(len(e), bool)
         keep2[far[0]] = False
         torn = trimesh.Trimesh(torn.vertices, e[keep2], process=False)
-    with pytest.raises(NonWatertightMeshError):
-        prepare_lumen(torn)
+    return torn
+
+
+def test_a_hole_whose_rim_touches_itself_is_closed_as_simple_loops(straight_tube):
+    torn = _bow_tie(straight_tube)
+    assert not torn.is_watertight
+    lumen = prepare_lumen(torn)
+    assert lumen.mesh.is_watertight and lumen.mesh.is_winding_consistent
+    assert abs(lumen.mesh.volume - straight_tube.volume) < 0.02 * straight_tube.volume
+
+
+def test_a_rim_walked_both_ways_cannot_be_closed():
+    # Two faces on an edge, wound against each other and left so (no consistent winding is
+    # taken here): vertex 0 starts two rim edges and ends none, so no loop closes.
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    m = trimesh.Trimesh(v, np.array([[0, 1, 2], [0, 3, 2]]), process=False)
+    with pytest.raises(NonWatertightMeshError, match="do not form closed loops"):
+        _boundary_loops(m)
+
+
+def test_faces_wound_against_each_other_beside_a_hole_are_closed(straight_tube):
+    m = straight_tube.copy()
+    m.merge_vertices()
+    f = m.faces.copy()
+    hole = np.zeros(len(f), bool)
+    hole[[5]] = True
+    at = np.flatnonzero((f == f[5, 0]).any(axis=1) & ~hole)
+    f[at[:2]] = f[at[:2], ::-1]  # two of the hole's neighbours turned over
+    lumen = prepare_lumen(trimesh.Trimesh(m.vertices, f[~hole], process=False))
+    assert lumen.mesh.is_watertight and lumen.mesh.is_winding_consistent
+    assert abs(lumen.mesh.volume - straight_tube.volume) < 0.02 * straight_tube.volume
 
 
 def test_settings_are_validated():

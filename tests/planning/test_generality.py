@@ -143,6 +143,30 @@ def test_an_obliquely_cut_open_vessel_keeps_the_pitch_of_its_channel():
     assert all(cl.graph.nodes[e]["open_end"] for e in cl.endpoints)
 
 
+def test_a_pinhole_in_the_wall_is_closed_but_is_no_open_end():
+    # A 40 mm tube open at both ends, and one face missing from its side wall near x = 20 (a
+    # segmentation's pinhole). Read as a third open end, it once pulled the nearest end node
+    # 18 mm along the tube onto the wall.
+    m = to_mesh(tube((0, 0, 0), (40, 0, 0), 2.0).refine_to_length(1.0))
+    m.merge_vertices()
+    n = np.asarray(m.face_normals)
+    cen = np.asarray(m.triangles_center)
+    ends = np.abs(n[:, 0]) > 0.9
+    side = np.flatnonzero(~ends)
+    pin = side[np.argmin(np.abs(cen[side, 0] - 20.0))]
+    keep = ~ends
+    keep[pin] = False
+    lumen = prepare_lumen(trimesh.Trimesh(m.vertices, m.faces[keep], process=False), "pinhole.stl")
+    assert lumen.mesh.is_watertight
+    assert sorted(np.round(lumen.open_ends_mm[:, 0]).tolist()) == [0.0, 40.0]
+    assert any(r.startswith("closed 1 hole(s) in the wall") for r in lumen.repairs)
+    cl = extract_centerline(lumen)
+    assert (len(cl.endpoints), len(cl.junctions)) == (2, 0)
+    xs = sorted(float(cl.graph.nodes[e]["position_mm"][0]) for e in cl.endpoints)
+    assert abs(xs[0]) < 0.1 and abs(xs[1] - 40.0) < 0.1
+    assert all(cl.graph.nodes[e]["open_end"] for e in cl.endpoints)
+
+
 def test_two_faces_crossing_far_apart_are_found_and_adjacent_ones_are_not():
     a = trimesh.creation.box([10.0, 10.0, 10.0])
     assert len(self_intersections(a.vertices, a.faces)) == 0
