@@ -362,6 +362,22 @@ def wind_consistently(mesh: trimesh.Trimesh) -> bool:
     return True
 
 
+def _all_debris(shells: list[trimesh.Trimesh], inner: list[int]) -> bool:
+    """Whether every inner shell is a speck inside a lumen rather than a phantom block's channel.
+
+    A block's channels run through it (their extent a good share of the block's); a closed
+    bubble that a segmentation left inside a vessel is small against it. Each inner shell under
+    a tenth of the outer shells' largest extent and all of them under 1 % of their volume.
+    """
+    outer = [s for i, s in enumerate(shells) if i not in set(inner)]
+    if not outer:
+        return False
+    size = max(float(np.max(s.extents)) for s in outer)
+    vol = sum(abs(float(s.volume)) for s in outer)
+    small = all(float(np.max(shells[i].extents)) < 0.1 * size for i in inner)
+    return small and sum(abs(float(shells[i].volume)) for i in inner) < 0.01 * vol
+
+
 def _fixed(m: trimesh.Trimesh) -> trimesh.Trimesh:
     c = m.copy()
     if c.volume < 0:
@@ -419,6 +435,13 @@ def prepare_lumen(
     open_ends = np.zeros((0, 3))
     if cavity is None:
         inner = _inner_shells(shells) if len(shells) > 1 else []
+        if inner and _all_debris(shells, inner):
+            repairs.append(
+                f"dropped {len(inner)} small closed shell(s) inside the lumen ({sum(len(shells[i].faces) for i in inner)}"
+                " faces; under a tenth of its size, so no phantom's channels)"
+            )
+            shells = [s for i, s in enumerate(shells) if i not in set(inner)]
+            inner = []
         cavity = bool(inner)
     else:
         inner = _inner_shells(shells) if cavity else []

@@ -167,6 +167,24 @@ def test_a_pinhole_in_the_wall_is_closed_but_is_no_open_end():
     assert all(cl.graph.nodes[e]["open_end"] for e in cl.endpoints)
 
 
+def test_a_speck_inside_a_lumen_is_dropped_and_a_blocks_channel_is_still_its_cavity():
+    # A closed 1 mm bubble inside a 60 mm tube (left by a segmentation) once made the tube read
+    # as a phantom block and the bubble as its channel.
+    tubem = to_mesh(tube((0, 0, 0), (60, 0, 0), 4.0))
+    bubble = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    bubble.apply_translation([30.0, 0.0, 0.0])
+    lumen = prepare_lumen(trimesh.util.concatenate([tubem, bubble]), "speck.stl")
+    assert abs(lumen.mesh.volume - tubem.volume) < 1e-6 * tubem.volume
+    assert any(r.startswith("dropped 1 small closed shell(s) inside the lumen") for r in lumen.repairs)
+    # A block with one channel through it: the channel is the lumen.
+    block = to_mesh(
+        mf.Manifold.cube((70.0, 20.0, 20.0), center=True).translate((30.0, 0.0, 0.0)) - tube((0, 0, 0), (60, 0, 0), 4.0)
+    )
+    cav = prepare_lumen(block, "block.stl")
+    assert abs(cav.mesh.volume - tubem.volume) < 1e-3 * tubem.volume
+    assert any("inner shell" in r for r in cav.repairs)
+
+
 def test_two_faces_crossing_far_apart_are_found_and_adjacent_ones_are_not():
     a = trimesh.creation.box([10.0, 10.0, 10.0])
     assert len(self_intersections(a.vertices, a.faces)) == 0
