@@ -751,11 +751,12 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     """Deterministic points on the surface, about ``spacing_mm`` apart, (n, 3) mm.
 
     Each triangle gets a barycentric grid sized by its longest edge and its height,
-    so long sliver faces of CAD meshes are covered without subdividing them. Each point is
-    kept once: a grid's top row collapses onto its apex and neighbours share edges, and those
-    copies (55-65 % of the points on swept tubes, cones and trees) only slowed every k-d tree
-    query deep in the lumen. With ``return_faces`` also the face of each point, (n,) int (for a
-    point shared by several faces, one of them).
+    so long sliver faces of CAD meshes are covered without subdividing them. A grid's top row
+    collapses onto its apex: the apex is kept once (its ``nu + 1`` copies were 40-50 % of the
+    points on the sliver faces of swept tubes, cones and trees, and slowed every k-d tree query
+    deep in the lumen). Points on an edge stay once per face that has it, so the faces of a
+    point's nearest samples include every face beside it. With ``return_faces`` also the face
+    of each point, (n,) int.
     """
     tri = mesh.triangles
     e = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
@@ -781,14 +782,7 @@ def surface_samples(mesh: trimesh.Trimesh, spacing_mm: float, return_faces: bool
     u = (i / nu[ti]) * (1 - v)
     pts = np.vstack([a[ti] + u[:, None] * (b[ti] - a[ti]) + v[:, None] * (c[ti] - a[ti]), c])
     ti = np.concatenate([ti, np.arange(len(tri))])
-    # One point per cell of 2**-20 of the extent (1e-4 mm for a 100 mm lumen): the copies differ
-    # by rounding only; 21 bits an axis fit one int64 key.
-    lo = pts.min(axis=0)
-    cell = max(float(np.ptp(pts, axis=0).max()), 1e-9) * 2.0**-20
-    q = np.round((pts - lo) / cell).astype(np.int64)
-    _, first = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_index=True)
-    first.sort()
-    return (pts[first], ti[first]) if return_faces else pts[first]
+    return (pts, ti) if return_faces else pts
 
 
 class CoarseWalls:
