@@ -106,19 +106,40 @@ def _merge(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[str]]:
     if collapsed.any():
         m.update_faces(~collapsed)
         repairs.append(f"removed {int(collapsed.sum())} faces that repeat a vertex")
-    # A face written twice (STL soups, concatenated exports) makes its edges look shared by four
-    # faces, so the surface would read as not closed: one copy is kept, either winding.
-    f = np.sort(np.asarray(m.faces, np.int64), axis=1)
-    if len(m.vertices) < 2**21:  # one int64 key a face: a 1-D sort, ten times a row-wise one
-        _, first = np.unique((f[:, 0] << 42) | (f[:, 1] << 21) | f[:, 2], return_index=True)
-    else:
-        _, first = np.unique(f, axis=0, return_index=True)
-    if len(first) < len(f):
-        keep = np.zeros(len(f), bool)
-        keep[first] = True
-        m.update_faces(keep)
-        repairs.append(f"removed {len(f) - len(first)} duplicated faces")
+    # A face written twice (STL soups, concatenated exports) walks its edges twice the same way,
+    # which no closed surface does: one copy is kept. Two faces on the same vertices wound against
+    # each other can be a zero-volume fold of a closed surface (boolean engines emit them), so one
+    # of such a pair goes only where that closes the surface.
+    f = np.asarray(m.faces, np.int64)
+    same = _duplicates(_rotated(f))
+    if same.any():
+        m.update_faces(~same)
+        repairs.append(f"removed {int(same.sum())} duplicated faces")
+    twin = _duplicates(np.sort(np.asarray(m.faces, np.int64), axis=1))
+    if twin.any() and not m.is_watertight:
+        trial = m.copy()
+        trial.update_faces(~twin)
+        if trial.is_watertight:
+            m = trial
+            repairs.append(f"removed {int(twin.sum())} faces that repeat another one wound the other way")
     return m, repairs
+
+
+def _rotated(f: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Each face's vertex cycle started at its smallest index (the same face, the same row)."""
+    k = np.argmin(f, axis=1)
+    return np.take_along_axis(f, (k[:, None] + np.arange(3)[None]) % 3, axis=1)
+
+
+def _duplicates(rows: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Rows that repeat an earlier row, (m,) bool."""
+    if len(rows) and rows.max() < 2**21:  # one int64 key a row: a 1-D sort, ten times a row-wise one
+        _, first = np.unique((rows[:, 0] << 42) | (rows[:, 1] << 21) | rows[:, 2], return_index=True)
+    else:
+        _, first = np.unique(rows, axis=0, return_index=True)
+    dup = np.ones(len(rows), bool)
+    dup[first] = False
+    return dup
 
 
 # A hole whose rim faces lie, on average, within about 30 degrees of its cap's plane is a gap

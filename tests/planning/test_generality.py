@@ -118,7 +118,8 @@ def test_faces_written_twice_are_dropped_and_named(y_junction):
     lumen = prepare_lumen(mesh, "twice.stl")
     assert lumen.mesh.is_watertight and len(lumen.mesh.faces) == len(f)
     assert abs(lumen.mesh.volume - y_junction.volume) < 1e-9 * y_junction.volume
-    assert "removed 20 duplicated faces" in lumen.repairs
+    assert "removed 15 duplicated faces" in lumen.repairs  # written twice the same way
+    assert "removed 5 faces that repeat another one wound the other way" in lumen.repairs
     cl = extract_centerline(lumen)
     assert (len(cl.endpoints), len(cl.junctions)) == (3, 1)
 
