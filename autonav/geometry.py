@@ -215,10 +215,11 @@ def _cap_holes(mesh: trimesh.Trimesh) -> _Caps:
     if not loops:
         return _Caps(mesh, np.zeros((0, 3)), np.zeros((0, 3)), 0.0)
     v = np.asarray(mesh.vertices)
-    face_of_edge = {}
     f = np.asarray(mesh.faces)
-    for k, (a, b) in enumerate(np.asarray(mesh.edges).tolist()):
-        face_of_edge[(a, b)] = k // 3
+    rim_edges = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)  # rows of mesh.edges
+    face_of_edge = {
+        (a, b): k // 3 for (a, b), k in zip(np.asarray(mesh.edges)[rim_edges].tolist(), rim_edges.tolist(), strict=True)
+    }
     normals = np.asarray(mesh.face_normals)
     verts: list[np.ndarray] = [v]
     faces: list[np.ndarray] = [f]
@@ -322,7 +323,7 @@ def wind_consistently(mesh: trimesh.Trimesh) -> bool:
 
     A breadth-first 2-colouring of the faces over their shared edges, in array operations:
     trimesh's ``repair.fix_winding`` walks the same tree one face pair at a time in Python
-    (2.5 s for a 19k-face tube with its caps wound the other way, minutes at 200k faces). Each
+    (2.0 s for a 19k-face tube with its caps wound the other way, about a minute at 460k faces). Each
     connected piece keeps the winding of its first face; the caller turns inside out what then
     encloses a negative volume. Faces are reversed as trimesh does (``[a, b, c] -> [c, b, a]``).
 
@@ -354,7 +355,7 @@ def wind_consistently(mesh: trimesh.Trimesh) -> bool:
     key = lo * n + hi
     order_key = np.argsort(key)
     parent = np.full(n, -1, np.int64)
-    n_comp, label = connected_components(graph, directed=False)
+    _, label = connected_components(graph, directed=False)
     roots = np.unique(label, return_index=True)[1]
     for root in roots:
         _, pred = breadth_first_order(graph, int(root), directed=False, return_predecessors=True)

@@ -1,7 +1,7 @@
 """Lumens made outside the benchmark's generators: the centerline's topology, time and repairs.
 
 Run: ``python experiments/centerline_outside.py [--out experiments/out/centerline_outside]
-[--cases NAME,...]``
+[--cases "NAME;NAME"]``
 
 Each mesh is built here by other means than ``autonav.worldgen`` (manifold3d unions of
 capsules, trimesh primitives, hand-swept tubes) and in the forms a user's file takes: mixed or
@@ -282,10 +282,10 @@ def _cases() -> dict[str, tuple[Callable[[], trimesh.Trimesh], tuple[int, int, i
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("experiments/out/centerline_outside"))
-    ap.add_argument("--cases", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--cases", default="", help="case names separated by ; (default: all)")
     args = ap.parse_args()
     cases = _cases()
-    names = [c.strip() for c in args.cases.split(",") if c.strip()] or list(cases)
+    names = [c.strip() for c in args.cases.split(";") if c.strip()] or list(cases)
     rows = []
     bad = 0
     print(f"{'case':32s} {'faces':>7s}  ends  junc loops  {'pitch mm':>8s} {'s':>6s}  repairs")

@@ -1419,7 +1419,7 @@ def extract_centerline(
         fp = np.vstack([w[1][w[3]] for w in work])
         ft = np.vstack([w[2][w[3]] for w in work])
         stops = np.cumsum([int(w[3].sum()) for w in work])
-        spans = list(zip((stops - np.diff(np.concatenate([[0], stops]))).tolist(), stops.tolist(), strict=True))
+        spans = list(zip(np.concatenate([[0], stops[:-1]]).tolist(), stops.tolist(), strict=True))
         if side is not None:
             # Flat channel: centre between the side walls in the x-y plane, then between floor and ceiling.
             fp = _ridge_ascent(side, fp, ft, 0.5 * pitch, s.refine_iterations, inside=geo.sdf)
