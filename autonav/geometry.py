@@ -158,8 +158,9 @@ class _Caps:
     pinhole_size_mm: float  # widest pinhole's largest rim-to-centre distance x 2
 
 
-def _boundary_loops(mesh: trimesh.Trimesh) -> list[list[int]]:
-    """The surface's holes as closed vertex loops, each in the direction its faces walk it.
+def _boundary_loops(mesh: trimesh.Trimesh) -> tuple[list[list[int]], dict[tuple[int, int], int]]:
+    """The surface's holes as closed vertex loops, each in the direction its faces walk it, and
+    the face that walks each rim edge ``(a, b)``.
 
     Built from the directed boundary edges (each walked once, by its one face): from a vertex
     where a hole's rim touches itself (two holes meeting at a vertex, a figure-eight) the walk
@@ -170,10 +171,11 @@ def _boundary_loops(mesh: trimesh.Trimesh) -> list[list[int]]:
     NonWatertightMeshError
         Where the boundary edges do not close into loops (an edge shared by three faces).
     """
-    groups = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    groups = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)  # rows of mesh.edges
     if len(groups) == 0:
-        return []
+        return [], {}
     edges = np.asarray(mesh.edges)[groups]
+    face_of = {(a, b): k // 3 for (a, b), k in zip(edges.tolist(), groups.tolist(), strict=True)}
     out: dict[int, list[int]] = {}
     for a, b in edges.tolist():
         out.setdefault(a, []).append(b)
@@ -203,7 +205,7 @@ def _boundary_loops(mesh: trimesh.Trimesh) -> list[list[int]]:
                         "mesh has holes whose edges do not form closed loops; it cannot be capped"
                     )
                 v = out[v].pop()
-    return loops
+    return loops, face_of
 
 
 def _cap_holes(mesh: trimesh.Trimesh) -> _Caps:
@@ -211,15 +213,11 @@ def _cap_holes(mesh: trimesh.Trimesh) -> _Caps:
 
     A fan's faces walk its loop against the rim faces, so the closed surface keeps their winding.
     """
-    loops = _boundary_loops(mesh)
+    loops, face_of_edge = _boundary_loops(mesh)
     if not loops:
         return _Caps(mesh, np.zeros((0, 3)), np.zeros((0, 3)), 0.0)
     v = np.asarray(mesh.vertices)
     f = np.asarray(mesh.faces)
-    rim_edges = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)  # rows of mesh.edges
-    face_of_edge = {
-        (a, b): k // 3 for (a, b), k in zip(np.asarray(mesh.edges)[rim_edges].tolist(), rim_edges.tolist(), strict=True)
-    }
     normals = np.asarray(mesh.face_normals)
     verts: list[np.ndarray] = [v]
     faces: list[np.ndarray] = [f]

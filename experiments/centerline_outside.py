@@ -105,6 +105,16 @@ def _flip(mesh: trimesh.Trimesh, share: float, seed: int) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(mesh.vertices), f, process=False)
 
 
+def _soup(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Every face with its own three vertices (an STL file's vertex soup)."""
+    return trimesh.Trimesh(m.triangles.reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3), process=False)
+
+
+def _twice(m: trimesh.Trimesh, k: int) -> trimesh.Trimesh:
+    """The first k faces written a second time."""
+    return trimesh.Trimesh(m.vertices, np.vstack([m.faces, m.faces[:k]]), process=False)
+
+
 def _y() -> trimesh.Trimesh:
     return _tm(
         _capsule((0, 0, 0), (30, 0, 0), 2.5)
@@ -255,16 +265,8 @@ def _cases() -> dict[str, tuple[Callable[[], trimesh.Trimesh], tuple[int, int, i
         ),
         "Y, mixed winding (40 %)": (lambda: _flip(_y(), 0.4, 0), (3, 1, 0)),
         "Y, inside out": (lambda: _flip(_y(), 1.0, 0), (3, 1, 0)),
-        "Y, vertex soup": (
-            lambda: trimesh.Trimesh(
-                _y().triangles.reshape(-1, 3), np.arange(3 * len(_y().faces)).reshape(-1, 3), process=False
-            ),
-            (3, 1, 0),
-        ),
-        "Y, 50 faces written twice": (
-            lambda: trimesh.Trimesh(_y().vertices, np.vstack([_y().faces, _y().faces[:50]]), process=False),
-            (3, 1, 0),
-        ),
+        "Y, vertex soup": (lambda: _soup(_y()), (3, 1, 0)),
+        "Y, 50 faces written twice": (lambda: _twice(_y(), 50), (3, 1, 0)),
         "Y in metres": (lambda: _y().apply_scale(0.001), (3, 1, 0)),
         "Y 1e5 mm from the origin": (lambda: _y().apply_translation([1e5, -2e5, 3e4]), (3, 1, 0)),
         "open tube, oblique cut": (_open_oblique, (2, 0, 0)),
