@@ -197,6 +197,15 @@ class Candidate:
         Contrast-to-noise ratio measured in the image (positive: darker than its ring).
     accepted : bool
         Whether the evidence suffices for it to be the robot.
+    roundness : float
+        Of four directions through it, the least contrast against both neighbours over the
+        greatest, 0..1 (a disc about 1, a rod near 0).
+    elongation : float
+        sqrt of the ratio of the principal second moments of its half-maximum region (1: round).
+    length_px : float
+        That region's extent along its major axis, px.
+    extended : bool
+        The region runs on past 6 radii: part of something larger (a wire, a bone's rim).
     """
 
     center_px: FloatArray
@@ -205,6 +214,10 @@ class Candidate:
     presence: float
     cnr: float
     accepted: bool
+    roundness: float = 1.0
+    elongation: float = 1.0
+    length_px: float = 0.0
+    extended: bool = False
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -214,6 +227,10 @@ class Candidate:
             "presence": round(float(self.presence), 4),
             "cnr": round(float(self.cnr), 2),
             "accepted": bool(self.accepted),
+            "roundness": round(float(self.roundness), 3),
+            "elongation": round(float(self.elongation), 2),
+            "length_px": round(float(self.length_px), 1),
+            "extended": bool(self.extended),
         }
 
 

@@ -118,6 +118,11 @@ def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]
                 "size_ratio": None if hint == "default" else c.radius_px / hint_px,
                 "robot": robot_here,
                 "error_px": err,
+                "radius_px": c.radius_px,
+                "roundness": c.roundness,
+                "elongation": c.elongation,
+                "length_px": c.length_px,
+                "extended": c.extended,
             }
         )
     return {"seed": seed, "kind": None if empty else kind, "radius_px": radius_px, "cnr": cnr, "ms": ms, "cands": cands}

@@ -94,13 +94,14 @@ class CascadeSettings:
     radius_known: bool = False
     invert: bool = False
     proposal_scale: float = 1.0
+    net_proposals: bool = True
     presence_threshold: float = 0.8
     presence_floor: float = 0.05
     cnr_accept: float = 4.0
     cnr_min: float = 0.5
     max_candidates: int = 6
     model_path: Path | None = None
-    scales: tuple[float, ...] = field(default=(0.5, 0.7, 1.0, 1.4, 2.0))
+    scales: tuple[float, ...] = field(default=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0))
     calibration: Calibration | str | None = "beside"
 
     def __post_init__(self) -> None:
@@ -123,45 +124,115 @@ class CascadeSettings:
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """The probability that a candidate is the robot, from its evidence (a logistic fit).
-
-    p = sigmoid(c0 + c1 u + c2 v + c3 u v + c4 s), u = logit(presence) clipped to [-10, 10],
-    v = log(max(CNR, 0.1)), s = |log2(candidate radius / the robot's radius)| (0 at the
-    robot's size, 1 at half or twice it) where the user gave the robot's radius, 0 where not (a
-    guessed size says nothing: a small bead and a fiducial ball look alike). Fitted on
-    candidates of acquisition chains the net never saw (``experiments/detector_calibrate.py``);
-    a candidate is accepted at ``threshold``.
+class Shape:
+    """A dark blob's shape, measured on the frame around it (no learned part).
 
     Attributes
     ----------
-    coef : (5,) float
-        c0..c4.
+    roundness : float
+        Of the four directions through the blob, the least contrast against both neighbours
+        over the greatest, 0..1: about 1 for a disc, near 0 for a rod or a line.
+    elongation : float
+        sqrt of the ratio of the principal second moments of the blob's half-maximum region (1: round).
+    length_px : float
+        The region's extent along its major axis (4 sigma), px of the frame.
+    extended : bool
+        The region reaches past 10 radii around the blob: part of something larger (a wire, a
+        bone's rim, a channel).
+    """
+
+    roundness: float
+    elongation: float
+    length_px: float
+    extended: bool
+
+
+FEATURES = (
+    "bias",
+    "logit_presence",
+    "log_cnr",
+    "logit_presence_x_log_cnr",
+    "size_octaves",
+    "roundness",
+    "log_elongation",
+    "log_length_over_radius",
+    "extended",
+)
+
+
+def features(
+    presence: float, cnr: float, size_ratio: float | None = None, shape: Shape | None = None, radius_px: float = 1.0
+) -> FloatArray:
+    """A candidate's evidence as the calibration's inputs, in the order of :data:`FEATURES`.
+
+    u = logit(presence) clipped to [-10, 10]; v = log(max(CNR, 0.1)); the size term
+    |log2(candidate radius / the robot's radius)| where the user gave the robot's radius (0
+    where not: a guessed size says nothing); the shape terms from :class:`Shape` (a disc's
+    values where no shape was measured).
+    """
+    pr = min(max(presence, 1e-9), 1.0 - 1e-9)
+    u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
+    v = math.log(max(cnr, 0.1))
+    sz = 0.0 if size_ratio is None else abs(math.log2(max(size_ratio, 1e-3)))
+    sh = shape or Shape(1.0, 1.0, 2.0 * radius_px, False)
+    return np.array(
+        [
+            1.0,
+            u,
+            v,
+            u * v,
+            sz,
+            sh.roundness,
+            math.log(max(sh.elongation, 1.0)),
+            math.log1p(sh.length_px / max(radius_px, 0.5)),
+            float(sh.extended),
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The probability that a candidate is the robot, from its evidence (a logistic fit).
+
+    p = sigmoid(coef . :func:`features`): the net's presence, the CNR measured in the frame,
+    the size against the user's (if given), and the blob's shape (:class:`Shape`). Fitted on
+    candidates of acquisition chains the net never saw (``experiments/detector_calibrate.py``,
+    ``experiments/cascade_features.py``); a candidate is accepted at ``threshold``. A file
+    with five coefficients (before the shape terms) reads with the shape terms at 0.
+
+    Attributes
+    ----------
+    coef : (9,) float
+        One per name of :data:`FEATURES`.
     threshold : float
         Least probability of an accepted candidate, in (0, 1).
     source : str
         What it was fitted on (for the reader of the JSON).
     """
 
-    coef: tuple[float, float, float, float, float]
+    coef: tuple[float, ...]
     threshold: float
     source: str = ""
 
     def __post_init__(self) -> None:
-        if len(self.coef) != 5 or not all(math.isfinite(c) for c in self.coef):
-            raise SettingsError(f"calibration needs five finite coefficients, got {self.coef}")
+        if len(self.coef) == 5:  # written before the shape terms
+            object.__setattr__(self, "coef", tuple(self.coef) + (0.0,) * (len(FEATURES) - 5))
+        if len(self.coef) != len(FEATURES) or not all(math.isfinite(c) for c in self.coef):
+            raise SettingsError(f"calibration needs {len(FEATURES)} (or 5) finite coefficients, got {self.coef}")
         if not (0.0 < self.threshold < 1.0):
             raise SettingsError(f"calibration threshold must be in (0, 1), got {self.threshold}")
 
-    def probability(self, presence: float, cnr: float, size_ratio: float | None = None) -> float:
-        """P(robot) of a candidate: the net's ``presence`` (0..1), its ``cnr``, and its radius over
-        the robot's known radius (None: the robot's size is not known)."""
-        pr = min(max(presence, 1e-9), 1.0 - 1e-9)
-        u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
-        v = math.log(max(cnr, 0.1))
-        sz = 0.0 if size_ratio is None else abs(math.log2(max(size_ratio, 1e-3)))
-        c0, c1, c2, c3, c4 = self.coef
-        t = c0 + c1 * u + c2 * v + c3 * u * v + c4 * sz
+    def probability(
+        self,
+        presence: float,
+        cnr: float,
+        size_ratio: float | None = None,
+        shape: Shape | None = None,
+        radius_px: float = 1.0,
+    ) -> float:
+        """P(robot) of a candidate: the net's ``presence`` (0..1), its ``cnr``, its radius over the
+        robot's known radius (None: not known), its ``shape`` and ``radius_px`` (see :func:`features`)."""
+        t = float(np.dot(self.coef, features(presence, cnr, size_ratio, shape, radius_px)))
         return 1.0 / (1.0 + math.exp(-t)) if t > -50 else 0.0
 
     @classmethod
@@ -171,9 +242,11 @@ class Calibration:
 
         try:
             d = json.loads(Path(path).read_text())
-            c0, c1, c2, c3, c4 = (float(c) for c in d["coef"])  # five, or a ValueError
-            return cls((c0, c1, c2, c3, c4), float(d["threshold"]), str(d.get("source", "")))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            names = d.get("features")
+            if names is not None and tuple(names) != FEATURES[: len(names)]:
+                raise ValueError(f"features {names} are not {FEATURES}")
+            return cls(tuple(float(c) for c in d["coef"]), float(d["threshold"]), str(d.get("source", "")))
+        except (OSError, ValueError, KeyError, TypeError, SettingsError) as exc:
             raise SettingsError(f"{path}: not a cascade calibration ({type(exc).__name__}: {exc})") from None
 
 
@@ -222,12 +295,71 @@ def _lowpass(f: NDArray[Any], sigma: float) -> NDArray[np.float32]:
     return np.asarray(cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
 
 
+def _surround_contrast(g: NDArray[np.float32], d: int) -> tuple[NDArray[np.float32], float]:
+    """How much darker each px of ``g`` is than both of its neighbours ``d`` px away, in the best direction.
+
+    For each of four directions the lesser of the two opposite neighbours, less the px itself;
+    the greatest of the four. A blob or a short rod is darker than both sides across it; a step
+    edge (a bone's rim, an occluder's border) is not, in any direction, so it does not respond.
+    Returns the map and its noise unit (the robust std of a one-sided difference, from every
+    third px each way).
+    """
+    h, w = g.shape
+    pad = np.asarray(cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE), np.float32)
+
+    def at(dx: int, dy: int) -> NDArray[np.float32]:
+        return pad[d + dy : d + dy + h, d + dx : d + dx + w]
+
+    e = int(round(d / math.sqrt(2.0)))
+    best = np.minimum(at(d, 0), at(-d, 0))
+    for dx, dy in ((0, d), (e, e), (e, -e)):
+        best = np.maximum(best, np.minimum(at(dx, dy), at(-dx, -dy)))
+    resp = best - g
+    one = (at(d, 0) - g)[::3, ::3]
+    noise = float(np.median(np.abs(one - np.median(one)))) * 1.4826 + 1e-6
+    return np.asarray(resp, np.float32), noise
+
+
+_SEARCH_RZ = 3.0  # px: each size is searched on a copy where the blob is this big
+_EXTENDED_WEIGHT = 0.2  # a peak on a line or a rim ranks as a blob of a fifth of its response
+
+
+def _region_centre(resp: NDArray[np.float32], x: int, y: int, v: float, rz: float) -> tuple[float, float] | None:
+    """The response-weighted centroid of the peak's half-maximum region (px of ``resp``).
+
+    A disc's region is a disc around its peak; an elongated robot (a helix seen from the side)
+    has its strongest response anywhere along its body, and the centroid of the region puts
+    the candidate at the middle of it. A region that reaches the edge of the window around
+    the peak (10 radii) is part of something larger (a wire, a bone's rim, a channel): None.
+    """
+    h, w = resp.shape
+    R = int(math.ceil(10.0 * rz)) + 2
+    x0, x1, y0, y1 = max(0, x - R), min(w, x + R + 1), max(0, y - R), min(h, y + R + 1)
+    win = resp[y0:y1, x0:x1]
+    above = (win >= 0.5 * v).astype(np.uint8)
+    _, lab = cv2.connectedComponents(above, connectivity=8)
+    reg = lab == lab[y - y0, x - x0]
+    if (
+        (x0 > 0 and reg[:, 0].any())
+        or (x1 < w and reg[:, -1].any())
+        or (y0 > 0 and reg[0].any())
+        or (y1 < h and reg[-1].any())
+    ):
+        return None
+    ys, xs = np.nonzero(reg)
+    wts = win[ys, xs] - 0.5 * v
+    t = float(wts.sum())
+    if t <= 0:
+        return float(x), float(y)
+    return float((xs * wts).sum() / t) + x0, float((ys * wts).sum() / t) + y0
+
+
 def contrast_candidates(
     img: NDArray[np.uint8], radius_px: float, scales: tuple[float, ...], k: int
 ) -> list[tuple[float, float, float, float]]:
     """Dark blobs at several sizes: [(x px, y px, radius px, response / noise)], strongest first.
 
-    Each size is searched on a copy resampled so that the blob is about 4 px in radius (a
+    Each size is searched on a copy resampled so that the blob is about 3 px in radius (a
     broad filter on the full frame would cost tens of ms).
     """
     h, w = img.shape
@@ -235,21 +367,25 @@ def contrast_candidates(
     found: list[tuple[float, float, float, float]] = []
     for s in scales:
         r = radius_px * s
-        z = min(1.0, 4.0 / r)
+        z = min(1.0, _SEARCH_RZ / r)
         f = (
             f0
             if z >= 1.0
             else cv2.resize(f0, (max(8, round(w * z)), max(8, round(h * z))), interpolation=cv2.INTER_AREA)
         )
         rz = r * z
-        bg = _lowpass(f, 3.0 * rz)
-        mf = cv2.GaussianBlur(bg - f, (0, 0), max(0.7, rz / 2.0))
-        # The noise's robust scale from every third pixel each way: the same estimate to a few
-        # per cent, at a ninth of the cost of the median of the whole frame.
-        sub = mf[::3, ::3]
-        noise = float(np.median(np.abs(sub - np.median(sub)))) * 1.4826 + 1e-6
-        for x, y, v in _peaks((mf / noise).astype(np.float32), k, max(2, int(round(1.5 * rz))), 3.0):
-            found.append(((x + 0.5) / z - 0.5, (y + 0.5) / z - 0.5, r, v))
+        # Against its own surround, not a low-pass background: a robot on a bright channel is
+        # darker than the channel either side of it but not darker than the blurred frame.
+        g = np.asarray(cv2.GaussianBlur(f, (0, 0), max(0.7, rz / 2.0)), np.float32)
+        sur, noise = _surround_contrast(g, max(2, int(round(2.0 * rz))))
+        resp = (sur / noise).astype(np.float32)
+        for x, y, v in _peaks(resp, 2 * k, max(2, int(round(1.5 * rz))), 3.0):
+            centre = _region_centre(resp, x, y, v, rz)
+            if centre is None:  # part of a line or a rim: last, whatever its strength
+                cx, cy, v = float(x), float(y), v * _EXTENDED_WEIGHT
+            else:
+                cx, cy = centre
+            found.append(((cx + 0.5) / z - 0.5, (cy + 0.5) / z - 0.5, r, v))
     found.sort(key=lambda t: -t[3])
     # One candidate per place: the size with the strongest response.
     out: list[tuple[float, float, float, float]] = []
@@ -257,6 +393,113 @@ def contrast_candidates(
         if all(math.hypot(c[0] - o[0], c[1] - o[1]) > max(3.0, 0.8 * min(c[2], o[2])) for o in out):
             out.append(c)
     return out[:k]
+
+
+def shape_evidence(img: NDArray[np.uint8], x: float, y: float, radius_px: float) -> Shape:
+    """The :class:`Shape` of the dark blob at (x, y) px of about ``radius_px``.
+
+    Measured on a window resampled so that the blob is about 4 px in radius, with the same
+    surround contrast the candidates are found with.
+    """
+    h, w = img.shape
+    r = max(0.5, radius_px)
+    z = min(1.0, 4.0 / r)
+    rz = r * z
+    dd = max(2, int(round(2.0 * rz)))
+    half = int(math.ceil((10.0 * rz + 3) / z))
+    x0, x1 = max(0, int(round(x)) - half), min(w, int(round(x)) + half + 1)
+    y0, y1 = max(0, int(round(y)) - half), min(h, int(round(y)) + half + 1)
+    win = img[y0:y1, x0:x1].astype(np.float32)
+    if win.shape[0] < 5 or win.shape[1] < 5:
+        return Shape(0.0, 1.0, 0.0, False)
+    if z < 1.0:
+        win = np.asarray(
+            cv2.resize(
+                win, (max(5, round(win.shape[1] * z)), max(5, round(win.shape[0] * z))), interpolation=cv2.INTER_AREA
+            ),
+            np.float32,
+        )
+    sx, sy = win.shape[1] / (x1 - x0), win.shape[0] / (y1 - y0)
+    g = np.asarray(cv2.GaussianBlur(win, (0, 0), max(0.7, rz / 2.0)), np.float32)
+    resp, _ = _surround_contrast(g, dd)
+    hh, ww = resp.shape
+    cx = min(ww - 1, max(0, int(round((x - x0 + 0.5) * sx - 0.5))))
+    cy = min(hh - 1, max(0, int(round((y - y0 + 0.5) * sy - 0.5))))
+    # The directional contrasts at the blob's brightest-responding px next to the centre.
+    j0, j1, i0, i1 = max(0, cx - 1), min(ww, cx + 2), max(0, cy - 1), min(hh, cy + 2)
+    k = int(np.argmax(resp[i0:i1, j0:j1]))
+    cy, cx = i0 + k // (j1 - j0), j0 + k % (j1 - j0)
+    e = int(round(dd / math.sqrt(2.0)))
+    here = float(g[cy, cx])
+
+    def val(dx: int, dy: int) -> float:
+        return float(g[min(hh - 1, max(0, cy + dy)), min(ww - 1, max(0, cx + dx))])
+
+    cs = [min(val(dx, dy), val(-dx, -dy)) - here for dx, dy in ((dd, 0), (0, dd), (e, e), (e, -e))]
+    top = max(cs)
+    roundness = float(min(1.0, max(0.0, min(cs) / top))) if top > 0 else 0.0
+    v = float(resp[cy, cx])
+    if v <= 0:
+        return Shape(roundness, 1.0, 0.0, False)
+    _, lab = cv2.connectedComponents((resp >= 0.5 * v).astype(np.uint8), connectivity=8)
+    reg = lab == lab[cy, cx]
+    extended = bool(
+        (x0 > 0 and reg[:, 0].any())
+        or (x1 < w and reg[:, -1].any())
+        or (y0 > 0 and reg[0].any())
+        or (y1 < h and reg[-1].any())
+    )
+    ys, xs = np.nonzero(reg)
+    wt = resp[ys, xs] - 0.5 * v
+    if len(xs) < 3 or wt.sum() <= 0:
+        return Shape(roundness, 1.0, 0.0, extended)
+    mx, my = np.average(xs, weights=wt), np.average(ys, weights=wt)
+    cov = np.cov(np.stack([xs - mx, ys - my]), aweights=wt) + np.eye(2) * (1.0 / 12.0)
+    ev = np.linalg.eigvalsh(cov)
+    elong = float(math.sqrt(max(ev[1], 1e-9) / max(ev[0], 1e-9)))
+    return Shape(roundness, elong, float(4.0 * math.sqrt(max(ev[1], 0.0)) / z), extended)
+
+
+def fit_radius(img: NDArray[np.uint8], x: float, y: float, lo_px: float, hi_px: float) -> float:
+    """The radius (px) in [lo_px, hi_px] at which a dark blob at (x, y) stands out most.
+
+    The matched filter's signal-to-noise ratio for a disc core of radius r against the ring
+    1.3-2.2 r: r x (mean of the ring - mean of the core), greatest at the radius of a disc
+    (smaller, the core holds less of it; larger, the core takes in background). Steps of a
+    quarter octave, refined by a parabola through the best three. Sums come from one radial
+    profile in quarter-px bins, so each radius costs O(1).
+    """
+    h, w = img.shape
+    R = int(math.ceil(2.2 * hi_px)) + 2
+    x0, x1 = max(0, int(round(x)) - R), min(w, int(round(x)) + R + 1)
+    y0, y1 = max(0, int(round(y)) - R), min(h, int(round(y)) + R + 1)
+    win = img[y0:y1, x0:x1].astype(np.float64)
+    yy, xx = np.ogrid[y0:y1, x0:x1]
+    b = (np.sqrt((xx - x) ** 2 + (yy - y) ** 2) * 4.0).astype(np.int64).ravel()  # quarter-px bins
+    n_b = int(b.max()) + 2
+    sums = np.concatenate([[0.0], np.cumsum(np.bincount(b, win.ravel(), n_b))])
+    cnts = np.concatenate([[0.0], np.cumsum(np.bincount(b, None, n_b))])
+
+    def upto(rad: float) -> int:  # index into the cumulative sums: every bin with d < rad
+        return min(n_b, max(0, int(math.ceil(rad * 4.0))))
+
+    n = int(max(1, math.floor(4 * math.log2(hi_px / lo_px)))) + 1
+    radii = lo_px * (hi_px / lo_px) ** (np.arange(n) / max(1, n - 1))
+    gains = np.full(n, -np.inf)
+    for i, r in enumerate(radii):
+        kc, ka, kb = upto(max(r, 0.8)), upto(1.3 * r), upto(2.2 * r)
+        nc, nr = cnts[kc], cnts[kb] - cnts[ka]
+        if nc >= 1 and nr >= 8:
+            gains[i] = r * ((sums[kb] - sums[ka]) / nr - sums[kc] / nc)
+    i = int(np.argmax(gains))
+    if not np.isfinite(gains[i]):
+        return float(math.sqrt(lo_px * hi_px))
+    if 0 < i < n - 1 and np.all(np.isfinite(gains[i - 1 : i + 2])):
+        den = gains[i - 1] - 2 * gains[i] + gains[i + 1]
+        if den < 0:  # the parabola's vertex, in log radius
+            t = 0.5 * (gains[i - 1] - gains[i + 1]) / den
+            return float(radii[i] * (hi_px / lo_px) ** (t / max(1, n - 1)))
+    return float(radii[i])
 
 
 def measure_cnr(img: NDArray[np.uint8], x: float, y: float, radius_px: float) -> float:
@@ -299,12 +542,12 @@ class CascadeDetector:
         cal = self.s.calibration
         self.calibration = calibration_beside(self.net.model_path) if isinstance(cal, str) else cal
 
-    def judge(self, presence: float, cnr: float, radius_px: float) -> tuple[float, bool]:
+    def judge(self, presence: float, cnr: float, radius_px: float, shape: Shape | None = None) -> tuple[float, bool]:
         """A candidate's score (0..1) and whether it is accepted, from its evidence."""
         if self.calibration is None:
             return robot_score(presence, cnr), accepts(presence, cnr, self.s)
         ratio = radius_px / self.s.radius_px if self.s.radius_known else None
-        prob = self.calibration.probability(presence, cnr, ratio)
+        prob = self.calibration.probability(presence, cnr, ratio, shape, radius_px)
         return prob, prob >= self.calibration.threshold
 
     def _net_at(self, img: NDArray[np.uint8], x: float, y: float, r: float) -> tuple[float, FloatArray]:
@@ -363,21 +606,27 @@ class CascadeDetector:
                 img, (max(8, round(img.shape[1] * z)), max(8, round(img.shape[0] * z))), interpolation=cv2.INTER_AREA
             )
         )
-        pres = self.net.logits(np.ascontiguousarray(small, dtype=np.uint8))[1]
-        sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
-        for j, i, _v in _peaks(pres, 3, 4, math.log(0.05 / 0.95)):
-            x, y = (j * 2 + 0.5 + 0.5) / sx - 0.5, (i * 2 + 0.5 + 0.5) / sy - 0.5
-            if all(math.hypot(x - c[0], y - c[1]) > max(3.0, 0.8 * c[2]) for c in places):
-                places.append((x, y, self.s.radius_px, 0.0))
+        if self.s.net_proposals:
+            pres = self.net.logits(np.ascontiguousarray(small, dtype=np.uint8))[1]
+            sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
+            for j, i, _v in _peaks(pres, 3, 4, math.log(0.05 / 0.95)):
+                x, y = (j * 2 + 0.5 + 0.5) / sx - 0.5, (i * 2 + 0.5 + 0.5) / sy - 0.5
+                if all(math.hypot(x - c[0], y - c[1]) > max(3.0, 0.8 * c[2]) for c in places):
+                    places.append((x, y, self.s.radius_px, 0.0))
         cands: list[Candidate] = []
-        for x, y, r, _ in places[: 2 * k]:
+        lo, hi = min(self.s.scales) * self.s.radius_px, max(self.s.scales) * self.s.radius_px
+        for x, y, _r, _ in places[: 2 * k]:
+            r = fit_radius(img, x, y, lo, hi)
             p, c_net = self._net_at(img, x, y, r)
             c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
             cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
             if cnr < self.s.cnr_min:
                 continue
-            score, ok = self.judge(p, cnr, r)
-            cands.append(Candidate(c + (ox, oy), r, score, p, cnr, ok))
+            sh = shape_evidence(img, float(c[0]), float(c[1]), r)
+            score, ok = self.judge(p, cnr, r, sh)
+            cands.append(
+                Candidate(c + (ox, oy), r, score, p, cnr, ok, sh.roundness, sh.elongation, sh.length_px, sh.extended)
+            )
         cands.sort(key=lambda c: (not c.accepted, -c.score))
         cands = cands[:k]
         if not cands or not cands[0].accepted:

@@ -12,13 +12,17 @@ import pytest
 
 from autonav.errors import FrameError, SettingsError
 from autonav.perception.cascade import (
+    FEATURES,
     Calibration,
     CascadeDetector,
     CascadeSettings,
+    Shape,
     check_frame_shape,
     contrast_candidates,
+    fit_radius,
     image_detector,
     measure_cnr,
+    shape_evidence,
 )
 
 
@@ -140,7 +144,8 @@ def test_cli_detect_lists_candidates(tmp_path):
     assert out["detector"] == "cascade"
     assert np.linalg.norm(np.array(out["center_px"]) - truth) < 1.0
     assert len(out["candidates"]) >= 2
-    assert set(out["candidates"][0]) == {"center_px", "radius_px", "score", "presence", "cnr", "accepted"}
+    assert {"center_px", "radius_px", "score", "presence", "cnr", "accepted"} <= set(out["candidates"][0])
+    assert {"roundness", "elongation", "length_px", "extended"} <= set(out["candidates"][0])
     long = tmp_path / "long.png"
     cv2.imwrite(str(long), np.full((2, 5000), 128, np.uint8))
     r = subprocess.run(
@@ -213,6 +218,86 @@ def test_packaged_models_resolve_by_name_and_v2_carries_its_calibration():
     truth = np.array([151.0, 97.0])
     d = det(frame([(*truth, 8.0, 70.0)], seed=8))
     assert d.found and np.linalg.norm(d.center_px - truth) < 1.0
+    best = d.candidates[0]
+    shape = Shape(best.roundness, best.elongation, best.length_px, best.extended)
+    # The hint was not given as known: no size term.
     assert d.confidence == pytest.approx(
-        det.calibration.probability(d.candidates[0].presence, d.candidates[0].cnr, d.candidates[0].radius_px / 8.0)
+        det.calibration.probability(best.presence, best.cnr, None, shape, best.radius_px)
     )
+
+
+def rod(img_shape, x, y, angle_rad, half_len, half_w, depth, level=170.0, noise=6.0, seed=0, extra=None):
+    """A flat frame with a dark capsule (a rod with round ends) centred at (x, y) px."""
+    rng = np.random.default_rng(seed)
+    h, w = img_shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    t = np.clip((xx - x) * c + (yy - y) * s, -half_len, half_len)
+    d = np.hypot(xx - (x + t * c), yy - (y + t * s))
+    img = level - depth * np.clip(half_w + 0.5 - d, 0.0, 1.0)
+    if extra is not None:
+        img = img + extra
+    img += rng.normal(0.0, noise, img_shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def test_a_step_edge_is_not_a_candidate_but_a_bead_beside_it_is():
+    # A dark half-plane (an occluder's border) beside a bead: the edge is darker than the
+    # blurred frame all along it, but not darker than both of its sides in any direction.
+    step = np.zeros((240, 320))
+    step[:, 200:] = -80.0
+    img = frame([(120.0, 120.0, 6.0, 50.0)], seed=21).astype(float) + step
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    found = contrast_candidates(img, 8.0, (0.5, 0.7, 1.0, 1.4, 2.0), 4)
+    assert np.hypot(found[0][0] - 120.0, found[0][1] - 120.0) < 1.5
+    assert all(abs(c[0] - 200.0) > 6.0 or c[3] < 0.25 * found[0][3] for c in found[1:])
+
+
+def test_a_bead_on_a_bright_channel_is_found():
+    # Darker than the channel on both sides, not darker than the frame blurred around it.
+    yy = np.mgrid[0:240, 0:320][0]
+    channel = np.where(np.abs(yy - 120) < 9, 60.0, 0.0)
+    img = np.clip(frame([(160.0, 120.0, 4.0, 45.0)], level=120.0, seed=22).astype(float) + channel, 0, 255)
+    found = contrast_candidates(img.astype(np.uint8), 8.0, (0.3, 0.5, 0.7, 1.0, 1.4, 2.0), 4)
+    assert np.hypot(found[0][0] - 160.0, found[0][1] - 120.0) < 1.5
+
+
+def test_an_elongated_robot_is_proposed_at_its_middle():
+    # A helix seen from the side responds most anywhere along its body; the candidate is the
+    # centroid of the response around the peak, so it lands at the middle.
+    img = rod((240, 320), 150.3, 110.6, 0.6, 14.0, 3.0, 40.0, seed=23)
+    found = contrast_candidates(img, 8.0, (0.3, 0.5, 0.7, 1.0, 1.4, 2.0), 4)
+    assert np.hypot(found[0][0] - 150.3, found[0][1] - 110.6) < 1.5
+
+
+@pytest.mark.parametrize("radius", [3.0, 6.0, 12.0])
+def test_fit_radius_measures_a_disc(radius):
+    img = frame([(160.4, 120.3, radius, 50.0)], seed=24)
+    assert fit_radius(img, 160.4, 120.3, 2.0, 20.0) == pytest.approx(radius, rel=0.15)
+
+
+def test_shape_evidence_tells_a_disc_a_rod_and_a_line():
+    disc = shape_evidence(frame([(160.0, 120.0, 6.0, 50.0)], seed=25), 160.0, 120.0, 6.0)
+    assert disc.roundness > 0.6 and disc.elongation < 1.3 and not disc.extended
+    r = shape_evidence(rod((240, 320), 160.0, 120.0, 0.3, 15.0, 3.0, 50.0, seed=26), 160.0, 120.0, 3.0)
+    assert r.roundness < 0.3 and r.elongation > 2.0 and not r.extended
+    assert r.length_px == pytest.approx(30.0 + 6.0, rel=0.35)
+    line = shape_evidence(rod((240, 320), 160.0, 120.0, 0.3, 400.0, 2.0, 50.0, seed=27), 160.0, 120.0, 3.0)
+    assert line.extended
+
+
+def test_calibration_weighs_shape(tmp_path):
+    names = list(FEATURES)
+    coef = [0.0] * len(names)
+    coef[names.index("roundness")] = 4.0
+    coef[names.index("extended")] = -8.0
+    cal = Calibration(tuple(coef), 0.5)
+    disc, line = Shape(1.0, 1.0, 12.0, False), Shape(0.0, 20.0, 300.0, True)
+    assert cal.probability(0.5, 5.0, None, disc, 6.0) == pytest.approx(1 / (1 + np.exp(-4.0)))
+    assert cal.probability(0.5, 5.0, None, line, 6.0) == pytest.approx(1 / (1 + np.exp(8.0)))
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"features": names, "coef": coef, "threshold": 0.5}))
+    assert Calibration.load(path).coef == tuple(coef)
+    path.write_text(json.dumps({"features": ["bias", "colour"], "coef": [0.0, 1.0], "threshold": 0.5}))
+    with pytest.raises(SettingsError, match="not a cascade calibration"):
+        Calibration.load(path)
