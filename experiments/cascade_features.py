@@ -274,8 +274,11 @@ def fit(a: argparse.Namespace) -> None:
         print_table(f"# {hint}; each chain's map fitted on the other five and the simulator's camera", table)
         report[name] = table
     print("shipped map:", dict(zip(_names(), np.round(w_all, 3), strict=True)), "threshold", round(thr_all, 4))
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "lodo.json").write_text(json.dumps({"tables": report, "coef": list(w_all), "threshold": thr_all}, indent=1))
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    _diagram(report, a.out.with_suffix(".png"))
+    a.out.with_suffix(".json").write_text(
+        json.dumps({"tables": report, "coef": list(w_all), "threshold": thr_all}, indent=1)
+    )
     if a.write:
         n_c = sum(len(r["cands"]) for r in fit_rows)
         a.write.write_text(
@@ -291,6 +294,30 @@ def fit(a: argparse.Namespace) -> None:
                 indent=1,
             )
         )
+
+
+def _diagram(report: dict, path: Path) -> None:
+    """Reliability of the winner's score per chain (each from the map fitted without that chain)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(report), figsize=(4.5 * len(report), 4.2), squeeze=False)
+    for ax, (name, table) in zip(axes[0], report.items(), strict=True):
+        ax.plot([0, 1], [0, 1], "k:", lw=1, label="perfect")
+        for d in foreign_xray.DOMAINS:
+            b = np.array(table[d]["bins"])
+            if len(b):
+                ax.plot(b[:, 0], b[:, 1], "o-", ms=3, lw=1, label=f"{d} (ECE {table[d]['ece']:.2f})")
+        ax.set_xlabel("winner's score (probability it is the robot)")
+        ax.set_ylabel("share of winners that are the robot")
+        ax.set_title("size unknown" if name == "eval" else "size known")
+        ax.legend(loc="upper left", fontsize=7)
+    fig.suptitle("Cascade on chains left out of the net and of the map", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _names() -> tuple[str, ...]:
@@ -322,6 +349,9 @@ def main() -> None:
     )
     f = sub.add_parser("fit")
     f.add_argument("--dir", type=Path, default=OUT)
+    f.add_argument(
+        "--out", type=Path, default=OUT / "lodo", help="the tables (.json) and the reliability diagram (.png)"
+    )
     f.add_argument("--write", type=Path, default=None, help="write the all-chain fit here (the JSON beside a model)")
     a = ap.parse_args()
     dump(a) if a.cmd == "dump" else fit(a)

@@ -398,12 +398,12 @@ def contrast_candidates(
 def shape_evidence(img: NDArray[np.uint8], x: float, y: float, radius_px: float) -> Shape:
     """The :class:`Shape` of the dark blob at (x, y) px of about ``radius_px``.
 
-    Measured on a window resampled so that the blob is about 4 px in radius, with the same
+    Measured on a window resampled so that the blob is about 3 px in radius, with the same
     surround contrast the candidates are found with.
     """
     h, w = img.shape
     r = max(0.5, radius_px)
-    z = min(1.0, 4.0 / r)
+    z = min(1.0, _SEARCH_RZ / r)
     rz = r * z
     dd = max(2, int(round(2.0 * rz)))
     half = int(math.ceil((10.0 * rz + 3) / z))
