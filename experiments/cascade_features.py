@@ -12,9 +12,10 @@ and judges it on acquisition chains it was not fitted on:
   and 1,100,000+ without a robot, evaluation seeds 0+ and 100,000+ robot-free, as
   ``bench_detector_domains.py``) and of the simulator's camera (``cascade_own.py``; fitting seeds
   10,000+, evaluation seeds 9,000+). The radius hint is left at 8 px, as a user would.
-* ``fit``: for each of the six chains, a fit on the *other five* chains and the simulator's
-  camera, with the threshold set there (the least probability above every winner of their
-  robot-free frames), evaluated on that chain's evaluation frames. Printed per chain: visible
+* ``fit``: for each of the six chains, a fit on the *other five* chains, with the threshold
+  set there (the least probability above every winner of their robot-free frames),
+  evaluated on that chain's evaluation frames. The simulator's camera is left out of the
+  fit (it is the nets' own training camera) and judged with the fit on all six. Printed per chain: visible
   robots (CNR >= 3) missed (beads, helices), wrong places, false detections on robot-free
   frames, the centre error of hits; and the expected calibration error of the winner's score.
   The fit on every chain is the one shipped (``--write``), with its figures on the simulator's
@@ -261,7 +262,10 @@ def fit(a: argparse.Namespace) -> None:
         for n in ("fit", "fit_known", "eval", "eval_known")
         if (a.dir / f"{n}.json").is_file()
     }
-    fit_rows = sets["fit"] + sets.get("fit_known", [])
+    # The map is fitted on the second renderer's chains only: the simulator's camera is the
+    # nets' own training camera, where their presence means something else (a clip or a
+    # fiducial ball can get 1); it is judged apart with the map of every chain.
+    fit_rows = [r for r in sets["fit"] + sets.get("fit_known", []) if r["domain"] != "own"]
     w_all = fit_map(fit_rows)
     thr_all = threshold(fit_rows, w_all)
     report = {}
@@ -271,7 +275,7 @@ def fit(a: argparse.Namespace) -> None:
         table = lodo_table(fit_rows, sets[name])
         own = [r for r in sets[name] if r["domain"] == "own"]
         table["own (all-chain fit)"] = {**judge(own, w_all, thr_all), "threshold": thr_all}
-        print_table(f"# {hint}; each chain's map fitted on the other five and the simulator's camera", table)
+        print_table(f"# {hint}; each chain's map fitted on the other five", table)
         report[name] = table
     print("shipped map:", dict(zip(_names(), np.round(w_all, 3), strict=True)), "threshold", round(thr_all, 4))
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -287,9 +291,9 @@ def fit(a: argparse.Namespace) -> None:
                     "features": list(_names()),
                     "coef": [round(float(c), 5) for c in w_all],
                     "threshold": round(thr_all, 5),
-                    "source": f"experiments/cascade_features.py fit: {len(fit_rows)} frames (six chains of "
-                    f"foreign_xray.py, seeds 1000000+, and the simulator's camera, seeds 10000+; radius hint 8 px "
-                    f"and the robot's own), {n_c} candidates",
+                    "source": f"experiments/cascade_features.py fit --dir {a.dir}: {len(fit_rows)} frames of the six "
+                    f"chains of foreign_xray.py (seeds {min(r['seed'] for r in fit_rows)}+, each judged by a net that "
+                    f"never saw its chain where --models was given), radius hint 8 px and the robot's own, {n_c} candidates",
                 },
                 indent=1,
             )

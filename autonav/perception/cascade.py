@@ -71,6 +71,9 @@ class CascadeSettings:
         of 59 of 94 robots found (``experiments/cascade_own.py --proposal-scale``), but on the
         second renderer's frames it missed 63 instead of 53 of 134 (helices seen at half
         resolution), so the default stays 1.
+    net_proposals : bool
+        Let the net's whole-frame pass propose places too (most of the cascade's time). Without
+        it, 15 instead of 19 of 24 visible helices of the second renderer got a candidate.
     presence_threshold : float
         The net alone accepts a candidate at this presence (as :class:`LearnedSettings`).
     presence_floor : float
