@@ -4,17 +4,20 @@ The learned net alone misses robots it was not trained to see (a bead larger tha
 training sizes, a new acquisition chain), and returns *a* robot among several without saying
 which is most robot-like. The cascade, for one image of unknown acquisition:
 
-1. **Candidates from contrast** (model-free): the frame is flat-fielded and match-filtered at
-   several robot sizes around the hint (0.5-2x the radius), each on a copy resampled so that
-   the filter is a few px wide; local maxima of the response in units of the noise are the
-   candidates, with their size.
+1. **Candidates from contrast** (model-free): at several robot sizes around the hint (0.3-2x
+   the radius), each on a copy resampled so that the blob is about 3 px in radius, every px's
+   *surround contrast*: how much darker it is than both of its neighbours 2 radii away in
+   its best direction (a blob or a short rod responds, a step edge does not). Local maxima in
+   units of the noise, each moved to the centroid of its half-maximum region (an elongated
+   helix lands at its middle); a region running past 10 radii (a line, a rim) ranks last.
 2. **Candidates from the net**: the net's presence map on the whole frame (at the scale the
    hint asks), its few strongest separate peaks.
-3. **Evidence per candidate**: the net's presence on a crop around it resampled to show the
-   candidate at the net's training size, and the candidate's *contrast-to-noise ratio* (CNR)
-   measured on the frame itself: (median of a ring around it - mean of its core) / the local
-   noise (the median absolute deviation of the frame's high-pass in that ring). A bright blob
-   has a negative CNR: with dense objects dark, it is not the robot (``invert`` if they are
+3. **Evidence per candidate**: its radius, fitted (:func:`fit_radius`); the net's presence on
+   a crop around it resampled to show it at the net's training size; its *contrast-to-noise
+   ratio* (CNR) measured on the frame itself: (median of a ring around it - mean of its
+   core) / the local noise (the median absolute deviation of the frame's high-pass in that
+   ring); and its :class:`Shape` (roundness, elongation, length, extended). A bright blob has
+   a negative CNR: with dense objects dark, it is not the robot (``invert`` if they are
    bright).
 4. **Decision**: a candidate is the robot if the net sees it (presence >= the threshold) and it
    is darker than its surroundings, or if its CNR is high (>= ``cnr_accept``) and the net does
@@ -22,8 +25,8 @@ which is most robot-like. The cascade, for one image of unknown acquisition:
    want of the net's confidence. Among accepted candidates the most robot-like wins:
    score = presence x (1 - exp(-CNR / 2)), so of a faint and a dark bead the dark one.
    A model shipped with a :class:`Calibration` beside it (``heatmap_v2``) replaces this rule:
-   the score is the fitted probability that the candidate is the robot, accepted at its
-   threshold.
+   the score is the fitted probability (from presence, CNR, size and shape) that the
+   candidate is the robot, accepted at its threshold.
 
 The answer lists every candidate (runners-up included) with its evidence.
 """
@@ -34,7 +37,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -286,16 +288,6 @@ def _peaks(resp: NDArray[np.float32], k: int, nms_px: int, floor: float) -> list
         if len(out) == k:
             break
     return out
-
-
-def _lowpass(f: NDArray[Any], sigma: float) -> NDArray[np.float32]:
-    """Gaussian blur; a broad one computed at a quarter of the resolution it holds no detail at."""
-    h, w = f.shape
-    if sigma < 6.0 or min(h, w) < 64:
-        return np.asarray(cv2.GaussianBlur(f, (0, 0), sigma), np.float32)
-    small = cv2.resize(f, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
-    small = cv2.GaussianBlur(small, (0, 0), sigma / 4.0)
-    return np.asarray(cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
 
 
 def _surround_contrast(g: NDArray[np.float32], d: int) -> tuple[NDArray[np.float32], float]:
