@@ -205,7 +205,7 @@ class Candidate:
     length_px : float
         That region's extent along its major axis, px.
     extended : bool
-        The region runs on past 6 radii: part of something larger (a wire, a bone's rim).
+        The region runs on past 10 radii: part of something larger (a wire, a bone's rim).
     """
 
     center_px: FloatArray

@@ -6,27 +6,31 @@ length against its radius, whether it runs on into a line or a rim). This script
 logistic map from that evidence to P(robot) (:class:`autonav.perception.cascade.Calibration`)
 and judges it on acquisition chains it was not fitted on:
 
-* ``dump``: candidates of the packaged net's cascade (no calibration, every candidate kept)
-  with their evidence and whether each is the robot (within max(3 px, its radius) of the
-  truth), on frames of the second renderer (``foreign_xray.py``; fitting seeds 1,000,000+ with
-  and 1,100,000+ without a robot, evaluation seeds 0+ and 100,000+ robot-free, as
-  ``bench_detector_domains.py``) and of the simulator's camera (``cascade_own.py``; fitting seeds
-  10,000+, evaluation seeds 9,000+). The radius hint is left at 8 px, as a user would.
+* ``dump``: candidates of the cascade (no calibration, every candidate kept) with their
+  evidence and whether each is the robot (within max(3 px, its radius) of the truth), on
+  frames of the second renderer (``foreign_xray.py``; evaluation seeds 0+ and 100,000+
+  robot-free, as ``bench_detector_domains.py``) and of the simulator's camera
+  (``cascade_own.py``; fitting seeds 10,000+, evaluation seeds 9,000+). With the packaged net
+  (``heatmap_v1``, which never saw this renderer) the fitting frames are seeds 1,000,000+
+  and 1,100,000+ robot-free; with ``--models`` (the leave-one-domain-out nets of
+  ``detector_lodo.py``, each chain judged by the net that never saw it, the simulator's
+  camera by ``heatmap_v2``) they are 20,000+ and 30,000+, since the fold nets trained on the
+  first. The radius hint is 8 px, as a user would leave it, or with ``--hint truth`` the
+  robot's own.
 * ``fit``: for each of the six chains, a fit on the *other five* chains, with the threshold
-  set there (the least probability above every winner of their robot-free frames),
-  evaluated on that chain's evaluation frames. The simulator's camera is left out of the
-  fit (it is the nets' own training camera) and judged with the fit on all six. Printed per chain: visible
-  robots (CNR >= 3) missed (beads, helices), wrong places, false detections on robot-free
-  frames, the centre error of hits; and the expected calibration error of the winner's score.
-  The fit on every chain is the one shipped (``--write``), with its figures on the simulator's
-  camera's evaluation frames.
+  set there (the least probability above every winner of their robot-free frames), judged
+  on that chain's evaluation frames. Printed per chain: visible robots (CNR >= 3) missed
+  (beads, helices), wrong places, false detections on robot-free frames, the centre error of
+  hits and the expected calibration error of the winner's score (reliability diagram beside
+  the table). The simulator's camera is left out of the fit (it is the nets' own training
+  camera) and is judged with the fit on all six, which is the one shipped (``--write``).
 
-The packaged net (``heatmap_v1``) never saw a frame of the second renderer, so every chain is
-held out from it; only the nine-term map is fitted, and each chain's figures come from a map
-fitted without it.
+Each chain's figures come from a map fitted without it and, with ``--models``, a net trained
+without it.
 
-    python experiments/cascade_features.py dump --dir $D          # ~12 min on 2 cores
-    python experiments/cascade_features.py fit --dir $D --write autonav/models/heatmap_v1.cascade.json
+    python experiments/cascade_features.py dump --dir $D --models $LODO     # ~20 min on 2 cores
+    python experiments/cascade_features.py fit --dir $D --out experiments/out/detector/features/lodo_nets \
+        --write autonav/models/heatmap_v2.cascade.json
 """
 
 from __future__ import annotations
