@@ -319,6 +319,27 @@ _SEARCH_RZ = 3.0  # px: each size is searched on a copy where the blob is this b
 _EXTENDED_WEIGHT = 0.2  # a peak on a line or a rim ranks as a blob of a fifth of its response
 
 
+def _half_max_region(
+    win: NDArray[np.float32], cx: int, cy: int, v: float, inner: tuple[bool, bool, bool, bool]
+) -> tuple[NDArray[np.bool_], bool]:
+    """The connected region of ``win`` at or above half of ``v`` holding (cx, cy) px of ``win``.
+
+    Returns the region's mask and whether it reaches a side of the window that is not the
+    frame's own edge (``inner``: left, right, top, bottom are inside the frame), that is
+    whether it belongs to something larger than the window.
+    """
+    _, lab = cv2.connectedComponents((win >= 0.5 * v).astype(np.uint8), connectivity=8)
+    reg = lab == lab[cy, cx]
+    left, right, top, bottom = inner
+    extended = bool(
+        (left and reg[:, 0].any())
+        or (right and reg[:, -1].any())
+        or (top and reg[0].any())
+        or (bottom and reg[-1].any())
+    )
+    return reg, extended
+
+
 def _region_centre(resp: NDArray[np.float32], x: int, y: int, v: float, rz: float) -> tuple[float, float] | None:
     """The response-weighted centroid of the peak's half-maximum region (px of ``resp``).
 
@@ -331,15 +352,8 @@ def _region_centre(resp: NDArray[np.float32], x: int, y: int, v: float, rz: floa
     R = int(math.ceil(10.0 * rz)) + 2
     x0, x1, y0, y1 = max(0, x - R), min(w, x + R + 1), max(0, y - R), min(h, y + R + 1)
     win = resp[y0:y1, x0:x1]
-    above = (win >= 0.5 * v).astype(np.uint8)
-    _, lab = cv2.connectedComponents(above, connectivity=8)
-    reg = lab == lab[y - y0, x - x0]
-    if (
-        (x0 > 0 and reg[:, 0].any())
-        or (x1 < w and reg[:, -1].any())
-        or (y0 > 0 and reg[0].any())
-        or (y1 < h and reg[-1].any())
-    ):
+    reg, extended = _half_max_region(win, x - x0, y - y0, v, (x0 > 0, x1 < w, y0 > 0, y1 < h))
+    if extended:
         return None
     ys, xs = np.nonzero(reg)
     wts = win[ys, xs] - 0.5 * v
@@ -436,14 +450,7 @@ def shape_evidence(img: NDArray[np.uint8], x: float, y: float, radius_px: float)
     v = float(resp[cy, cx])
     if v <= 0:
         return Shape(roundness, 1.0, 0.0, False)
-    _, lab = cv2.connectedComponents((resp >= 0.5 * v).astype(np.uint8), connectivity=8)
-    reg = lab == lab[cy, cx]
-    extended = bool(
-        (x0 > 0 and reg[:, 0].any())
-        or (x1 < w and reg[:, -1].any())
-        or (y0 > 0 and reg[0].any())
-        or (y1 < h and reg[-1].any())
-    )
+    reg, extended = _half_max_region(resp, cx, cy, v, (x0 > 0, x1 < w, y0 > 0, y1 < h))
     ys, xs = np.nonzero(reg)
     wt = resp[ys, xs] - 0.5 * v
     if len(xs) < 3 or wt.sum() <= 0:
@@ -593,15 +600,17 @@ class CascadeDetector:
         places = contrast_candidates(img, self.s.radius_px, self.s.scales, k)
         # The net on the whole frame, at the scale the hint asks (as `autonav detect --detector learned`)
         # times proposal_scale: its peaks only propose places, each then judged on its own crop.
-        z = max(0.125, max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px)) * self.s.proposal_scale)
-        small = (
-            img
-            if z >= 1.0
-            else cv2.resize(
-                img, (max(8, round(img.shape[1] * z)), max(8, round(img.shape[0] * z))), interpolation=cv2.INTER_AREA
-            )
-        )
         if self.s.net_proposals:
+            z = max(0.125, max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px)) * self.s.proposal_scale)
+            small = (
+                img
+                if z >= 1.0
+                else cv2.resize(
+                    img,
+                    (max(8, round(img.shape[1] * z)), max(8, round(img.shape[0] * z))),
+                    interpolation=cv2.INTER_AREA,
+                )
+            )
             pres = self.net.logits(np.ascontiguousarray(small, dtype=np.uint8))[1]
             sx, sy = small.shape[1] / img.shape[1], small.shape[0] / img.shape[0]
             for j, i, _v in _peaks(pres, 3, 4, math.log(0.05 / 0.95)):
