@@ -39,14 +39,11 @@ OUT = Path("experiments/out/perception")
 C_NET = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 
-def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]) -> dict:
-    from autonav.perception.cascade import CascadeDetector, CascadeSettings, measure_cnr
-    from autonav.perception.learned import resolve_model
+def own_frame(seed: int) -> tuple[np.ndarray, np.ndarray | None, str, float]:
+    """One frame of the tuning split: (image, the robot's true centre px or None, kind, radius px)."""
     from autonav.sim.xray import XRayCamera, XRaySettings
     from autonav.world import resolve_world
 
-    seed, hint, model = job[:3]
-    proposal_scale = job[3] if len(job) > 3 else 1.0
     rng = np.random.default_rng(seed)
     base = resolve_world(WORLDS[seed % len(WORLDS)])
     px_mm = base.imaging.pixel_size_mm
@@ -89,7 +86,17 @@ def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]
     magnet = magnet_beside(world, pts[1], rng) if rng.random() < 1 / 3 else None
     clutter = pts[2:, :2] if (len(pts) > 2 and rng.random() < 1 / 3) else None
     fr = cam.render(1 / 30.0, 1, None if empty else pts[1], heading, magnet, clutter)
-    radius_px = 0.5 * d_px
+    return fr.image, None if empty else fr.truth_center_px, kind, 0.5 * d_px
+
+
+def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]) -> dict:
+    from autonav.perception.cascade import CascadeDetector, CascadeSettings, measure_cnr
+    from autonav.perception.learned import resolve_model
+
+    seed, hint, model = job[:3]
+    proposal_scale = job[3] if len(job) > 3 else 1.0
+    image, truth, kind, radius_px = own_frame(seed)
+    empty = truth is None
     model_path = None if model is None else resolve_model(model)
     det = CascadeDetector(
         # No calibration: every candidate is kept by the fixed rule's order and re-weighed below.
@@ -102,10 +109,9 @@ def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]
         )
     )
     t0 = time.perf_counter()
-    out = det(fr.image)
+    out = det(image)
     ms = (time.perf_counter() - t0) * 1e3
-    truth = None if empty else fr.truth_center_px
-    cnr = None if truth is None else measure_cnr(fr.image, float(truth[0]), float(truth[1]), radius_px)
+    cnr = None if truth is None else measure_cnr(image, float(truth[0]), float(truth[1]), radius_px)
     cands = []
     for c in out.candidates:
         robot_here = truth is not None and float(np.linalg.norm(c.center_px - truth)) <= max(3.0, radius_px)

@@ -76,6 +76,9 @@ class CascadeSettings:
     net_proposals : bool
         Let the net's whole-frame pass propose places too (most of the cascade's time). Without
         it, 15 instead of 19 of 24 visible helices of the second renderer got a candidate.
+    early_exit_score : float or None
+        The net's whole-frame pass is skipped when a contrast candidate is already accepted
+        with at least this score (None: always run it, as before this setting).
     presence_threshold : float
         The net alone accepts a candidate at this presence (as :class:`LearnedSettings`).
     presence_floor : float
@@ -100,6 +103,7 @@ class CascadeSettings:
     invert: bool = False
     proposal_scale: float = 1.0
     net_proposals: bool = True
+    early_exit_score: float | None = 0.9
     presence_threshold: float = 0.8
     presence_floor: float = 0.05
     cnr_accept: float = 4.0
@@ -116,6 +120,8 @@ class CascadeSettings:
             and self.calibration != "beside"
         ):
             raise SettingsError(f"calibration must be a Calibration, 'beside' or None, got {self.calibration!r}")
+        if self.early_exit_score is not None and not (0.0 < self.early_exit_score <= 1.0):
+            raise SettingsError(f"early_exit_score must be in (0, 1] or None, got {self.early_exit_score}")
         if not (0.0 < self.proposal_scale <= 1.0):
             raise SettingsError(f"proposal_scale must be in (0, 1], got {self.proposal_scale}")
         if not (0.5 <= self.radius_px <= 200):
@@ -585,6 +591,30 @@ class CascadeDetector:
         c, p = decode(logits, self.net.s.window_cells, allowed)
         return p, np.array([(c[0] + 0.5) / sx - 0.5 + x0, (c[1] + 0.5) / sy - 0.5 + y0])
 
+    def _judge_places(
+        self, img: NDArray[np.uint8], places: list[tuple[float, float, float, float]], ox: int, oy: int
+    ) -> list[Candidate]:
+        """Each place's radius fitted, then its presence, CNR and shape measured and judged.
+
+        ``places`` are (x px, y px, radius px, response) in ``img``; candidates come back in
+        the frame's px (offset by ``ox``, ``oy``), those with a CNR under ``cnr_min`` left out.
+        """
+        cands: list[Candidate] = []
+        lo, hi = min(self.s.scales) * self.s.radius_px, max(self.s.scales) * self.s.radius_px
+        for x, y, _r, _ in places:
+            r = fit_radius(img, x, y, lo, hi)
+            p, c_net = self._net_at(img, x, y, r)
+            c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
+            cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
+            if cnr < self.s.cnr_min:
+                continue
+            sh = shape_evidence(img, float(c[0]), float(c[1]), r)
+            score, ok = self.judge(p, cnr, r, sh)
+            cands.append(
+                Candidate(c + (ox, oy), r, score, p, cnr, ok, sh.roundness, sh.elongation, sh.length_px, sh.extended)
+            )
+        return cands
+
     def __call__(
         self, image: NDArray[np.uint8], roi: tuple[int, int, int, int] | None = None, scale: float | None = None
     ) -> Detection:
@@ -598,9 +628,15 @@ class CascadeDetector:
         img = np.ascontiguousarray(img)
         k = self.s.max_candidates
         places = contrast_candidates(img, self.s.radius_px, self.s.scales, k)
+        n_contrast = min(len(places), 2 * k)
+        cands = self._judge_places(img, places[:n_contrast], ox, oy)
         # The net on the whole frame, at the scale the hint asks (as `autonav detect --detector learned`)
-        # times proposal_scale: its peaks only propose places, each then judged on its own crop.
-        if self.s.net_proposals:
+        # times proposal_scale: its peaks only propose places, each then judged on its own crop. It
+        # is most of the cascade's time, so it is skipped where a contrast candidate is already sure.
+        sure = self.s.early_exit_score is not None and any(
+            c.accepted and c.score >= self.s.early_exit_score for c in cands
+        )
+        if self.s.net_proposals and not sure:
             z = max(0.125, max(0.25, min(1.0, NET_BEAD_RADIUS_PX / self.s.radius_px)) * self.s.proposal_scale)
             small = (
                 img
@@ -617,20 +653,7 @@ class CascadeDetector:
                 x, y = (j * 2 + 0.5 + 0.5) / sx - 0.5, (i * 2 + 0.5 + 0.5) / sy - 0.5
                 if all(math.hypot(x - c[0], y - c[1]) > max(3.0, 0.8 * c[2]) for c in places):
                     places.append((x, y, self.s.radius_px, 0.0))
-        cands: list[Candidate] = []
-        lo, hi = min(self.s.scales) * self.s.radius_px, max(self.s.scales) * self.s.radius_px
-        for x, y, _r, _ in places[: 2 * k]:
-            r = fit_radius(img, x, y, lo, hi)
-            p, c_net = self._net_at(img, x, y, r)
-            c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
-            cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
-            if cnr < self.s.cnr_min:
-                continue
-            sh = shape_evidence(img, float(c[0]), float(c[1]), r)
-            score, ok = self.judge(p, cnr, r, sh)
-            cands.append(
-                Candidate(c + (ox, oy), r, score, p, cnr, ok, sh.roundness, sh.elongation, sh.length_px, sh.extended)
-            )
+            cands += self._judge_places(img, places[n_contrast : 2 * k], ox, oy)
         cands.sort(key=lambda c: (not c.accepted, -c.score))
         cands = cands[:k]
         if not cands or not cands[0].accepted:

@@ -301,3 +301,23 @@ def test_calibration_weighs_shape(tmp_path):
     path.write_text(json.dumps({"features": ["bias", "colour"], "coef": [0.0, 1.0], "threshold": 0.5}))
     with pytest.raises(SettingsError, match="not a cascade calibration"):
         Calibration.load(path)
+
+
+def test_the_whole_frame_pass_is_skipped_only_when_a_contrast_candidate_is_sure():
+    """A plain bead: the same answer with and without the early exit, and the net never sees the
+    whole frame; a frame with nothing sure (no robot) still gets the whole-frame pass."""
+    img = frame([(151.4, 97.7, 8.0, 60.0)], seed=3)
+    shapes: list[tuple[int, ...]] = []
+    det = CascadeDetector(CascadeSettings(radius_px=8.0))
+    logits = det.net.logits
+    det.net.logits = lambda a: (shapes.append(a.shape), logits(a))[1]  # type: ignore[method-assign]
+    d = det(img)
+    always = CascadeDetector(CascadeSettings(radius_px=8.0, early_exit_score=None))(img)
+    assert d.found and d.candidates[0].score >= 0.9
+    assert np.allclose(d.center_px, always.center_px) and d.confidence == pytest.approx(always.confidence)
+    assert shapes and all(s[0] * s[1] < img.size / 4 for s in shapes)  # crops only
+    shapes.clear()
+    assert not det(frame([], seed=11)).found
+    assert any(s[0] * s[1] >= img.size / 4 for s in shapes)
+    with pytest.raises(SettingsError, match="early_exit_score"):
+        CascadeSettings(early_exit_score=0.0)
