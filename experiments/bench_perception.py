@@ -313,6 +313,11 @@ def part_latency(reps: int) -> dict:
     from autonav.perception.learned import resolve_model
 
     k = max(20, reps // 10)
+    # The same scene without the robot: nothing is sure there, so the cascade's whole-frame pass runs.
+    empty = XRayCamera(w, XRaySettings(pps=30.0), seed=HELD_OUT_SEED + 400).render(0.0, 0, None, np.array([1.0, 0, 0]))
+    always, default = CascadeDetector(CascadeSettings(early_exit_score=None)), image_detector("cascade")
+    res["detect/cascade (heatmap_v1, whole-frame pass always)/full frame 640x480"] = _timeit(lambda: always(img), k)
+    res["detect/cascade (heatmap_v1)/full frame 640x480, no robot"] = _timeit(lambda: default(empty.image), k)
     for label, det in (
         ("cascade (heatmap_v1)", image_detector("cascade")),
         ("cascade (heatmap_v2, calibrated)", image_detector("cascade", model_path=resolve_model("heatmap_v2"))),
