@@ -312,11 +312,12 @@ def _surround_contrast(g: NDArray[np.float32], d: int) -> tuple[NDArray[np.float
         return pad[d + dy : d + dy + h, d + dx : d + dx + w]
 
     e = int(round(d / math.sqrt(2.0)))
-    best = np.minimum(at(d, 0), at(-d, 0))
+    # OpenCV's min/max, in place: the same float32 values as numpy's, in two thirds of the time.
+    best = cv2.min(at(d, 0), at(-d, 0))
     for dx, dy in ((0, d), (e, e), (e, -e)):
-        best = np.maximum(best, np.minimum(at(dx, dy), at(-dx, -dy)))
-    resp = best - g
-    one = (at(d, 0) - g)[::3, ::3]
+        cv2.max(best, cv2.min(at(dx, dy), at(-dx, -dy)), dst=best)
+    resp = cv2.subtract(best, g)
+    one = at(d, 0)[::3, ::3] - g[::3, ::3]
     noise = float(np.median(np.abs(one - np.median(one)))) * 1.4826 + 1e-6
     return np.asarray(resp, np.float32), noise
 
