@@ -1,6 +1,7 @@
 """The cascade's early exit, side by side: the same frames through the cascade with the net's
 whole-frame pass always run (``early_exit_score=None``) and skipped once a contrast candidate is
-accepted with a score of at least 0.9 or 0.8 (``CascadeSettings.early_exit_score``).
+accepted with a score of at least 0.9 or 0.8 (``CascadeSettings.early_exit_score``), and at 0.9
+with the pass at half the resolution (``proposal_scale=0.5``) where it runs.
 
 Two sets of frames, each read as ``autonav detect`` reads a user's file:
 - the second renderer's six chains (``experiments/foreign_xray.py``, evaluation seeds 0..n-1 per
@@ -33,7 +34,12 @@ from bench_detector_domains import read_as_user  # noqa: E402
 from cascade_own import own_frame  # noqa: E402
 
 OUT = Path("experiments/out/detector/early_exit")
-SETTINGS = {"always": None, "exit at 0.9": 0.9, "exit at 0.8": 0.8}
+SETTINGS: dict[str, dict] = {
+    "always": {"early_exit_score": None},
+    "exit at 0.9": {"early_exit_score": 0.9},
+    "exit at 0.8": {"early_exit_score": 0.8},
+    "exit at 0.9, pass at half scale": {"early_exit_score": 0.9, "proposal_scale": 0.5},
+}
 
 
 def frames(n: int):
@@ -60,7 +66,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     base = CascadeSettings(model_path=resolve_model(a.model))
-    dets = {k: CascadeDetector(dataclasses.replace(base, early_exit_score=v)) for k, v in SETTINGS.items()}
+    dets = {k: CascadeDetector(dataclasses.replace(base, **v)) for k, v in SETTINGS.items()}
     rows = []
     for set_, img, truth, kind, r, cnr in frames(a.n):
         for name, det in dets.items():
@@ -104,7 +110,7 @@ def main() -> None:
             }
             summary.append(e)
             print(
-                f"{set_:16s} {name:12s} missed {e['missed']:3d} of {e['visible']:3d} "
+                f"{set_:16s} {name:32s} missed {e['missed']:3d} of {e['visible']:3d} "
                 f"({e['missed_bead']} / {e['missed_helix']}), wrong {e['wrong_place']:3d}, "
                 f"false {e['false']:3d} of {e['robot_free']:3d}; p50 ms: robot {e['p50_ms_robot']:6.1f}, "
                 f"CNR >= 3 {e['p50_ms_visible']:6.1f}, robot-free {e['p50_ms_robot_free']:6.1f}"
