@@ -116,16 +116,20 @@ def _record(dom, seed, kind, radius, cnr, center, candidates, hint: float | None
 
 
 def dump(a: argparse.Namespace) -> None:
+    from autonav.perception.learned import resolve_model
+
     a.dir.mkdir(parents=True, exist_ok=True)
     k = a.hint == "truth"
-    # Fitting frames: seeds no net trained on. The packaged net never saw this renderer, so
-    # the training seeds will do; the fold nets trained on those, so for them the fit takes
-    # detector_calibrate.py's seeds.
-    f0, f1 = (1_000_000, 1_100_000) if a.models is None else (20_000, 30_000)
+    # Fitting frames: seeds no net trained on. The packaged heatmap_v1 never saw this renderer,
+    # so the training seeds will do; the fold nets and heatmap_v2 trained on those, so for them
+    # the fit takes detector_calibrate.py's seeds.
+    never_saw = a.models is None and a.model in (None, "heatmap_v1")
+    f0, f1 = (1_000_000, 1_100_000) if never_saw else (20_000, 30_000)
+    one = None if a.model is None else str(resolve_model(a.model))
     net = {
-        d: None if a.models is None else str(a.models / f"heatmap_lodo_{f}.onnx") for f, ds in FOLDS.items() for d in ds
+        d: one if a.models is None else str(a.models / f"heatmap_lodo_{f}.onnx") for f, ds in FOLDS.items() for d in ds
     }
-    own_net = None
+    own_net = one
     if a.models is not None:  # the net of every chain; the packaged heatmap_v2 is one, made the same way
         own_net = str(a.models / "heatmap_lodo_all.onnx")
         if not Path(own_net).is_file():
@@ -351,6 +355,12 @@ def main() -> None:
         default=None,
         help="the leave-one-domain-out nets of detector_lodo.py: each chain judged by the net of its fold "
         "(the simulator's camera by the net of every chain); default: the packaged net",
+    )
+    d.add_argument(
+        "--model",
+        default=None,
+        help="the net for every chain and the simulator's camera where --models is not given "
+        "(a packaged name or an ONNX file; default: the packaged heatmap_v1)",
     )
     d.add_argument(
         "--hint", choices=["default", "truth"], default="default", help="radius hint: 8 px, or the robot's (known)"

@@ -102,6 +102,7 @@ def _frame(job: tuple[int, str, str | None] | tuple[int, str, str | None, float]
         # No calibration: every candidate is kept by the fixed rule's order and re-weighed below.
         CascadeSettings(
             radius_px=8.0 if hint == "default" else radius_px,
+            radius_known=hint != "default",
             cnr_min=0.0,
             model_path=model_path,
             calibration=None,

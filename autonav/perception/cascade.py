@@ -50,6 +50,9 @@ FloatArray = NDArray[np.float64]
 NET_BEAD_RADIUS_PX = 10.5  # the net's training bead: 21 px across (localize.BEAD_PX)
 NET_HELIX_RADIUS_PX = 6.0  # helices are seen at full resolution up to 12 px across
 _HP_STD = 0.873  # std of (x - GaussianBlur(x, 1 px)) for unit white noise
+# A blob this round or rounder (Shape.elongation) can be a bead; a helix's is 1.6-5 (p2-p98 on
+# the own camera's and the second renderer's frames), so its fitted radius says nothing of its size.
+COMPACT_ELONGATION = 1.5
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,13 @@ class CascadeSettings:
         Candidates examined and listed.
     model_path : Path or None
         ONNX model (None: the packaged default, ``heatmap_v1``).
+    zoom_to_hint : bool
+        Where the user gave the robot's radius (``radius_known``), a compact candidate
+        (elongation under :data:`COMPACT_ELONGATION`) is shown to the net resampled so that
+        the *given* radius is the net's training bead (10.5 px; by 0.25-2x), not at its own
+        fitted size: a disc of the robot's size looks like the net's bead, one of half its
+        size like the fiducial ball it was taught to refuse. Without it a 4-6 px bead was shown
+        at that size and refused (presence 0.01-0.3 at a CNR of 40-150 on the own camera).
     calibration : Calibration, "beside" or None
         How a candidate's evidence becomes its score and acceptance: a :class:`Calibration`
         (score = its probability, accepted at its threshold); "beside" (default): the one
@@ -111,6 +121,7 @@ class CascadeSettings:
     max_candidates: int = 6
     model_path: Path | None = None
     scales: tuple[float, ...] = field(default=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0))
+    zoom_to_hint: bool = True
     calibration: Calibration | str | None = "beside"
 
     def __post_init__(self) -> None:
@@ -168,6 +179,7 @@ FEATURES = (
     "log_elongation",
     "log_length_over_radius",
     "extended",
+    "compact_size_octaves",
 )
 
 
@@ -179,13 +191,15 @@ def features(
     u = logit(presence) clipped to [-10, 10]; v = log(max(CNR, 0.1)); the size term
     |log2(candidate radius / the robot's radius)| where the user gave the robot's radius (0
     where not: a guessed size says nothing); the shape terms from :class:`Shape` (a disc's
-    values where no shape was measured).
+    values where no shape was measured); and the size term again for a compact blob only
+    (elongation under :data:`COMPACT_ELONGATION`), where a bead's fitted radius is its size.
     """
     pr = min(max(presence, 1e-9), 1.0 - 1e-9)
     u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
     v = math.log(max(cnr, 0.1))
     sz = 0.0 if size_ratio is None else abs(math.log2(max(size_ratio, 1e-3)))
     sh = shape or Shape(1.0, 1.0, 2.0 * radius_px, False)
+    compact_sz = sz if sh.elongation < COMPACT_ELONGATION else 0.0
     return np.array(
         [
             1.0,
@@ -197,6 +211,7 @@ def features(
             math.log(max(sh.elongation, 1.0)),
             math.log1p(sh.length_px / max(radius_px, 0.5)),
             float(sh.extended),
+            compact_sz,
         ]
     )
 
@@ -209,11 +224,12 @@ class Calibration:
     the size against the user's (if given), and the blob's shape (:class:`Shape`). Fitted on
     candidates of acquisition chains the net never saw (``experiments/detector_calibrate.py``,
     ``experiments/cascade_features.py``); a candidate is accepted at ``threshold``. A file
-    with five coefficients (before the shape terms) reads with the shape terms at 0.
+    with five coefficients (before the shape terms) or nine (before the compact size term)
+    reads with the later terms at 0.
 
     Attributes
     ----------
-    coef : (9,) float
+    coef : (10,) float
         One per name of :data:`FEATURES`.
     threshold : float
         Least probability of an accepted candidate, in (0, 1).
@@ -226,10 +242,10 @@ class Calibration:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if len(self.coef) == 5:  # written before the shape terms
-            object.__setattr__(self, "coef", tuple(self.coef) + (0.0,) * (len(FEATURES) - 5))
+        if len(self.coef) in (5, 9):  # written before the shape terms or the compact size term
+            object.__setattr__(self, "coef", tuple(self.coef) + (0.0,) * (len(FEATURES) - len(self.coef)))
         if len(self.coef) != len(FEATURES) or not all(math.isfinite(c) for c in self.coef):
-            raise SettingsError(f"calibration needs {len(FEATURES)} (or 5) finite coefficients, got {self.coef}")
+            raise SettingsError(f"calibration needs {len(FEATURES)} (or 5 or 9) finite coefficients, got {self.coef}")
         if not (0.0 < self.threshold < 1.0):
             raise SettingsError(f"calibration threshold must be in (0, 1), got {self.threshold}")
 
@@ -559,11 +575,17 @@ class CascadeDetector:
         prob = self.calibration.probability(presence, cnr, ratio, shape, radius_px)
         return prob, prob >= self.calibration.threshold
 
-    def _net_at(self, img: NDArray[np.uint8], x: float, y: float, r: float) -> tuple[float, FloatArray]:
-        """The net's presence and centre (px) on a crop around (x, y) showing radius r at its size."""
+    def _net_at(
+        self, img: NDArray[np.uint8], x: float, y: float, r: float, zoom: float | None = None
+    ) -> tuple[float, FloatArray]:
+        """The net's presence and centre (px) on a crop around (x, y) showing radius r at its size
+        (or resampled by ``zoom``, where given)."""
         from autonav.perception.learned import decode
 
-        z = min(1.0, max(0.25, NET_BEAD_RADIUS_PX / r)) if r > NET_HELIX_RADIUS_PX else 1.0
+        if zoom is not None:
+            z = zoom
+        else:
+            z = min(1.0, max(0.25, NET_BEAD_RADIUS_PX / r)) if r > NET_HELIX_RADIUS_PX else 1.0
         half = int(math.ceil(32 / z))
         h, w = img.shape
         x0, y0 = max(0, int(round(x)) - half), max(0, int(round(y)) - half)
@@ -572,12 +594,12 @@ class CascadeDetector:
         sub: NDArray[np.uint8] = img[y0:y1, x0:x1]
         if sub.shape[0] < 8 or sub.shape[1] < 8:
             return 0.0, np.array([x, y])
-        if z < 1.0:
+        if z != 1.0:
             sub = np.asarray(
                 cv2.resize(
                     sub,
                     (max(8, round(sub.shape[1] * z)), max(8, round(sub.shape[0] * z))),
-                    interpolation=cv2.INTER_AREA,
+                    interpolation=cv2.INTER_AREA if z < 1.0 else cv2.INTER_LINEAR,
                 ),
                 np.uint8,
             )
@@ -604,7 +626,11 @@ class CascadeDetector:
         lo, hi = min(self.s.scales) * self.s.radius_px, max(self.s.scales) * self.s.radius_px
         for x, y, _r, _ in places:
             r = fit_radius(img, x, y, lo, hi)
-            p, c_net = self._net_at(img, x, y, r)
+            zoom = None
+            if self.s.radius_known and self.s.zoom_to_hint:
+                if shape_evidence(img, x, y, r).elongation < COMPACT_ELONGATION:
+                    zoom = min(2.0, max(0.25, NET_BEAD_RADIUS_PX / self.s.radius_px))
+            p, c_net = self._net_at(img, x, y, r, zoom)
             c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
             cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
             if cnr < self.s.cnr_min:

@@ -19,6 +19,7 @@ from autonav.perception.cascade import (
     Shape,
     check_frame_shape,
     contrast_candidates,
+    features,
     fit_radius,
     image_detector,
     measure_cnr,
@@ -321,3 +322,42 @@ def test_the_whole_frame_pass_is_skipped_only_when_a_contrast_candidate_is_sure(
     assert any(s[0] * s[1] >= img.size / 4 for s in shapes)
     with pytest.raises(SettingsError, match="early_exit_score"):
         CascadeSettings(early_exit_score=0.0)
+
+
+@pytest.mark.parametrize("model", ["heatmap_v1", "heatmap_v2"])
+def test_a_small_bead_of_the_given_size_is_shown_to_the_net_at_its_training_size(model):
+    from autonav.perception.learned import resolve_model
+
+    truth = np.array([150.3, 110.6])
+    img = frame([(*truth, 4.5, 60.0)], seed=21)  # CNR 10, plainly visible, fiducial-sized for the net
+    at_own_size = CascadeDetector(
+        CascadeSettings(radius_px=4.5, radius_known=True, zoom_to_hint=False, model_path=resolve_model(model))
+    )(img)
+    zoomed = CascadeDetector(CascadeSettings(radius_px=4.5, radius_known=True, model_path=resolve_model(model)))(img)
+    assert not at_own_size.found  # what the zoom is for: the net refused it at 4.5 px
+    assert zoomed.found and np.linalg.norm(zoomed.center_px - truth) < 0.3
+    assert zoomed.candidates[0].presence > 0.9
+
+
+@pytest.mark.parametrize("model", ["heatmap_v1", "heatmap_v2"])
+def test_a_disc_half_the_given_size_is_not_the_robot(model):
+    from autonav.perception.learned import resolve_model
+
+    det = CascadeDetector(CascadeSettings(radius_px=12.0, radius_known=True, model_path=resolve_model(model)))
+    for seed in range(2):
+        fiducial = (100.0, 120.0, 6.0, 70.0)
+        assert not det(frame([fiducial], seed=30 + seed)).found
+        d = det(frame([fiducial, (220.0, 110.0, 12.0, 50.0)], seed=30 + seed))
+        assert d.found and np.linalg.norm(d.center_px - (220.0, 110.0)) < 1.0
+
+
+def test_the_compact_size_term_counts_for_round_blobs_only():
+    disc, rod_ = Shape(0.95, 1.05, 12.0, False), Shape(0.2, 3.0, 30.0, False)
+    i = FEATURES.index("compact_size_octaves")
+    assert features(0.9, 10.0, 0.5, disc, 6.0)[i] == pytest.approx(1.0)
+    assert features(0.9, 10.0, 2.0, disc, 6.0)[i] == pytest.approx(1.0)
+    assert features(0.9, 10.0, 2.0, rod_, 6.0)[i] == 0.0
+    assert features(0.9, 10.0, None, disc, 6.0)[i] == 0.0  # size not given
+    # A nine-term file (before this term) reads with it at 0.
+    nine = Calibration(tuple(float(k) for k in range(9)), 0.6)
+    assert len(nine.coef) == len(FEATURES) and nine.coef[i] == 0.0
