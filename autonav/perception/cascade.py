@@ -50,9 +50,10 @@ FloatArray = NDArray[np.float64]
 NET_BEAD_RADIUS_PX = 10.5  # the net's training bead: 21 px across (localize.BEAD_PX)
 NET_HELIX_RADIUS_PX = 6.0  # helices are seen at full resolution up to 12 px across
 _HP_STD = 0.873  # std of (x - GaussianBlur(x, 1 px)) for unit white noise
-# A blob this round or rounder (Shape.elongation) can be a bead; a helix's is 1.6-5 (p2-p98 on
-# the own camera's and the second renderer's frames), so its fitted radius says nothing of its size.
+# A blob this round or rounder (Shape.elongation) can be a bead (zoom_to_hint); a helix's is
+# 1.6-5 (p2-p98 on the own camera's frames), and its fitted radius says little of its size.
 COMPACT_ELONGATION = 1.5
+ZOOM_MAX_RATIO = 1.4  # zoom_to_hint: candidates fitted up to this times the given radius
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,9 @@ class CascadeSettings:
         (elongation under :data:`COMPACT_ELONGATION`) is shown to the net resampled so that
         the *given* radius is the net's training bead (10.5 px; by 0.25-2x), not at its own
         fitted size: a disc of the robot's size looks like the net's bead, one of half its
-        size like the fiducial ball it was taught to refuse. Without it a 4-6 px bead was shown
+        size like the fiducial ball it was taught to refuse. A blob fitted larger than
+        ``ZOOM_MAX_RATIO`` times the given radius is shown at its own size as before (zoomed,
+        a fiducial ball twice a helix's given radius looked like the net's bead). Without it a 4-6 px bead was shown
         at that size and refused (presence 0.01-0.3 at a CNR of 40-150 on the own camera).
     calibration : Calibration, "beside" or None
         How a candidate's evidence becomes its score and acceptance: a :class:`Calibration`
@@ -179,7 +182,6 @@ FEATURES = (
     "log_elongation",
     "log_length_over_radius",
     "extended",
-    "compact_size_octaves",
 )
 
 
@@ -191,15 +193,13 @@ def features(
     u = logit(presence) clipped to [-10, 10]; v = log(max(CNR, 0.1)); the size term
     |log2(candidate radius / the robot's radius)| where the user gave the robot's radius (0
     where not: a guessed size says nothing); the shape terms from :class:`Shape` (a disc's
-    values where no shape was measured); and the size term again for a compact blob only
-    (elongation under :data:`COMPACT_ELONGATION`), where a bead's fitted radius is its size.
+    values where no shape was measured).
     """
     pr = min(max(presence, 1e-9), 1.0 - 1e-9)
     u = min(10.0, max(-10.0, math.log(pr / (1.0 - pr))))
     v = math.log(max(cnr, 0.1))
     sz = 0.0 if size_ratio is None else abs(math.log2(max(size_ratio, 1e-3)))
     sh = shape or Shape(1.0, 1.0, 2.0 * radius_px, False)
-    compact_sz = sz if sh.elongation < COMPACT_ELONGATION else 0.0
     return np.array(
         [
             1.0,
@@ -211,7 +211,6 @@ def features(
             math.log(max(sh.elongation, 1.0)),
             math.log1p(sh.length_px / max(radius_px, 0.5)),
             float(sh.extended),
-            compact_sz,
         ]
     )
 
@@ -224,12 +223,11 @@ class Calibration:
     the size against the user's (if given), and the blob's shape (:class:`Shape`). Fitted on
     candidates of acquisition chains the net never saw (``experiments/detector_calibrate.py``,
     ``experiments/cascade_features.py``); a candidate is accepted at ``threshold``. A file
-    with five coefficients (before the shape terms) or nine (before the compact size term)
-    reads with the later terms at 0.
+    with five coefficients (before the shape terms) reads with the shape terms at 0.
 
     Attributes
     ----------
-    coef : (10,) float
+    coef : (9,) float
         One per name of :data:`FEATURES`.
     threshold : float
         Least probability of an accepted candidate, in (0, 1).
@@ -242,10 +240,10 @@ class Calibration:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if len(self.coef) in (5, 9):  # written before the shape terms or the compact size term
-            object.__setattr__(self, "coef", tuple(self.coef) + (0.0,) * (len(FEATURES) - len(self.coef)))
+        if len(self.coef) == 5:  # written before the shape terms
+            object.__setattr__(self, "coef", tuple(self.coef) + (0.0,) * (len(FEATURES) - 5))
         if len(self.coef) != len(FEATURES) or not all(math.isfinite(c) for c in self.coef):
-            raise SettingsError(f"calibration needs {len(FEATURES)} (or 5 or 9) finite coefficients, got {self.coef}")
+            raise SettingsError(f"calibration needs {len(FEATURES)} (or 5) finite coefficients, got {self.coef}")
         if not (0.0 < self.threshold < 1.0):
             raise SettingsError(f"calibration threshold must be in (0, 1), got {self.threshold}")
 
@@ -627,7 +625,8 @@ class CascadeDetector:
         for x, y, _r, _ in places:
             r = fit_radius(img, x, y, lo, hi)
             zoom = None
-            if self.s.radius_known and self.s.zoom_to_hint:
+            # Only a blob no larger than the robot: zoomed, one larger would look like the net's bead.
+            if self.s.radius_known and self.s.zoom_to_hint and r <= ZOOM_MAX_RATIO * self.s.radius_px:
                 if shape_evidence(img, x, y, r).elongation < COMPACT_ELONGATION:
                     zoom = min(2.0, max(0.25, NET_BEAD_RADIUS_PX / self.s.radius_px))
             p, c_net = self._net_at(img, x, y, r, zoom)

@@ -19,7 +19,6 @@ from autonav.perception.cascade import (
     Shape,
     check_frame_shape,
     contrast_candidates,
-    features,
     fit_radius,
     image_detector,
     measure_cnr,
@@ -350,14 +349,3 @@ def test_a_disc_half_the_given_size_is_not_the_robot(model):
         d = det(frame([fiducial, (220.0, 110.0, 12.0, 50.0)], seed=30 + seed))
         assert d.found and np.linalg.norm(d.center_px - (220.0, 110.0)) < 1.0
 
-
-def test_the_compact_size_term_counts_for_round_blobs_only():
-    disc, rod_ = Shape(0.95, 1.05, 12.0, False), Shape(0.2, 3.0, 30.0, False)
-    i = FEATURES.index("compact_size_octaves")
-    assert features(0.9, 10.0, 0.5, disc, 6.0)[i] == pytest.approx(1.0)
-    assert features(0.9, 10.0, 2.0, disc, 6.0)[i] == pytest.approx(1.0)
-    assert features(0.9, 10.0, 2.0, rod_, 6.0)[i] == 0.0
-    assert features(0.9, 10.0, None, disc, 6.0)[i] == 0.0  # size not given
-    # A nine-term file (before this term) reads with it at 0.
-    nine = Calibration(tuple(float(k) for k in range(9)), 0.6)
-    assert len(nine.coef) == len(FEATURES) and nine.coef[i] == 0.0
