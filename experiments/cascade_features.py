@@ -299,6 +299,9 @@ def fit(a: argparse.Namespace) -> None:
                     "features": list(_names()),
                     "coef": [round(float(c), 5) for c in w_all],
                     "threshold": round(thr_all, 5),
+                    # dump's --hint truth candidates are judged by the cascade with the size
+                    # given, so their presences were measured zoomed (CascadeSettings.zoom_to_hint)
+                    "zoom_to_hint": True,
                     "source": f"experiments/cascade_features.py fit --dir {a.dir}: {len(fit_rows)} frames of the six "
                     f"chains of foreign_xray.py (seeds {min(r['seed'] for r in fit_rows)}+, each judged by a net that "
                     f"never saw its chain where --models was given), radius hint 8 px and the robot's own, {n_c} candidates",

@@ -90,7 +90,7 @@ def summarize(rows: list[dict], names: list[str]) -> list[dict]:
 
 
 def main() -> None:
-    from autonav.perception.cascade import Calibration, CascadeDetector, CascadeSettings
+    from autonav.perception.cascade import Calibration, CascadeDetector, CascadeSettings, calibration_beside
     from autonav.perception.learned import resolve_model
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -102,10 +102,16 @@ def main() -> None:
     )
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
+    model = resolve_model(a.model)
+    beside = calibration_beside(model)
     settings: dict[str, dict] = {"own size": {"zoom_to_hint": False}, "zoomed to the given size": {}}
+    if beside is not None and not beside.zoom_to_hint:  # zoomed against the map's wish, to see what it does
+        settings["zoomed to the given size"] = {"calibration": dataclasses.replace(beside, zoom_to_hint=True)}
     if a.calibration is not None:
-        settings[f"zoomed, {a.calibration.name}"] = {"calibration": Calibration.load(a.calibration)}
-    base = CascadeSettings(model_path=resolve_model(a.model), radius_known=True)
+        settings[f"zoomed, {a.calibration.name}"] = {
+            "calibration": dataclasses.replace(Calibration.load(a.calibration), zoom_to_hint=True)
+        }
+    base = CascadeSettings(model_path=model, radius_known=True)
     rows = []
     for set_, img, truth, kind, hint, cnr in frames(a.n, a.seed0):
         for name, over in settings.items():

@@ -100,7 +100,9 @@ class CascadeSettings:
         (elongation under :data:`COMPACT_ELONGATION`) is shown to the net resampled so that
         the *given* radius is the net's training bead (10.5 px; by 0.25-2x), not at its own
         fitted size: a disc of the robot's size looks like the net's bead, one of half its
-        size like the fiducial ball it was taught to refuse. A blob fitted larger than
+        size like the fiducial ball it was taught to refuse. Only with the fixed rule or a
+        :class:`Calibration` fitted on zoomed presences (``heatmap_v2``'s is not: zoomed, its
+        threshold answered 11 of 277 robot-free frames instead of 0). A blob fitted larger than
         ``ZOOM_MAX_RATIO`` times the given radius is shown at its own size as before (zoomed,
         a fiducial ball twice a helix's given radius looked like the net's bead). Without it a 4-6 px bead was shown
         at that size and refused (presence 0.01-0.3 at a CNR of 40-150 on the own camera).
@@ -233,11 +235,16 @@ class Calibration:
         Least probability of an accepted candidate, in (0, 1).
     source : str
         What it was fitted on (for the reader of the JSON).
+    zoom_to_hint : bool
+        The presences it was fitted on were measured with :attr:`CascadeSettings.zoom_to_hint`
+        where the size was given (False for files written before it, which then keep the
+        cascade from zooming: their threshold was set on presences measured without it).
     """
 
     coef: tuple[float, ...]
     threshold: float
     source: str = ""
+    zoom_to_hint: bool = False
 
     def __post_init__(self) -> None:
         if len(self.coef) == 5:  # written before the shape terms
@@ -262,7 +269,7 @@ class Calibration:
 
     @classmethod
     def load(cls, path: Path) -> Calibration:
-        """Read ``{"coef": [...], "threshold": t, "source": "..."}``; a bad file is a SettingsError."""
+        """Read ``{"coef": [...], "threshold": t, "source": "...", "zoom_to_hint": bool}``; a bad file is a SettingsError."""
         import json
 
         try:
@@ -270,7 +277,10 @@ class Calibration:
             names = d.get("features")
             if names is not None and tuple(names) != FEATURES[: len(names)]:
                 raise ValueError(f"features {names} are not {FEATURES}")
-            return cls(tuple(float(c) for c in d["coef"]), float(d["threshold"]), str(d.get("source", "")))
+            zoom = d.get("zoom_to_hint", False)
+            if not isinstance(zoom, bool):
+                raise ValueError(f"zoom_to_hint must be true or false, got {zoom!r}")
+            return cls(tuple(float(c) for c in d["coef"]), float(d["threshold"]), str(d.get("source", "")), zoom)
         except (OSError, ValueError, KeyError, TypeError, SettingsError) as exc:
             raise SettingsError(f"{path}: not a cascade calibration ({type(exc).__name__}: {exc})") from None
 
@@ -564,6 +574,10 @@ class CascadeDetector:
         self.net = LearnedDetector(LearnedSettings(model_path=self.s.model_path))
         cal = self.s.calibration
         self.calibration = calibration_beside(self.net.model_path) if isinstance(cal, str) else cal
+        # A map's threshold holds only for presences measured the way it was fitted on.
+        self.zoom_to_hint = (
+            self.s.radius_known and self.s.zoom_to_hint and (self.calibration is None or self.calibration.zoom_to_hint)
+        )
 
     def judge(self, presence: float, cnr: float, radius_px: float, shape: Shape | None = None) -> tuple[float, bool]:
         """A candidate's score (0..1) and whether it is accepted, from its evidence."""
@@ -626,7 +640,7 @@ class CascadeDetector:
             r = fit_radius(img, x, y, lo, hi)
             zoom = None
             # Only a blob no larger than the robot: zoomed, one larger would look like the net's bead.
-            if self.s.radius_known and self.s.zoom_to_hint and r <= ZOOM_MAX_RATIO * self.s.radius_px:
+            if self.zoom_to_hint and r <= ZOOM_MAX_RATIO * self.s.radius_px:
                 if shape_evidence(img, x, y, r).elongation < COMPACT_ELONGATION:
                     zoom = min(2.0, max(0.25, NET_BEAD_RADIUS_PX / self.s.radius_px))
             p, c_net = self._net_at(img, x, y, r, zoom)

@@ -323,16 +323,26 @@ def test_the_whole_frame_pass_is_skipped_only_when_a_contrast_candidate_is_sure(
         CascadeSettings(early_exit_score=0.0)
 
 
-@pytest.mark.parametrize("model", ["heatmap_v1", "heatmap_v2"])
-def test_a_small_bead_of_the_given_size_is_shown_to_the_net_at_its_training_size(model):
+def _zoomable(model):
+    """The cascade of ``model`` with a map that allows the zoom (heatmap_v2's own was fitted without it)."""
+    import dataclasses
+
+    from autonav.perception.cascade import calibration_beside
     from autonav.perception.learned import resolve_model
 
+    path = resolve_model(model)
+    cal = calibration_beside(path)
+    return {"model_path": path, "calibration": None if cal is None else dataclasses.replace(cal, zoom_to_hint=True)}
+
+
+@pytest.mark.parametrize("model", ["heatmap_v1", "heatmap_v2"])
+def test_a_small_bead_of_the_given_size_is_shown_to_the_net_at_its_training_size(model):
     truth = np.array([150.3, 110.6])
     img = frame([(*truth, 4.5, 60.0)], seed=21)  # CNR 10, plainly visible, fiducial-sized for the net
     at_own_size = CascadeDetector(
-        CascadeSettings(radius_px=4.5, radius_known=True, zoom_to_hint=False, model_path=resolve_model(model))
+        CascadeSettings(radius_px=4.5, radius_known=True, zoom_to_hint=False, **_zoomable(model))
     )(img)
-    zoomed = CascadeDetector(CascadeSettings(radius_px=4.5, radius_known=True, model_path=resolve_model(model)))(img)
+    zoomed = CascadeDetector(CascadeSettings(radius_px=4.5, radius_known=True, **_zoomable(model)))(img)
     assert not at_own_size.found  # what the zoom is for: the net refused it at 4.5 px
     assert zoomed.found and np.linalg.norm(zoomed.center_px - truth) < 0.3
     assert zoomed.candidates[0].presence > 0.9
@@ -340,12 +350,25 @@ def test_a_small_bead_of_the_given_size_is_shown_to_the_net_at_its_training_size
 
 @pytest.mark.parametrize("model", ["heatmap_v1", "heatmap_v2"])
 def test_a_disc_half_the_given_size_is_not_the_robot(model):
-    from autonav.perception.learned import resolve_model
-
-    det = CascadeDetector(CascadeSettings(radius_px=12.0, radius_known=True, model_path=resolve_model(model)))
+    det = CascadeDetector(CascadeSettings(radius_px=12.0, radius_known=True, **_zoomable(model)))
     for seed in range(2):
         fiducial = (100.0, 120.0, 6.0, 70.0)
         assert not det(frame([fiducial], seed=30 + seed)).found
         d = det(frame([fiducial, (220.0, 110.0, 12.0, 50.0)], seed=30 + seed))
         assert d.found and np.linalg.norm(d.center_px - (220.0, 110.0)) < 1.0
 
+
+def test_the_zoom_follows_the_size_given_and_the_map(tmp_path):
+    from autonav.perception.learned import resolve_model
+
+    assert CascadeDetector(CascadeSettings(radius_px=5.0, radius_known=True)).zoom_to_hint  # fixed rule
+    assert not CascadeDetector(CascadeSettings(radius_px=5.0)).zoom_to_hint  # a guessed size: never
+    v2 = resolve_model("heatmap_v2")
+    assert not CascadeDetector(CascadeSettings(radius_px=5.0, radius_known=True, model_path=v2)).zoom_to_hint
+    assert CascadeDetector(CascadeSettings(radius_px=5.0, radius_known=True, **_zoomable("heatmap_v2"))).zoom_to_hint
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"coef": [-2.0, 0.5, 1.0, 0.0, -1.0], "threshold": 0.6, "zoom_to_hint": True}))
+    assert Calibration.load(path).zoom_to_hint
+    path.write_text(json.dumps({"coef": [-2.0, 0.5, 1.0, 0.0, -1.0], "threshold": 0.6, "zoom_to_hint": "yes"}))
+    with pytest.raises(SettingsError, match="zoom_to_hint"):
+        Calibration.load(path)
