@@ -43,7 +43,8 @@ def _register_detect(sub: Any) -> None:
         "--radius-px",
         type=arg_number(0.5, 200, unit="px"),
         default=None,
-        help="robot radius in the image, px (default: 8, a guess; given, a calibrated cascade weighs sizes against it)",
+        help="robot radius in the image, px (default: 8, a guess; given, the cascade shows round candidates to the net "
+        "at that size and a calibrated cascade weighs sizes against it)",
     )
     p.add_argument("--invert", action="store_true", help="dense objects are bright (not a C-arm monitor's convention)")
     p.add_argument(
