@@ -97,15 +97,17 @@ class CascadeSettings:
         ONNX model (None: the packaged default, ``heatmap_v1``).
     zoom_to_hint : bool
         Where the user gave the robot's radius (``radius_known``), a compact candidate
-        (elongation under :data:`COMPACT_ELONGATION`) is shown to the net resampled so that
-        the *given* radius is the net's training bead (10.5 px; by 0.25-2x), not at its own
-        fitted size: a disc of the robot's size looks like the net's bead, one of half its
-        size like the fiducial ball it was taught to refuse. Only with the fixed rule or a
-        :class:`Calibration` fitted on zoomed presences (``heatmap_v2``'s is not: zoomed, its
-        threshold answered 11 of 277 robot-free frames instead of 0). A blob fitted larger than
-        ``ZOOM_MAX_RATIO`` times the given radius is shown at its own size as before (zoomed,
-        a fiducial ball twice a helix's given radius looked like the net's bead). Without it a 4-6 px bead was shown
-        at that size and refused (presence 0.01-0.3 at a CNR of 40-150 on the own camera).
+        (elongation under :data:`COMPACT_ELONGATION`) fitted no larger than
+        :data:`ZOOM_MAX_RATIO` times that radius is shown to the net resampled so that the
+        *given* radius is the net's training bead (10.5 px; by 0.25-2x), not at its own
+        fitted size. A disc of the robot's size then looks like the net's bead, one of half
+        its size like the fiducial ball the net was taught to refuse; at its own size a 4-6 px
+        bead was refused (presence 0.01-0.3 at a CNR of 40-150 on the own camera). Larger
+        blobs are shown at their own size (zoomed, a fiducial ball twice a helix's given
+        radius looked like the net's bead). Applied with the fixed rule, or with a
+        :class:`Calibration` whose ``zoom_to_hint`` says it was fitted on zoomed presences
+        (``heatmap_v2``'s was not: zoomed, its threshold answered 11 of 277 robot-free frames
+        instead of 0).
     calibration : Calibration, "beside" or None
         How a candidate's evidence becomes its score and acceptance: a :class:`Calibration`
         (score = its probability, accepted at its threshold); "beside" (default): the one
