@@ -56,6 +56,22 @@ def frames(n: int):
         yield "own camera", img, truth, None if truth is None else kind, r, cnr
 
 
+def timed_answer(det, img: np.ndarray, truth: np.ndarray | None, kind: str | None, r: float, cnr: float | None) -> dict:
+    """One detector's answer on one frame, timed and judged (a hit: within max(3 px, r) of the truth)."""
+    t0 = time.perf_counter()
+    d = det(img)
+    ms = 1e3 * (time.perf_counter() - t0)
+    err = None if d.center_px is None or truth is None else float(np.hypot(*(np.asarray(d.center_px) - truth)))
+    return {
+        "kind": kind,
+        "cnr": cnr,
+        "found": d.center_px is not None,
+        "hit": err is not None and err <= max(3.0, r),
+        "error_px": err,
+        "ms": ms,
+    }
+
+
 def main() -> None:
     from autonav.perception.cascade import CascadeDetector, CascadeSettings
     from autonav.perception.learned import resolve_model
@@ -70,22 +86,7 @@ def main() -> None:
     rows = []
     for set_, img, truth, kind, r, cnr in frames(a.n):
         for name, det in dets.items():
-            t0 = time.perf_counter()
-            d = det(img)
-            ms = 1e3 * (time.perf_counter() - t0)
-            err = None if d.center_px is None or truth is None else float(np.hypot(*(np.asarray(d.center_px) - truth)))
-            rows.append(
-                {
-                    "set": set_,
-                    "setting": name,
-                    "kind": kind,
-                    "cnr": cnr,
-                    "found": d.center_px is not None,
-                    "hit": err is not None and err <= max(3.0, r),
-                    "error_px": err,
-                    "ms": ms,
-                }
-            )
+            rows.append({"set": set_, "setting": name, **timed_answer(det, img, truth, kind, r, cnr)})
     summary = []
     for set_ in ("second renderer", "own camera"):
         for name in SETTINGS:

@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_xray  # noqa: E402
 from bench_detector_domains import read_as_user  # noqa: E402
+from cascade_early_exit import timed_answer  # noqa: E402
 from cascade_own import own_frame  # noqa: E402
 
 OUT = Path("experiments/out/detector/zoom")
@@ -116,23 +116,8 @@ def main() -> None:
     for set_, img, truth, kind, hint, cnr in frames(a.n, a.seed0):
         for name, over in settings.items():
             det = CascadeDetector(dataclasses.replace(base, radius_px=hint, **over))
-            t0 = time.perf_counter()
-            d = det(img)
-            ms = 1e3 * (time.perf_counter() - t0)
-            err = None if d.center_px is None or truth is None else float(np.hypot(*(np.asarray(d.center_px) - truth)))
-            rows.append(
-                {
-                    "set": set_,
-                    "setting": name,
-                    "kind": kind,
-                    "cnr": cnr,
-                    "hint_px": hint,
-                    "found": d.center_px is not None,
-                    "hit": err is not None and err <= max(3.0, hint),
-                    "error_px": err,
-                    "ms": ms,
-                }
-            )
+            row = timed_answer(det, img, truth, kind, hint, cnr)
+            rows.append({"set": set_, "setting": name, "hint_px": hint, **row})
     summary = summarize(rows, list(settings))
     out = a.out or OUT / f"{a.model}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
