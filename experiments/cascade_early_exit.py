@@ -72,6 +72,28 @@ def timed_answer(det, img: np.ndarray, truth: np.ndarray | None, kind: str | Non
     }
 
 
+def robot_visible_free(rows: list[dict]) -> tuple[list[dict], list[dict], list[dict]]:
+    """The rows with a robot, those with a visible one (CNR >= 3), and the robot-free ones."""
+    rob = [x for x in rows if x["kind"]]
+    vis = [x for x in rob if x["cnr"] is not None and x["cnr"] >= 3.0]
+    return rob, vis, [x for x in rows if not x["kind"]]
+
+
+def counts(rows: list[dict]) -> dict:
+    """Visible robots missed (beads / helices), wrong places and robot-free frames answered."""
+    rob, vis, free = robot_visible_free(rows)
+    miss = [x for x in vis if not x["hit"]]
+    return {
+        "visible": len(vis),
+        "missed": len(miss),
+        "missed_bead": sum(x["kind"] == "bead" for x in miss),
+        "missed_helix": sum(x["kind"] == "helix" for x in miss),
+        "wrong_place": sum(x["found"] and not x["hit"] for x in rob),
+        "robot_free": len(free),
+        "false": sum(x["found"] for x in free),
+    }
+
+
 def main() -> None:
     from autonav.perception.cascade import CascadeDetector, CascadeSettings
     from autonav.perception.learned import resolve_model
@@ -91,20 +113,11 @@ def main() -> None:
     for set_ in ("second renderer", "own camera"):
         for name in SETTINGS:
             rs = [x for x in rows if x["set"] == set_ and x["setting"] == name]
-            rob = [x for x in rs if x["kind"]]
-            vis = [x for x in rob if x["cnr"] is not None and x["cnr"] >= 3.0]
-            free = [x for x in rs if not x["kind"]]
-            miss = [x for x in vis if not x["hit"]]
+            rob, vis, free = robot_visible_free(rs)
             e = {
                 "set": set_,
                 "setting": name,
-                "visible": len(vis),
-                "missed": len(miss),
-                "missed_bead": sum(x["kind"] == "bead" for x in miss),
-                "missed_helix": sum(x["kind"] == "helix" for x in miss),
-                "wrong_place": sum(x["found"] and not x["hit"] for x in rob),
-                "robot_free": len(free),
-                "false": sum(x["found"] for x in free),
+                **counts(rs),
                 "p50_ms_robot": float(np.median([x["ms"] for x in rob])),
                 "p50_ms_robot_free": float(np.median([x["ms"] for x in free])),
                 "p50_ms_visible": float(np.median([x["ms"] for x in vis])),

@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_xray  # noqa: E402
 from bench_detector_domains import read_as_user  # noqa: E402
-from cascade_early_exit import timed_answer  # noqa: E402
+from cascade_early_exit import counts, robot_visible_free, timed_answer  # noqa: E402
 from cascade_own import own_frame  # noqa: E402
 
 OUT = Path("experiments/out/detector/zoom")
@@ -61,20 +61,12 @@ def summarize(rows: list[dict], names: list[str]) -> list[dict]:
     for set_ in ("second renderer", "own camera"):
         for name in names:
             rs = [x for x in rows if x["set"] == set_ and x["setting"] == name]
-            rob = [x for x in rs if x["kind"]]
-            vis = [x for x in rob if x["cnr"] is not None and x["cnr"] >= 3.0]
-            miss = [x for x in vis if not x["hit"]]
+            _, vis, _ = robot_visible_free(rs)
             errs = np.array([x["error_px"] for x in vis if x["hit"]] or [np.nan])
             e = {
                 "set": set_,
                 "setting": name,
-                "visible": len(vis),
-                "missed": len(miss),
-                "missed_bead": sum(x["kind"] == "bead" for x in miss),
-                "missed_helix": sum(x["kind"] == "helix" for x in miss),
-                "wrong_place": sum(x["found"] and not x["hit"] for x in rob),
-                "robot_free": len(rs) - len(rob),
-                "false": sum(x["found"] for x in rs if not x["kind"]),
+                **counts(rs),
                 "err_median_px": float(np.nanmedian(errs)),
                 "err_p95_px": float(np.nanpercentile(errs, 95)),
                 "p50_ms": float(np.median([x["ms"] for x in rs])),

@@ -580,6 +580,7 @@ class CascadeDetector:
         self.zoom_to_hint = (
             self.s.radius_known and self.s.zoom_to_hint and (self.calibration is None or self.calibration.zoom_to_hint)
         )
+        self._hint_zoom = min(2.0, max(0.25, NET_BEAD_RADIUS_PX / self.s.radius_px))  # the given radius at 10.5 px
 
     def judge(self, presence: float, cnr: float, radius_px: float, shape: Shape | None = None) -> tuple[float, bool]:
         """A candidate's score (0..1) and whether it is accepted, from its evidence."""
@@ -640,17 +641,20 @@ class CascadeDetector:
         lo, hi = min(self.s.scales) * self.s.radius_px, max(self.s.scales) * self.s.radius_px
         for x, y, _r, _ in places:
             r = fit_radius(img, x, y, lo, hi)
-            zoom = None
+            zoom, sh_here = None, None
             # Only a blob no larger than the robot: zoomed, one larger would look like the net's bead.
             if self.zoom_to_hint and r <= ZOOM_MAX_RATIO * self.s.radius_px:
-                if shape_evidence(img, x, y, r).elongation < COMPACT_ELONGATION:
-                    zoom = min(2.0, max(0.25, NET_BEAD_RADIUS_PX / self.s.radius_px))
+                sh_here = shape_evidence(img, x, y, r)
+                if sh_here.elongation < COMPACT_ELONGATION:
+                    zoom = self._hint_zoom
             p, c_net = self._net_at(img, x, y, r, zoom)
-            c = c_net if p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r) else np.array([x, y])
+            moved = p >= 0.5 and math.hypot(*(c_net - (x, y))) <= max(3.0, r)
+            c = c_net if moved else np.array([x, y])
             cnr = measure_cnr(img, float(c[0]), float(c[1]), r)
             if cnr < self.s.cnr_min:
                 continue
-            sh = shape_evidence(img, float(c[0]), float(c[1]), r)
+            # The shape where the candidate ends up (measured already if it stayed put).
+            sh = shape_evidence(img, float(c[0]), float(c[1]), r) if moved or sh_here is None else sh_here
             score, ok = self.judge(p, cnr, r, sh)
             cands.append(
                 Candidate(c + (ox, oy), r, score, p, cnr, ok, sh.roundness, sh.elongation, sh.length_px, sh.extended)
