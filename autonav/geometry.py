@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import trimesh
@@ -616,11 +616,14 @@ def _rasterize(
     ni: NDArray[np.int64],
     shape: NDArray[np.int64],
     parity: NDArray[np.uint8],
+    crossings: NDArray[np.uint8] | None = None,
 ) -> None:
     """Toggle ``parity`` (flat (nx, ny, nz + 1)) where the triangles ``group`` cross the z columns.
 
     ``xy`` (m, 3, 2) and ``z`` (m, 3) are the triangles in voxel units; ``i0`` and ``ni`` the first
-    grid line x = i each one spans and how many.
+    grid line x = i each one spans and how many. Entry ``k`` of a column counts the crossings
+    between voxel centres ``k - 1`` and ``k``; ``crossings`` (flat, as ``parity``), when given,
+    keeps that count capped at 2.
     """
     nz = int(shape[2]) + 1
     # Pairs of (triangle, line) first ...
@@ -673,7 +676,56 @@ def _rasterize(
         gi, gj, zh = gi[inside], gj[inside], zh[inside]
         k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
         lin = (gi * shape[1] + gj) * nz + k
-        parity ^= (np.bincount(lin, minlength=len(parity)) & 1).astype(np.uint8)
+        bc = np.bincount(lin, minlength=len(parity))
+        parity ^= (bc & 1).astype(np.uint8)
+        if crossings is not None:
+            np.minimum(crossings + np.minimum(bc, 2).astype(np.uint8), 2, out=crossings)
+
+
+def _ray_pass(
+    tri_vox: FloatArray, shape: NDArray[np.int64], axis: int, crossings: bool
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8] | None]:
+    """Surface crossings along grid lines parallel to ``axis``.
+
+    ``tri_vox`` (m, 3, 3) are the triangles in voxel units (voxel centres at integers). Returns
+    the parity toggles and, with ``crossings``, the crossing counts capped at 2, both shaped as
+    the grid with ``axis`` moved last and one longer there: entry ``k`` of a line holds the
+    crossings between voxel centres ``k - 1`` and ``k``.
+    """
+    other = [ax for ax in range(3) if ax != axis]
+    xy = tri_vox[:, :, other]
+    z = tri_vox[:, :, axis]
+    lshape = np.array([shape[other[0]], shape[other[1]], shape[axis]])
+    nz = int(lshape[2]) + 1
+    parity = np.zeros(int(lshape[0] * lshape[1]) * nz, dtype=np.uint8)
+    count = np.zeros_like(parity) if crossings else None
+    # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
+    # columns between its two edges there (a long diagonal sliver's bounding box holds
+    # millions of columns it does not cover).
+    i0 = np.ceil(xy[:, :, 0].min(1)).astype(np.int64)
+    i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
+    ni = np.maximum(i1 - i0 + 1, 0)
+    # Triangles in groups of about 2M (triangle, line) pairs, and their (triangle, column) pairs
+    # in chunks of about 2M, so memory stays bounded however long the faces are.
+    cut = np.searchsorted(np.cumsum(ni), np.arange(2_000_000, int(ni.sum()) + 2_000_000, 2_000_000))
+    t0 = 0
+    for t1 in np.unique(np.concatenate([np.minimum(cut + 1, len(tri_vox)), [len(tri_vox)]])):
+        group = np.arange(t0, int(t1))
+        t0 = int(t1)
+        if len(group):
+            _rasterize(xy, z, group, i0, ni, lshape, parity, count)
+    out_shape = (int(lshape[0]), int(lshape[1]), nz)
+    return parity.reshape(out_shape), None if count is None else count.reshape(out_shape)
+
+
+def _grid(mesh: trimesh.Trimesh, pitch_mm: float, pad: int) -> tuple[FloatArray, NDArray[np.int64], FloatArray]:
+    """Origin (centre of voxel 0), shape and the triangles in voxel units of a mesh's grid."""
+    lo, hi = mesh.bounds
+    # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
+    origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
+    shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
+    tri_vox = (np.asarray(mesh.triangles) - origin) / pitch_mm  # (m, 3, 3)
+    return origin, shape, tri_vox
 
 
 def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDArray[np.bool_], FloatArray]:
@@ -695,33 +747,206 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
     origin_mm : (3,) float
         Centre of voxel (0, 0, 0), mm.
     """
-    lo, hi = mesh.bounds
-    # An irrational sub-voxel offset keeps rays off the exact vertices/edges of CAD meshes.
-    origin = lo - pad * pitch_mm + pitch_mm * np.array([0.3183, 0.2718, 0.1414])
-    shape = np.ceil((hi - origin) / pitch_mm).astype(int) + pad + 1
-    tri = np.asarray(mesh.triangles)  # (m, 3, 3)
-    xy = (tri[:, :, :2] - origin[:2]) / pitch_mm
-    z = (tri[:, :, 2] - origin[2]) / pitch_mm
-    nz = shape[2] + 1
-    parity = np.zeros(shape[0] * shape[1] * nz, dtype=np.uint8)
-    # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
-    # columns between its two edges there (a long diagonal sliver's bounding box holds
-    # millions of columns it does not cover).
-    i0 = np.ceil(xy[:, :, 0].min(1)).astype(np.int64)
-    i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
-    ni = np.maximum(i1 - i0 + 1, 0)
-    # Triangles in groups of about 2M (triangle, line) pairs, and their (triangle, column) pairs
-    # in chunks of about 2M, so memory stays bounded however long the faces are.
-    cut = np.searchsorted(np.cumsum(ni), np.arange(2_000_000, int(ni.sum()) + 2_000_000, 2_000_000))
-    t0 = 0
-    for t1 in np.unique(np.concatenate([np.minimum(cut + 1, len(tri)), [len(tri)]])):
-        group = np.arange(t0, int(t1))
-        t0 = int(t1)
-        if len(group):
-            _rasterize(xy, z, group, i0, ni, shape, parity)
-    toggles = parity.reshape(shape[0], shape[1], nz)
+    origin, shape, tri_vox = _grid(mesh, pitch_mm, pad)
+    toggles, _ = _ray_pass(tri_vox, shape, 2, crossings=False)
     mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
     return mask, origin
+
+
+def voxelize_with_walls(
+    mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2
+) -> tuple[NDArray[np.bool_], FloatArray, tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]]:
+    """Inside mask as :func:`voxelize`, and where a wall runs between two inside neighbours.
+
+    Two inside voxel centres one step apart along an axis with the surface crossed between
+    them (twice or more: out and back in) are the two sides of a wall or gap thinner than the
+    pitch. Counted exactly along the grid lines of each axis.
+
+    Returns
+    -------
+    mask : (nx, ny, nz) bool
+    origin_mm : (3,) float
+    walls : three (nx, ny, nz) bool
+        ``walls[a][v]``: voxel ``v`` and its neighbour one step up axis ``a`` are both inside with
+        the surface between them.
+    """
+    origin, shape, tri_vox = _grid(mesh, pitch_mm, pad)
+    walls = []
+    mask = np.zeros(tuple(shape), bool)
+    for axis in (2, 0, 1):
+        toggles, counted = _ray_pass(tri_vox, shape, axis, crossings=True)
+        count = cast(NDArray[np.uint8], counted)
+        if axis == 2:
+            mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
+        # Entry k + 1 of a line counts the crossings between centres k and k + 1.
+        several = np.moveaxis(count[:, :, 1:-1] >= 2, 2, axis)
+        w = np.zeros(tuple(shape), bool)
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis] = slice(0, -1)
+        hi[axis] = slice(1, None)
+        w[tuple(lo)] = several & mask[tuple(lo)] & mask[tuple(hi)]
+        walls.append((axis, w))
+    by_axis = dict(walls)
+    return mask, origin, (by_axis[0], by_axis[1], by_axis[2])
+
+
+def _segments_cross(
+    mesh: trimesh.Trimesh, tree: cKDTree, wall_faces: NDArray[np.int64], spacing_mm: float, p0: FloatArray, p1: FloatArray
+) -> NDArray[np.bool_]:
+    """Whether each segment ``p0[i] -> p1[i]`` (k, 3) mm meets the surface, (k,) bool; exact.
+
+    A point where a segment meets a face lies within about a sample spacing of one of that
+    face's wall samples (the samples' barycentric grid has cells at most ``spacing_mm`` on a
+    side), so the faces of the samples within half the segment plus 1.5 spacings of its middle
+    include every face it meets; each is then tested exactly (Moller-Trumbore).
+    """
+    hit = np.zeros(len(p0), bool)
+    if not len(p0):
+        return hit
+    mid = 0.5 * (p0 + p1)
+    reach = 0.5 * float(np.linalg.norm(p1 - p0, axis=1).max()) + 1.5 * spacing_mm
+    near = tree.query_ball_point(mid, reach)
+    seg = np.repeat(np.arange(len(p0)), [len(n) for n in near])
+    if not len(seg):
+        return hit
+    face = wall_faces[np.concatenate(near).astype(np.int64)]
+    key = np.unique(seg * len(mesh.faces) + face)
+    seg, face = key // len(mesh.faces), key % len(mesh.faces)
+    tri = np.asarray(mesh.triangles)[face]
+    o, d = p0[seg], p1[seg] - p0[seg]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > 1e-15 * np.maximum(np.einsum("ij,ij->i", e1, e1), 1e-300)
+    inv = 1.0 / np.where(ok, det, 1.0)
+    s = o - tri[:, 0]
+    u = inv * np.einsum("ij,ij->i", s, h)
+    q = np.cross(s, e1)
+    v = inv * np.einsum("ij,ij->i", d, q)
+    t = inv * np.einsum("ij,ij->i", e2, q)
+    meets = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
+    hit[seg[meets]] = True
+    return hit
+
+
+# The 20 steps to an edge or corner neighbour.
+_DIAGONAL_STEPS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if abs(i) + abs(j) + abs(k) >= 2]
+)
+
+
+def _diagonal_only(
+    mask: NDArray[np.bool_], walls: tuple[NDArray[np.bool_], ...], a: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Pairs of inside voxels that touch only diagonally, starting at the flat indices ``a``.
+
+    A diagonal neighbour ``b`` of ``a`` counts when no path of face steps inside the small box
+    between them (each step into an inside voxel and not through a wall) joins them: the two
+    touch at an edge or a corner only, which 26-connected thinning takes as joined whether the
+    segment between them stays inside the lumen or not. Returns each pair once, flat indices
+    (lower, higher).
+    """
+    from itertools import permutations
+
+    flat = mask.ravel()
+    wflat = [w.ravel() for w in walls]
+    strides = np.array([mask.shape[1] * mask.shape[2], mask.shape[2], 1])
+    out_a, out_b = [], []
+    for step in _DIAGONAL_STEPS:
+        b = a + int(step @ strides)
+        sel = flat[b]
+        aa, bb = a[sel], b[sel]
+        joined = np.zeros(len(aa), bool)
+        axes = [ax for ax in range(3) if step[ax]]
+        for order in permutations(axes):
+            u = aa.copy()
+            ok = np.ones(len(aa), bool)
+            for ax in order:
+                w = u + int(step[ax] * strides[ax])
+                lower = np.minimum(u, w)
+                ok &= flat[w] & ~wflat[ax][lower]
+                u = w
+            joined |= ok
+        out_a.append(aa[~joined])
+        out_b.append(bb[~joined])
+    pa, pb = np.concatenate(out_a), np.concatenate(out_b)
+    # Each pair once, whichever of its voxels it was found from.
+    key = np.unique(np.minimum(pa, pb) * flat.size + np.maximum(pa, pb))
+    return key // flat.size, key % flat.size
+
+
+def separate_channels(
+    mask: NDArray[np.bool_],
+    walls: tuple[NDArray[np.bool_], ...],
+    origin_mm: FloatArray,
+    pitch_mm: float,
+    mesh: trimesh.Trimesh,
+    tree: cKDTree,
+    wall_faces: NDArray[np.int64],
+    spacing_mm: float,
+    max_rounds: int = 8,
+) -> NDArray[np.bool_]:
+    """The inside voxels to leave out so that no two neighbours touch across the wall, (nx, ny, nz) bool.
+
+    Channels closer than a voxel (coil turns, maze corridors either side of a thin wall, a wall
+    seen obliquely so that voxels touch at corners across it) would be joined in the mask. A pair
+    of face neighbours with the surface between them (``walls``, counted along the grid lines)
+    and a pair of diagonal neighbours joined by no face path whose segment meets the surface
+    (tested exactly) each lose the voxel nearer the wall; leaving voxels out can expose new
+    diagonal contacts, so the test repeats around what was left out until none is found.
+
+    Parameters
+    ----------
+    mask : (nx, ny, nz) bool
+        Inside voxel centres.
+    walls : three (nx, ny, nz) bool
+        As returned by :func:`voxelize_with_walls`.
+    origin_mm : (3,) float
+        Centre of voxel 0, mm.
+    pitch_mm : float
+    mesh : trimesh.Trimesh
+        The lumen surface, mm.
+    tree, wall_faces, spacing_mm
+        k-d tree of the wall samples, each sample's face, and their spacing (mm).
+    """
+    shape = mask.shape
+    flat = mask.ravel().copy()
+    cut = np.zeros(flat.shape, bool)
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+
+    def centres(lin: NDArray[np.int64]) -> FloatArray:
+        return np.asarray(origin_mm + np.column_stack(np.unravel_index(lin, shape)) * pitch_mm, float)
+
+    def drop(pa: NDArray[np.int64], pb: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Leave out the voxel of each pair nearer the wall (ties: the second)."""
+        da = tree.query(centres(pa))[0]
+        db = tree.query(centres(pb))[0]
+        gone = np.unique(np.where(da < db, pa, pb))
+        flat[gone] = False
+        cut[gone] = True
+        return gone
+
+    face_a = [np.flatnonzero(w) for w in walls]
+    face_b = [fa + int(strides[ax]) for ax, fa in enumerate(face_a)]
+    gone = drop(np.concatenate(face_a), np.concatenate(face_b)) if sum(map(len, face_a)) else np.zeros(0, np.int64)
+    # Diagonal contacts: first over the boundary (an inside voxel with an outside neighbour or
+    # beside a wall), then only around what the last round left out.
+    m3 = flat.reshape(shape)
+    cand = np.flatnonzero(m3 & ~ndimage.binary_erosion(m3, np.ones((3, 3, 3), bool), border_value=0))
+    cand = np.union1d(cand, np.concatenate([*face_a, *face_b]))
+    for _ in range(max_rounds):
+        cand = cand[flat[cand]]
+        pa, pb = _diagonal_only(flat.reshape(shape), walls, cand)
+        if not len(pa):
+            break
+        meets = _segments_cross(mesh, tree, wall_faces, spacing_mm, centres(pa), centres(pb))
+        if not meets.any():
+            break
+        gone = drop(pa[meets], pb[meets])
+        around = (gone[:, None] + (np.array(list(np.ndindex(3, 3, 3))) - 1) @ strides).ravel()
+        cand = np.unique(around[(around >= 0) & (around < len(flat))])
+    return cut.reshape(shape)
 
 
 @dataclass(frozen=True)
@@ -882,6 +1107,18 @@ class LumenGeometry:
     sdf: SignedDistanceField
     wall_points_mm: FloatArray
     wall_faces: NDArray[np.int64] | None = None  # mesh face of each wall sample
+    # Inside voxels left out of ``mask`` so that channels closer than a voxel stay apart (None: none).
+    cut: NDArray[np.bool_] | None = None
+
+    @property
+    def footprint(self) -> NDArray[np.bool_]:
+        """The lumen's x-y footprint, (nx, ny) bool: columns with an inside voxel and none left out.
+
+        A column that lost a voxel to keep two channels apart in any layer is left out of all of
+        them, so the footprint keeps the channels apart too.
+        """
+        proj = np.asarray(self.mask).any(axis=2)
+        return proj if self.cut is None else proj & ~np.asarray(self.cut).any(axis=2)
 
     @cached_property
     def _tree(self) -> cKDTree:
@@ -1141,12 +1378,15 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         Voxel edge, mm; chosen from the thinnest channel when omitted.
     """
     pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
-    mask, origin = voxelize(lumen.mesh, pitch, pad=3)
-    if not mask.any():
+    inside_all, origin, walls = voxelize_with_walls(lumen.mesh, pitch, pad=3)
+    if not inside_all.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
     band_vox = 3
     wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
     tree = cKDTree(wall, leafsize=_WALL_LEAF)
+    cut = separate_channels(inside_all, walls, origin, pitch, lumen.mesh, tree, wall_faces, wall_spacing(pitch))
+    n_cut = int(cut.sum())
+    mask = inside_all & ~cut if n_cut else inside_all
     inside = np.argwhere(mask)
     # Outside only a band of BAND voxels is resolved; farther out the value saturates at -BAND voxels.
     sdf = np.full(mask.shape, -band_vox * pitch)
@@ -1174,11 +1414,13 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
             tri = np.asarray(lumen.mesh.triangles)[wall_faces[js[near]]]
             foot = trimesh.triangles.closest_point(tri, x[near])
             dist[near] = np.minimum(dist[near], np.linalg.norm(x[near] - foot, axis=1))
-        sdf[band] = np.where(mask[band], dist, -np.minimum(dist, band_vox * pitch))
+        # The voxels left out to keep channels apart are inside all the same.
+        sdf[band] = np.where(inside_all[band], dist, -np.minimum(dist, band_vox * pitch))
     field = SignedDistanceField(sdf, origin, pitch)
     mask.setflags(write=False)
+    cut.setflags(write=False)
     wall.setflags(write=False)
     wall_faces.setflags(write=False)
-    geo = LumenGeometry(lumen, pitch, mask, origin, field, wall, wall_faces)
+    geo = LumenGeometry(lumen, pitch, mask, origin, field, wall, wall_faces, cut if n_cut else None)
     geo.__dict__["_tree"] = tree  # reuse the tree built above for wall_distance
     return geo

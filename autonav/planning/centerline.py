@@ -296,15 +296,15 @@ class _AlongZ:
         return d, q
 
 
-def _is_flat(mask: NDArray[np.bool_], depth: FloatArray) -> bool:
+def _is_flat(depth: FloatArray, proj: NDArray[np.bool_]) -> bool:
     """True for a 2-D phantom: thin channels in the x-y plane, much wider than deep.
 
     Compares, along the footprint's 2-D skeleton, the 3-D depth of each column with the
-    in-plane depth of the footprint: about 1 for round or square channels, small for flat ones.
+    in-plane depth of the footprint (``proj``, (nx, ny) bool): about 1 for round or square
+    channels, small for flat ones.
     """
     from skimage.morphology import skeletonize
 
-    proj = mask.any(axis=2)
     d2 = inside_distance(proj)
     sk2 = skeletonize(proj)
     if not sk2.any():
@@ -313,7 +313,7 @@ def _is_flat(mask: NDArray[np.bool_], depth: FloatArray) -> bool:
     return bool(np.median(ratio) < 0.6)
 
 
-def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray) -> NDArray[np.bool_] | None:
+def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray, proj: NDArray[np.bool_]) -> NDArray[np.bool_] | None:
     """Skeleton of a flat phantom from its x-y footprint (one channel layer along z).
 
     A thin flat channel's medial surface is a sheet that 3-D thinning leaves as a comb of
@@ -322,11 +322,11 @@ def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray) -> NDArray[np.boo
     """
     from skimage.morphology import skeletonize
 
-    # Several runs of inside voxels in one column: not a single layer.
+    # Several runs of inside voxels in one column of the footprint: not a single layer.
     runs = (np.diff(mask.astype(np.int8), axis=2) == 1).sum(axis=2) + mask[:, :, 0]
-    if runs.max() > 1:
+    if runs[proj].max(initial=0) > 1:
         return None
-    sk2 = skeletonize(mask.any(axis=2))
+    sk2 = skeletonize(proj)
     k = np.argmax(np.where(mask, depth, -1), axis=2)
     sk = np.zeros_like(mask)
     i, j = np.nonzero(sk2)
@@ -1274,8 +1274,7 @@ def _radius_fn(geo: LumenGeometry, flat: bool) -> RadiusFn:
     """
     if not flat:
         return lambda p: np.asarray(geo.sdf(p))
-    mask = np.asarray(geo.mask)
-    d2 = inside_distance(mask.any(axis=2), geo.pitch_mm) - 0.5 * geo.pitch_mm
+    d2 = inside_distance(geo.footprint, geo.pitch_mm) - 0.5 * geo.pitch_mm
 
     def r2(p: FloatArray) -> FloatArray:
         q = (np.atleast_2d(p)[:, :2] - geo.origin_mm[:2]) / geo.pitch_mm
@@ -1326,8 +1325,9 @@ def extract_centerline(
     spacing = s.spacing_mm or wall_spacing(pitch)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
     depth = np.where(geo.mask, np.asarray(geo.sdf.values_mm) / pitch + 0.5, 0.0)
-    flat = _is_flat(np.asarray(geo.mask), depth)
-    sk = _skeleton_flat(np.asarray(geo.mask), depth) if flat else None
+    proj = geo.footprint
+    flat = _is_flat(depth, proj)
+    sk = _skeleton_flat(np.asarray(geo.mask), depth, proj) if flat else None
     side = _SideWalls(lumen.mesh, wall_spacing(pitch)) if sk is not None else None
     if sk is None:
         sk = _skeleton(np.asarray(geo.mask), depth)
