@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -615,15 +615,12 @@ def _rasterize(
     i0: NDArray[np.int64],
     ni: NDArray[np.int64],
     shape: NDArray[np.int64],
-    parity: NDArray[np.uint8],
-    crossings: NDArray[np.uint8] | None = None,
-) -> None:
-    """Toggle ``parity`` (flat (nx, ny, nz + 1)) where the triangles ``group`` cross the z columns.
+) -> list[NDArray[np.int64]]:
+    """Where the triangles ``group`` cross the z columns: flat indices into (nx, ny, nz + 1).
 
     ``xy`` (m, 3, 2) and ``z`` (m, 3) are the triangles in voxel units; ``i0`` and ``ni`` the first
-    grid line x = i each one spans and how many. Entry ``k`` of a column counts the crossings
-    between voxel centres ``k - 1`` and ``k``; ``crossings`` (flat, as ``parity``), when given,
-    keeps that count capped at 2.
+    grid line x = i each one spans and how many. Entry ``k`` of a column stands for the interval
+    between voxel centres ``k - 1`` and ``k``; one index is returned per crossing (in chunks).
     """
     nz = int(shape[2]) + 1
     # Pairs of (triangle, line) first ...
@@ -649,6 +646,7 @@ def _rasterize(
     # ... then the (triangle, column) pairs, in chunks of about 2M so memory stays bounded.
     sel = np.nonzero(cnt > 0)[0]
     ends = np.searchsorted(np.cumsum(cnt[sel]), np.arange(2_000_000, int(cnt[sel].sum()) + 2_000_000, 2_000_000))
+    out: list[NDArray[np.int64]] = []
     lo = 0
     for hi in np.unique(np.concatenate([np.minimum(ends + 1, len(sel)), [len(sel)]])):
         part = sel[lo:hi]
@@ -675,30 +673,22 @@ def _rasterize(
         inside &= (gj >= 0) & (gj < shape[1]) & (gi >= 0) & (gi < shape[0])
         gi, gj, zh = gi[inside], gj[inside], zh[inside]
         k = np.clip(np.ceil(zh).astype(int), 0, shape[2])
-        lin = (gi * shape[1] + gj) * nz + k
-        bc = np.bincount(lin, minlength=len(parity))
-        parity ^= (bc & 1).astype(np.uint8)
-        if crossings is not None:
-            np.minimum(crossings + np.minimum(bc, 2).astype(np.uint8), 2, out=crossings)
+        out.append((gi * shape[1] + gj) * nz + k)
+    return out
 
 
-def _ray_pass(
-    tri_vox: FloatArray, shape: NDArray[np.int64], axis: int, crossings: bool
-) -> tuple[NDArray[np.uint8], NDArray[np.uint8] | None]:
-    """Surface crossings along grid lines parallel to ``axis``.
+def _ray_pass(tri_vox: FloatArray, shape: NDArray[np.int64], axis: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Surface crossings along the grid lines parallel to ``axis``, counted exactly.
 
     ``tri_vox`` (m, 3, 3) are the triangles in voxel units (voxel centres at integers). Returns
-    the parity toggles and, with ``crossings``, the crossing counts capped at 2, both shaped as
-    the grid with ``axis`` moved last and one longer there: entry ``k`` of a line holds the
-    crossings between voxel centres ``k - 1`` and ``k``.
+    the entries crossed (flat indices into the grid with ``axis`` moved last and one longer
+    there: entry ``k`` of a line is the interval between voxel centres ``k - 1`` and ``k``),
+    sorted, and how many times each is crossed.
     """
     other = [ax for ax in range(3) if ax != axis]
     xy = tri_vox[:, :, other]
     z = tri_vox[:, :, axis]
     lshape = np.array([shape[other[0]], shape[other[1]], shape[axis]])
-    nz = int(lshape[2]) + 1
-    parity = np.zeros(int(lshape[0] * lshape[1]) * nz, dtype=np.uint8)
-    count = np.zeros_like(parity) if crossings else None
     # Scanline rasterization: each triangle visits, per grid line x = i it spans, only the
     # columns between its two edges there (a long diagonal sliver's bounding box holds
     # millions of columns it does not cover).
@@ -706,16 +696,20 @@ def _ray_pass(
     i1 = np.floor(xy[:, :, 0].max(1)).astype(np.int64)
     ni = np.maximum(i1 - i0 + 1, 0)
     # Triangles in groups of about 2M (triangle, line) pairs, and their (triangle, column) pairs
-    # in chunks of about 2M, so memory stays bounded however long the faces are.
+    # in chunks of about 2M, so memory stays bounded however long the faces are; the crossings
+    # themselves are about as many as the surface's voxels.
     cut = np.searchsorted(np.cumsum(ni), np.arange(2_000_000, int(ni.sum()) + 2_000_000, 2_000_000))
+    hits: list[NDArray[np.int64]] = []
     t0 = 0
     for t1 in np.unique(np.concatenate([np.minimum(cut + 1, len(tri_vox)), [len(tri_vox)]])):
         group = np.arange(t0, int(t1))
         t0 = int(t1)
         if len(group):
-            _rasterize(xy, z, group, i0, ni, lshape, parity, count)
-    out_shape = (int(lshape[0]), int(lshape[1]), nz)
-    return parity.reshape(out_shape), None if count is None else count.reshape(out_shape)
+            hits += _rasterize(xy, z, group, i0, ni, lshape)
+    if not hits:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ent, cnt = np.unique(np.concatenate(hits), return_counts=True)
+    return ent, cnt
 
 
 def _grid(mesh: trimesh.Trimesh, pitch_mm: float, pad: int) -> tuple[FloatArray, NDArray[np.int64], FloatArray]:
@@ -748,15 +742,20 @@ def voxelize(mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2) -> tuple[NDAr
         Centre of voxel (0, 0, 0), mm.
     """
     origin, shape, tri_vox = _grid(mesh, pitch_mm, pad)
-    toggles, _ = _ray_pass(tri_vox, shape, 2, crossings=False)
-    mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
-    return mask, origin
+    return _inside(shape, *_ray_pass(tri_vox, shape, 2)), origin
+
+
+def _inside(shape: NDArray[np.int64], ent: NDArray[np.int64], cnt: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Inside voxels from the crossings of the z lines (ray parity)."""
+    toggles = np.zeros((int(shape[0]), int(shape[1]), int(shape[2]) + 1), np.uint8)
+    toggles.ravel()[ent] = cnt & 1
+    return (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
 
 
 def voxelize_with_walls(
     mesh: trimesh.Trimesh, pitch_mm: float, pad: int = 2
-) -> tuple[NDArray[np.bool_], FloatArray, tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]]:
-    """Inside mask as :func:`voxelize`, and where a wall runs between two inside neighbours.
+) -> tuple[NDArray[np.bool_], FloatArray, tuple[NDArray[np.bool_], ...], NDArray[np.int64]]:
+    """Inside mask as :func:`voxelize`, where a wall runs between two inside neighbours, and the boundary.
 
     Two inside voxel centres one step apart along an axis with the surface crossed between
     them (twice or more: out and back in) are the two sides of a wall or gap thinner than the
@@ -769,26 +768,34 @@ def voxelize_with_walls(
     walls : three (nx, ny, nz) bool
         ``walls[a][v]``: voxel ``v`` and its neighbour one step up axis ``a`` are both inside with
         the surface between them.
+    boundary : (k,) int
+        Flat indices of the inside voxels with the surface between them and a face neighbour
+        (outside, or beyond a wall), sorted.
     """
     origin, shape, tri_vox = _grid(mesh, pitch_mm, pad)
+    crossings = {axis: _ray_pass(tri_vox, shape, axis) for axis in (2, 0, 1)}
+    mask = _inside(shape, *crossings[2])
+    flat = mask.ravel()
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
     walls = []
-    mask = np.zeros(tuple(shape), bool)
-    for axis in (2, 0, 1):
-        toggles, counted = _ray_pass(tri_vox, shape, axis, crossings=True)
-        count = cast(NDArray[np.uint8], counted)
-        if axis == 2:
-            mask = (np.cumsum(toggles, axis=2, dtype=np.uint8)[:, :, :-1] & 1).astype(bool)
-        # Entry k + 1 of a line counts the crossings between centres k and k + 1.
-        several = np.moveaxis(count[:, :, 1:-1] >= 2, 2, axis)
-        w = np.zeros(tuple(shape), bool)
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis] = slice(0, -1)
-        hi[axis] = slice(1, None)
-        w[tuple(lo)] = several & mask[tuple(lo)] & mask[tuple(hi)]
-        walls.append((axis, w))
-    by_axis = dict(walls)
-    return mask, origin, (by_axis[0], by_axis[1], by_axis[2])
+    boundary = []
+    for axis in range(3):
+        ent, cnt = crossings[axis]
+        other = [ax for ax in range(3) if ax != axis]
+        n_line = int(shape[axis]) + 1
+        line, k = np.divmod(ent, n_line)
+        u, v = np.divmod(line, int(shape[other[1]]))
+        ok = (k >= 1) & (k < n_line - 1)  # entries between two voxel centres
+        # Entry k of a line counts the crossings between centres k - 1 and k.
+        lower = u[ok] * strides[other[0]] + v[ok] * strides[other[1]] + (k[ok] - 1) * strides[axis]
+        upper = lower + strides[axis]
+        crossed = np.concatenate([lower, upper])
+        boundary.append(crossed[flat[crossed]])
+        w = np.zeros(flat.shape, bool)
+        two = (cnt[ok] >= 2) & flat[lower] & flat[upper]
+        w[lower[two]] = True
+        walls.append(w.reshape(mask.shape))
+    return mask, origin, tuple(walls), np.unique(np.concatenate(boundary))
 
 
 def _segments_cross(
@@ -879,6 +886,7 @@ def _diagonal_only(
 def separate_channels(
     mask: NDArray[np.bool_],
     walls: tuple[NDArray[np.bool_], ...],
+    boundary: NDArray[np.int64],
     origin_mm: FloatArray,
     pitch_mm: float,
     mesh: trimesh.Trimesh,
@@ -901,6 +909,7 @@ def separate_channels(
     mask : (nx, ny, nz) bool
         Inside voxel centres.
     walls : three (nx, ny, nz) bool
+    boundary : (k,) int
         As returned by :func:`voxelize_with_walls`.
     origin_mm : (3,) float
         Centre of voxel 0, mm.
@@ -930,11 +939,10 @@ def separate_channels(
     face_a = [np.flatnonzero(w) for w in walls]
     face_b = [fa + int(strides[ax]) for ax, fa in enumerate(face_a)]
     gone = drop(np.concatenate(face_a), np.concatenate(face_b)) if sum(map(len, face_a)) else np.zeros(0, np.int64)
-    # Diagonal contacts: first over the boundary (an inside voxel with an outside neighbour or
-    # beside a wall), then only around what the last round left out.
-    m3 = flat.reshape(shape)
-    cand = np.flatnonzero(m3 & ~ndimage.binary_erosion(m3, np.ones((3, 3, 3), bool), border_value=0))
-    cand = np.union1d(cand, np.concatenate([*face_a, *face_b]))
+    # Diagonal contacts: first from the boundary, then only around what the last round left
+    # out. A pair that touches only diagonally has a voxel with a face neighbour outside or
+    # beyond a wall (were both open on all six faces, some face path between them would be).
+    cand = boundary
     for _ in range(max_rounds):
         cand = cand[flat[cand]]
         pa, pb = _diagonal_only(flat.reshape(shape), walls, cand)
@@ -1378,13 +1386,13 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         Voxel edge, mm; chosen from the thinnest channel when omitted.
     """
     pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
-    inside_all, origin, walls = voxelize_with_walls(lumen.mesh, pitch, pad=3)
+    inside_all, origin, walls, boundary = voxelize_with_walls(lumen.mesh, pitch, pad=3)
     if not inside_all.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")
     band_vox = 3
     wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
     tree = cKDTree(wall, leafsize=_WALL_LEAF)
-    cut = separate_channels(inside_all, walls, origin, pitch, lumen.mesh, tree, wall_faces, wall_spacing(pitch))
+    cut = separate_channels(inside_all, walls, boundary, origin, pitch, lumen.mesh, tree, wall_faces, wall_spacing(pitch))
     n_cut = int(cut.sum())
     mask = inside_all & ~cut if n_cut else inside_all
     inside = np.argwhere(mask)

@@ -1,5 +1,6 @@
 """Geometry helpers against closed forms: winding number, inside distance, thinned wall samples,
-the self-intersection check's candidate pairs against brute force, and the face winding repair."""
+the self-intersection check's candidate pairs against brute force, the face winding repair, and
+channels closer than a voxel kept apart in the voxel mask."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from autonav.geometry import (
     inside_distance,
     prepare_lumen,
     surface_samples,
+    voxelize,
+    voxelize_with_walls,
     wind_consistently,
     winding_number,
 )
@@ -110,3 +113,53 @@ def test_prepare_lumen_rewinds_a_tube_whose_faces_are_mixed_and_says_so():
     assert lumen.mesh.is_winding_consistent and lumen.mesh.volume > 0
     assert abs(lumen.mesh.volume - tube.volume) < 1e-6 * tube.volume
     assert "made face winding consistent" in lumen.repairs
+
+
+def _two_slabs(gap_mm: float, tilt_deg: float = 0.0) -> trimesh.Trimesh:
+    """Two 20 x 4 x 4 mm boxes side by side along x, ``gap_mm`` apart, turned about y and z."""
+    a = trimesh.creation.box((4.0, 20.0, 4.0))
+    b = a.copy()
+    b.apply_translation([4.0 + gap_mm, 0.0, 0.0])
+    m = trimesh.util.concatenate([a, b])
+    r = trimesh.transformations.euler_matrix(0.0, np.radians(0.7 * tilt_deg), np.radians(tilt_deg))
+    return m.apply_transform(r)
+
+
+def test_walls_thinner_than_a_voxel_are_found_exactly_where_they_run():
+    pitch = 0.8
+    mask, origin, walls, boundary = voxelize_with_walls(_two_slabs(0.2), pitch)
+    ref, _ = voxelize(_two_slabs(0.2), pitch)
+    assert np.array_equal(mask, ref)  # the same inside as ray parity along z
+    assert walls[1].sum() == 0 and walls[2].sum() == 0
+    i, j, k = np.nonzero(walls[0])
+    assert len(i) > 0
+    # Every flagged pair straddles the 0.2 mm gap between x = 2.0 and 2.2 mm.
+    x_lo, x_hi = origin[0] + i * pitch, origin[0] + (i + 1) * pitch
+    assert np.all((x_lo < 2.0) & (x_hi > 2.2))
+    # Each of those pairs is inside on both sides; no wall in one box alone.
+    assert np.all(mask[i, j, k] & mask[i + 1, j, k])
+    _, _, solo, _ = voxelize_with_walls(trimesh.creation.box((4.0, 20.0, 4.0)), pitch)
+    assert sum(int(w.sum()) for w in solo) == 0
+
+
+@pytest.mark.parametrize("gap_mm, tilt_deg", [(0.2, 0.0), (0.5, 17.0), (1.0, 33.0)])
+def test_boxes_closer_than_a_voxel_diagonal_stay_two_pieces_of_the_mask(gap_mm, tilt_deg):
+    from autonav.geometry import lumen_geometry
+
+    mesh = _two_slabs(gap_mm, tilt_deg)
+    lumen = prepare_lumen(mesh, "two boxes")
+    geo = lumen_geometry(lumen, 0.8)
+    inside, _ = voxelize(lumen.mesh, 0.8, pad=3)
+    full = np.ones((3, 3, 3), bool)
+    # Without the cut the voxels of the two boxes touch (at faces, edges or corners) ...
+    assert ndimage.label(inside, full)[1] == 1
+    # ... with it they are two 26-connected pieces, having lost only voxels beside the gap.
+    assert ndimage.label(np.asarray(geo.mask), full)[1] == 2
+    assert geo.cut is not None
+    cut = np.argwhere(geo.cut)
+    c = geo.origin_mm + cut * geo.pitch_mm
+    assert np.all(geo.wall_distance(c) < 0.8 * np.sqrt(3))
+    # About one layer of voxels along the 20 x 4 mm face beside the gap (more when seen obliquely).
+    assert len(cut) <= 2.0 * 20 * 4 / 0.8**2
+    # The voxels left out are inside all the same: the SDF stays positive there.
+    assert np.all(np.asarray(geo.sdf.values_mm)[tuple(cut.T)] > 0)

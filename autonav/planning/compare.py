@@ -124,6 +124,11 @@ def _score(
     dev: FloatArray, rad: FloatArray, r_true: FloatArray, cl: CenterlineGraph, ends: int, juncs: int, cov: float
 ) -> CenterlineScore:
     rel = dev / r_true
+    if not len(dev):
+        # Nothing extracted outside the ends' and junctions' zones (a lumen read as one blob):
+        # no deviation to give, and no number that could pass for one.
+        nan = float("nan")
+        return CenterlineScore(0, nan, nan, nan, nan, nan, len(cl.endpoints), len(cl.junctions), ends, juncs, cov)
     return CenterlineScore(
         n_points=int(len(dev)),
         mean_dev_mm=float(dev.mean()),

@@ -447,3 +447,61 @@ def test_corridors_a_little_taller_than_wide_are_centred(tmp_path):
     cl = extract_centerline(world.lumen)
     sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
     assert sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
+
+
+def _turned(mesh: trimesh.Trimesh, pts: list[tuple[float, float, float]], deg: float, tilt: bool):  # type: ignore[no-untyped-def]
+    """Turn a mesh and its true path by ``deg`` about z (and 0.7 ``deg`` about y when ``tilt``)."""
+    r = trimesh.transformations.euler_matrix(0.0, math.radians(0.7 * deg) if tilt else 0.0, math.radians(deg))
+    mesh = mesh.copy()
+    mesh.apply_transform(r)
+    return mesh, [tuple(r[:3, :3] @ np.asarray(p)) for p in pts]
+
+
+def _u_of_corridors(wall: float, depth: float) -> tuple[trimesh.Trimesh, list[tuple[float, float, float]]]:
+    """Two 40 mm runs of a 4 mm wide corridor ``wall`` apart, joined at x = 40..44; its centre path."""
+    step = 4.0 + wall
+    parts = [
+        mf.Manifold.cube((40.0, 4.0, depth)),
+        mf.Manifold.cube((40.0, 4.0, depth)).translate((0.0, step, 0.0)),
+        mf.Manifold.cube((4.0, 4.0 + step, depth)).translate((40.0, 0.0, 0.0)),
+    ]
+    z = 0.5 * depth
+    return to_mesh(mf.Manifold.batch_boolean(parts, mf.OpType.Add)), [
+        (0.0, 2.0, z),
+        (42.0, 2.0, z),
+        (42.0, 2.0 + step, z),
+        (0.0, 2.0 + step, z),
+    ]
+
+
+@pytest.mark.parametrize(
+    "wall, deg, depth",
+    [(0.2, 17.0, 4.0), (1.0, 17.0, 4.0), (0.5, 33.0, 4.0), (0.2, 33.0, 1.5)],
+    ids=["0.2mm-tilted", "1.0mm-tilted", "0.5mm-tilted", "0.2mm-flat-turned"],
+)
+def test_corridors_either_side_of_a_wall_thinner_than_a_voxel_stay_apart(wall, deg, depth):
+    # At the 0.8 mm pitch (0.3 mm for the flat one) of these corridors the voxels either side of
+    # the wall touch, at faces or, seen obliquely, at edges and corners: the U came back as one
+    # blob or with a junction where the runs touch.
+    mesh, path = _turned(*_u_of_corridors(wall, depth), deg, tilt=depth > 2.0)
+    cl = extract_centerline(mesh)
+    assert cl.pitch_mm * math.sqrt(3.0) > wall
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (2, 0, 0)
+    pieces = [TruthPiece(a, b, 2.0, 2.0) for a, b in zip(path[:-1], path[1:], strict=True)]
+    sc = score_against_pieces(cl, pieces, junction_zone="overlap")
+    assert sc.max_dev_rel <= 0.3 and sc.coverage >= 0.95
+
+
+def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
+    # A 4 mm tube on a helix of radius 12 mm rising 4.2 mm a turn: neighbouring turns' walls are
+    # 0.2 mm apart at a 0.75 mm pitch. It came back as one node.
+    t = np.linspace(0.0, 4.0 * math.pi, 300)
+    c = np.column_stack([12.0 * np.cos(t), 12.0 * np.sin(t), 4.2 * t / (2.0 * math.pi)])
+    parts = [tube(c[i], c[i + 1], 2.0) for i in range(len(c) - 1)]
+    parts += [mf.Manifold.sphere(2.0, SEG).translate(tuple(p)) for p in c[1:-1:3]]
+    cl = extract_centerline(union(*parts))
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (2, 0, 0)
+    (_, _, data), = cl.graph.edges(data=True)
+    length = float(np.sum(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+    # The branch runs the helix's length less about a radius at each rounded end.
+    assert 0.9 * length < data["length_mm"] <= length + 0.5
