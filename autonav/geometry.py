@@ -936,13 +936,21 @@ def separate_channels(
         cut[gone] = True
         return gone
 
-    face_a = [np.flatnonzero(w) for w in walls]
-    face_b = [fa + int(strides[ax]) for ax, fa in enumerate(face_a)]
-    gone = drop(np.concatenate(face_a), np.concatenate(face_b)) if sum(map(len, face_a)) else np.zeros(0, np.int64)
-    # Diagonal contacts: first from the boundary, then only around what the last round left
-    # out. A pair that touches only diagonally has a voxel with a face neighbour outside or
-    # beyond a wall (were both open on all six faces, some face path between them would be).
-    cand = boundary
+    offsets = (np.array(list(np.ndindex(3, 3, 3))) - 1) @ strides
+
+    def around(lin: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The voxels within one step (faces, edges, corners) of ``lin``."""
+        near = (lin[:, None] + offsets).ravel()
+        return np.unique(near[(near >= 0) & (near < len(flat))])
+
+    face_a = np.concatenate([np.flatnonzero(w) for w in walls])
+    face_b = np.concatenate([np.flatnonzero(w) + int(strides[ax]) for ax, w in enumerate(walls)])
+    gone = drop(face_a, face_b) if len(face_a) else np.zeros(0, np.int64)
+    # Diagonal contacts: first from the boundary and around the voxels just left out, then
+    # only around what the last round left out. A pair that touches only diagonally has a
+    # voxel with a face neighbour outside or beyond a wall (were both open on all six faces,
+    # some face path between them would be).
+    cand = np.union1d(boundary, around(gone))
     for _ in range(max_rounds):
         cand = cand[flat[cand]]
         pa, pb = _diagonal_only(flat.reshape(shape), walls, cand)
@@ -951,9 +959,7 @@ def separate_channels(
         meets = _segments_cross(mesh, tree, wall_faces, spacing_mm, centres(pa), centres(pb))
         if not meets.any():
             break
-        gone = drop(pa[meets], pb[meets])
-        around = (gone[:, None] + (np.array(list(np.ndindex(3, 3, 3))) - 1) @ strides).ravel()
-        cand = np.unique(around[(around >= 0) & (around < len(flat))])
+        cand = around(drop(pa[meets], pb[meets]))
     return cut.reshape(shape)
 
 
