@@ -883,6 +883,52 @@ def _diagonal_only(
     return key // flat.size, key % flat.size
 
 
+def _joined_nearby(
+    flat: NDArray[np.bool_],
+    walls: tuple[NDArray[np.bool_], ...],
+    shape: tuple[int, ...],
+    pa: NDArray[np.int64],
+    pb: NDArray[np.int64],
+    steps: int,
+    chunk: int = 1024,
+) -> NDArray[np.bool_]:
+    """Whether a path of at most ``steps`` face steps inside, none through a wall, joins each pair.
+
+    Such a path stays inside the lumen (a face step between inside centres with no wall between
+    them crosses no surface), so the two voxels of the pair belong together whatever lies between
+    them: near the apex of the outside wedge between two branches, or near a wall's free end.
+    ``flat`` is the mask raveled, ``pa`` and ``pb`` flat indices of the pairs (within ``steps`` of
+    each other); a breadth-first search over the box of ``steps`` around each ``pa``, in chunks.
+    """
+    w = 2 * steps + 1
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    box = (np.array(list(np.ndindex(w, w, w))) - steps) @ strides  # (w^3,) flat offsets
+    wflat = [x.ravel() for x in walls]
+    out = np.zeros(len(pa), bool)
+    for k0 in range(0, len(pa), chunk):
+        a, b = pa[k0 : k0 + chunk], pb[k0 : k0 + chunk]
+        lin = np.clip(a[:, None] + box, 0, len(flat) - 1)
+        inside = flat[lin].reshape(-1, w, w, w)
+        # up[ax][..., i] : the face step from box voxel i to i + 1 along ax is open (no wall).
+        up = [~wf[lin].reshape(-1, w, w, w) for wf in wflat]
+        reach = np.zeros_like(inside)
+        reach[:, steps, steps, steps] = True
+        for _ in range(steps):
+            grow = reach.copy()
+            for ax in range(3):
+                lo = [slice(None)] * 4
+                hi = [slice(None)] * 4
+                lo[ax + 1] = slice(0, -1)
+                hi[ax + 1] = slice(1, None)
+                open_ = up[ax][tuple(lo)]
+                grow[tuple(hi)] |= reach[tuple(lo)] & open_
+                grow[tuple(lo)] |= reach[tuple(hi)] & open_
+            reach = grow & inside
+        off = np.column_stack(np.unravel_index(b, shape)) - np.column_stack(np.unravel_index(a, shape)) + steps
+        out[k0 : k0 + chunk] = reach[np.arange(len(a)), off[:, 0], off[:, 1], off[:, 2]]
+    return out
+
+
 def separate_channels(
     mask: NDArray[np.bool_],
     walls: tuple[NDArray[np.bool_], ...],
@@ -894,6 +940,7 @@ def separate_channels(
     wall_faces: NDArray[np.int64],
     spacing_mm: float,
     max_rounds: int = 8,
+    detour_steps: int = 6,
 ) -> NDArray[np.bool_]:
     """The inside voxels to leave out so that no two neighbours touch across the wall, (nx, ny, nz) bool.
 
@@ -901,8 +948,11 @@ def separate_channels(
     seen obliquely so that voxels touch at corners across it) would be joined in the mask. A pair
     of face neighbours with the surface between them (``walls``, counted along the grid lines)
     and a pair of diagonal neighbours joined by no face path whose segment meets the surface
-    (tested exactly) each lose the voxel nearer the wall; leaving voxels out can expose new
-    diagonal contacts, so the test repeats around what was left out until none is found.
+    (tested exactly) each lose the voxel nearer the wall, unless a short path inside joins them
+    anyway (``detour_steps`` face steps: around the apex of the outside wedge between two
+    branches, or a wall's free end), where leaving a voxel out would only dent a thin branch.
+    Leaving voxels out can expose new diagonal contacts, so the test repeats around what was
+    left out until none is found.
 
     Parameters
     ----------
@@ -928,7 +978,9 @@ def separate_channels(
         return np.asarray(origin_mm + np.column_stack(np.unravel_index(lin, shape)) * pitch_mm, float)
 
     def drop(pa: NDArray[np.int64], pb: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Leave out the voxel of each pair nearer the wall (ties: the second)."""
+        """Leave out the voxel of each pair nearer the wall (ties: the second), unless joined nearby."""
+        apart = ~_joined_nearby(flat, walls, shape, pa, pb, detour_steps)
+        pa, pb = pa[apart], pb[apart]
         da = tree.query(centres(pa))[0]
         db = tree.query(centres(pb))[0]
         gone = np.unique(np.where(da < db, pa, pb))
