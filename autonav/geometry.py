@@ -900,11 +900,13 @@ def _joined_nearby(
     ``flat`` is the mask raveled, ``pa`` and ``pb`` flat indices of the pairs (within ``steps`` of
     each other); a breadth-first search over the box of ``steps`` around each ``pa``, in chunks.
     """
+    out = np.zeros(len(pa), bool)
+    if steps < 1:
+        return out
     w = 2 * steps + 1
     strides = np.array([shape[1] * shape[2], shape[2], 1])
     box = (np.array(list(np.ndindex(w, w, w))) - steps) @ strides  # (w^3,) flat offsets
     wflat = [x.ravel() for x in walls]
-    out = np.zeros(len(pa), bool)
     for k0 in range(0, len(pa), chunk):
         a, b = pa[k0 : k0 + chunk], pb[k0 : k0 + chunk]
         lin = np.clip(a[:, None] + box, 0, len(flat) - 1)

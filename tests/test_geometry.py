@@ -163,3 +163,28 @@ def test_boxes_closer_than_a_voxel_diagonal_stay_two_pieces_of_the_mask(gap_mm, 
     assert len(cut) <= 2.0 * 20 * 4 / 0.8**2
     # The voxels left out are inside all the same: the SDF stays positive there.
     assert np.all(np.asarray(geo.sdf.values_mm)[tuple(cut.T)] > 0)
+
+
+def test_the_apex_between_two_branches_keeps_its_voxels():
+    # Two 1 mm branches leaving a trunk at +-10 degrees: near the apex of the outside wedge
+    # between them voxels touch across it, but a few face steps inside join them anyway, so
+    # nothing is left out there (leaving one out dents a branch two voxels across).
+    import manifold3d as mf
+    from scipy.spatial import cKDTree
+
+    from autonav.geometry import auto_pitch, separate_channels, wall_spacing
+
+    j = np.array([30.0, 0.0, 0.0])
+    parts = [mf.Manifold.cylinder(30.0, 1.0, 1.0, 48).rotate((0.0, 90.0, 0.0)), mf.Manifold.sphere(1.0, 48).translate(tuple(j))]
+    for ang in (10.0, -10.0):
+        parts.append(
+            mf.Manifold.cylinder(30.0, 1.0, 1.0, 48).rotate((0.0, 90.0, 0.0)).rotate((0.0, 0.0, ang)).translate(tuple(j))
+        )
+    g = mf.Manifold.batch_boolean(parts, mf.OpType.Add).to_mesh64()
+    lumen = prepare_lumen(trimesh.Trimesh(np.asarray(g.vert_properties)[:, :3], np.asarray(g.tri_verts), process=False), "Y")
+    pitch = auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
+    mask, origin, walls, boundary = voxelize_with_walls(lumen.mesh, pitch, pad=3)
+    wall, faces = surface_samples(lumen.mesh, wall_spacing(pitch), return_faces=True)
+    args = (mask, walls, boundary, origin, pitch, lumen.mesh, cKDTree(wall), faces, wall_spacing(pitch))
+    assert separate_channels(*args, detour_steps=0).sum() > 0  # the contacts are there
+    assert separate_channels(*args).sum() == 0
