@@ -799,7 +799,12 @@ def voxelize_with_walls(
 
 
 def _segments_cross(
-    mesh: trimesh.Trimesh, tree: cKDTree, wall_faces: NDArray[np.int64], spacing_mm: float, p0: FloatArray, p1: FloatArray
+    mesh: trimesh.Trimesh,
+    tree: cKDTree,
+    wall_faces: NDArray[np.int64],
+    spacing_mm: float,
+    p0: FloatArray,
+    p1: FloatArray,
 ) -> NDArray[np.bool_]:
     """Whether each segment ``p0[i] -> p1[i]`` (k, 3) mm meets the surface, (k,) bool; exact.
 
@@ -1185,8 +1190,10 @@ class LumenGeometry:
         A column that lost a voxel to keep two channels apart in any layer is left out of all of
         them, so the footprint keeps the channels apart too.
         """
-        proj = np.asarray(self.mask).any(axis=2)
-        return proj if self.cut is None else proj & ~np.asarray(self.cut).any(axis=2)
+        proj = np.any(self.mask, axis=2)
+        if self.cut is not None:
+            proj &= ~np.any(self.cut, axis=2)
+        return np.asarray(proj, dtype=bool)
 
     @cached_property
     def _tree(self) -> cKDTree:
@@ -1438,6 +1445,9 @@ def inside_distance(mask: ArrayLike, pitch: float = 1.0) -> FloatArray:
 def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeometry:
     """Voxelize a lumen and build its signed-distance field.
 
+    The mask leaves out the few inside voxels that would join channels closer together than a
+    voxel (:func:`separate_channels`; ``LumenGeometry.cut``); the SDF counts them inside.
+
     Parameters
     ----------
     lumen : LumenMesh
@@ -1452,7 +1462,9 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     band_vox = 3
     wall, wall_faces = surface_samples(lumen.mesh, spacing_mm=wall_spacing(pitch), return_faces=True)
     tree = cKDTree(wall, leafsize=_WALL_LEAF)
-    cut = separate_channels(inside_all, walls, boundary, origin, pitch, lumen.mesh, tree, wall_faces, wall_spacing(pitch))
+    cut = separate_channels(
+        inside_all, walls, boundary, origin, pitch, lumen.mesh, tree, wall_faces, wall_spacing(pitch)
+    )
     n_cut = int(cut.sum())
     mask = inside_all & ~cut if n_cut else inside_all
     inside = np.argwhere(mask)

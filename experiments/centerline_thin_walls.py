@@ -1,6 +1,7 @@
 """Channels closer together than a voxel: topology and deviation against the truth.
 
-Run: ``python experiments/centerline_thin_walls.py [--out experiments/out/centerline_thin_walls]``
+Run: ``python experiments/centerline_thin_walls.py [--out experiments/out/centerline_thin_walls]
+[--cases "NAME;NAME"]``
 
 The pitch follows the thinnest *channel*; nothing made it follow the thinnest *wall* between two
 channels. Two corridors either side of a wall thinner than about 1.7 voxels (a voxel's diagonal)
@@ -51,7 +52,11 @@ def _mesh(m: m3.Manifold) -> trimesh.Trimesh:
 
 def _rotation(deg: float, plane_only: bool) -> np.ndarray:
     """A rotation of ``deg`` about z, and unless ``plane_only`` also 0.7 ``deg`` about y, 0.3 about x."""
-    a, b, c = (math.radians(deg), 0.0, 0.0) if plane_only else (math.radians(deg), math.radians(0.7 * deg), math.radians(0.3 * deg))
+    a, b, c = (
+        (math.radians(deg), 0.0, 0.0)
+        if plane_only
+        else (math.radians(deg), math.radians(0.7 * deg), math.radians(0.3 * deg))
+    )
     rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
     ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
     rx = np.array([[1, 0, 0], [0, math.cos(c), -math.sin(c)], [0, math.sin(c), math.cos(c)]])
@@ -90,7 +95,9 @@ def coil(gap_mm: float, turns: float = 3.0, radius_mm: float = 2.0, coil_mm: flo
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     v = np.cross(tan, u)
     ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    ring = c[:, None, :] + radius_mm * (np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :])
+    ring = c[:, None, :] + radius_mm * (
+        np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :]
+    )
     verts = ring.reshape(-1, 3)
     m = len(c)
     faces = []
@@ -143,11 +150,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("experiments/out/centerline_thin_walls"))
     ap.add_argument("--csv", default="thin_walls.csv", help="file name under --out")
+    ap.add_argument("--cases", default="", help="lumen names separated by ; (default: all)")
     args = ap.parse_args()
+    want = {c.strip() for c in args.cases.split(";") if c.strip()}
     rows = []
     bad = 0
     print(f"{'lumen':44s} {'faces':>6s}  ends junc loops  {'mean/r':>6s} {'max/r':>6s} {'pitch':>6s} {'s':>5s}")
     for name, mesh, pieces, truth in _cases():
+        if want and name not in want:
+            continue
         row: dict[str, object] = {"lumen": name, "faces": len(mesh.faces), "truth": "/".join(map(str, truth))}
         t0 = time.perf_counter()
         try:

@@ -175,13 +175,21 @@ def test_the_apex_between_two_branches_keeps_its_voxels():
     from autonav.geometry import auto_pitch, separate_channels, wall_spacing
 
     j = np.array([30.0, 0.0, 0.0])
-    parts = [mf.Manifold.cylinder(30.0, 1.0, 1.0, 48).rotate((0.0, 90.0, 0.0)), mf.Manifold.sphere(1.0, 48).translate(tuple(j))]
+    parts = [
+        mf.Manifold.cylinder(30.0, 1.0, 1.0, 48).rotate((0.0, 90.0, 0.0)),
+        mf.Manifold.sphere(1.0, 48).translate(tuple(j)),
+    ]
     for ang in (10.0, -10.0):
         parts.append(
-            mf.Manifold.cylinder(30.0, 1.0, 1.0, 48).rotate((0.0, 90.0, 0.0)).rotate((0.0, 0.0, ang)).translate(tuple(j))
+            mf.Manifold.cylinder(30.0, 1.0, 1.0, 48)
+            .rotate((0.0, 90.0, 0.0))
+            .rotate((0.0, 0.0, ang))
+            .translate(tuple(j))
         )
     g = mf.Manifold.batch_boolean(parts, mf.OpType.Add).to_mesh64()
-    lumen = prepare_lumen(trimesh.Trimesh(np.asarray(g.vert_properties)[:, :3], np.asarray(g.tri_verts), process=False), "Y")
+    lumen = prepare_lumen(
+        trimesh.Trimesh(np.asarray(g.vert_properties)[:, :3], np.asarray(g.tri_verts), process=False), "Y"
+    )
     pitch = auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
     mask, origin, walls, boundary = voxelize_with_walls(lumen.mesh, pitch, pad=3)
     wall, faces = surface_samples(lumen.mesh, wall_spacing(pitch), return_faces=True)

@@ -501,7 +501,7 @@ def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
     parts += [mf.Manifold.sphere(2.0, SEG).translate(tuple(p)) for p in c[1:-1:3]]
     cl = extract_centerline(union(*parts))
     assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (2, 0, 0)
-    (_, _, data), = cl.graph.edges(data=True)
+    ((_, _, data),) = cl.graph.edges(data=True)
     length = float(np.sum(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     # The branch runs the helix's length less about a radius at each rounded end.
     assert 0.9 * length < data["length_mm"] <= length + 0.5
