@@ -842,6 +842,9 @@ def _segments_cross(
     return hit
 
 
+# Which side of a thin wall loses its voxels: the side whose wall faces along this direction
+# (any fixed direction off the grid's axes and diagonals would do).
+_SIDE = np.array([0.8, 0.5, 0.33]) / np.linalg.norm([0.8, 0.5, 0.33])
 # The 20 steps to an edge or corner neighbour.
 _DIAGONAL_STEPS = np.array(
     [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if abs(i) + abs(j) + abs(k) >= 2]
@@ -984,13 +987,23 @@ def separate_channels(
     def centres(lin: NDArray[np.int64]) -> FloatArray:
         return np.asarray(origin_mm + np.column_stack(np.unravel_index(lin, shape)) * pitch_mm, float)
 
+    normals = np.asarray(mesh.face_normals)
+
     def drop(pa: NDArray[np.int64], pb: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Leave out the voxel of each pair nearer the wall (ties: the second), unless joined nearby."""
+        """Leave out one voxel of each pair, the same side of a wall all along it, unless joined nearby.
+
+        Of the two, the one whose nearest wall faces more along a fixed direction goes: the two
+        faces of a thin wall face opposite ways, so all along a flat wall the voxels of one side
+        go and the side left is as smooth as the voxels allow (choosing the voxel nearer the wall
+        switched sides from one pair to the next, and thinning grew hairs on the ragged rest).
+        """
         apart = ~_joined_nearby(flat, walls, shape, pa, pb, detour_steps)
         pa, pb = pa[apart], pb[apart]
-        da = tree.query(centres(pa))[0]
-        db = tree.query(centres(pb))[0]
-        gone = np.unique(np.where(da < db, pa, pb))
+        _, ia = tree.query(centres(pa))
+        _, ib = tree.query(centres(pb))
+        sa = normals[wall_faces[ia]] @ _SIDE
+        sb = normals[wall_faces[ib]] @ _SIDE
+        gone = np.unique(np.where(sa > sb, pa, pb))
         flat[gone] = False
         cut[gone] = True
         return gone

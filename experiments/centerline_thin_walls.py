@@ -14,7 +14,8 @@ known exactly:
   tilted in 3-D by 0, 17 and 33 degrees;
 - the same serpentine as a flat phantom (1.5 mm deep), turned in its plane by 0, 17, 33 and 45
   degrees;
-- a coil of a 4 mm tube, its turns 0.1, 0.2 and 0.35 mm apart.
+- a coil of a 4 mm tube, its turns 0.1, 0.2 and 0.35 mm apart;
+- two flat U corridors stacked 0.2, 0.5 and 1 mm apart and joined by a shaft, level and tilted.
 
 Prints one row per lumen (ends / junctions / loops found against the truth, the mean and max
 deviation over the local radius outside the 1.5 r zones at the ends and corners, seconds) and
@@ -83,6 +84,21 @@ def serpentine(runs: int, wall_mm: float, depth_mm: float = 4.0, width_mm: float
     return m3.Manifold.batch_boolean(parts, m3.OpType.Add), path
 
 
+def two_levels(floor_mm: float, depth_mm: float = 1.5):
+    """Two flat U corridors (4 mm wide) stacked ``floor_mm`` apart, joined by a shaft at one end.
+
+    Returns the manifold and its centre path: the lower U from its open run's closed end, down
+    the shaft's middle, and along the upper U to the same place one level up.
+    """
+    lvl, _ = serpentine(2, 1.0, depth_mm=depth_mm)
+    z1, z2 = 0.5 * depth_mm, 1.5 * depth_mm + floor_mm
+    shaft = m3.Manifold.cube((4.0, 4.0, 2 * depth_mm + floor_mm)).translate((-4.0, 0.0, 0.0))
+    man = lvl + lvl.translate((0.0, 0.0, depth_mm + floor_mm)) + shaft
+    path: Path3 = [(0.0, 7.0, z1), (42.0, 7.0, z1), (42.0, 2.0, z1), (-2.0, 2.0, z1)]
+    path += [(-2.0, 2.0, z2), (42.0, 2.0, z2), (42.0, 7.0, z2), (0.0, 7.0, z2)]
+    return man, path
+
+
 def coil(gap_mm: float, turns: float = 3.0, radius_mm: float = 2.0, coil_mm: float = 12.0, n: int = 24):
     """A tube of ``radius_mm`` swept along a helix whose turns' walls are ``gap_mm`` apart."""
     t = np.linspace(0, 2 * np.pi * turns, int(200 * turns))
@@ -143,6 +159,15 @@ def _cases() -> list[tuple[str, trimesh.Trimesh, list[TruthPiece], tuple[int, in
     for gap in (0.1, 0.2, 0.35):
         mesh, path = coil(gap)
         out.append((f"coil, turns {gap} mm apart", mesh, _pieces(path, 2.0), (2, 0, 0)))
+    for floor in (0.2, 0.5, 1.0):
+        for deg in (0.0, 20.0):
+            man, path = two_levels(floor)
+            rot = _rotation(deg, plane_only=False)
+            mesh = _mesh(man)
+            mesh.vertices = mesh.vertices @ rot.T
+            p = [tuple(rot @ np.array(q)) for q in path]
+            # As for the flat serpentines, the radius is the half-width (corners' zones scale with it).
+            out.append((f"two flat levels {floor} mm apart, tilted {deg:.0f} deg", mesh, _pieces(p, 2.0), (2, 0, 0)))
     return out
 
 

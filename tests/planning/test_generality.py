@@ -489,7 +489,17 @@ def test_corridors_either_side_of_a_wall_thinner_than_a_voxel_stay_apart(wall, d
     assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (2, 0, 0)
     pieces = [TruthPiece(a, b, 2.0, 2.0) for a, b in zip(path[:-1], path[1:], strict=True)]
     sc = score_against_pieces(cl, pieces, junction_zone="overlap")
-    assert sc.max_dev_rel <= 0.3 and sc.coverage >= 0.95
+    assert sc.mean_dev_rel <= 0.05 and sc.coverage >= 0.95
+    # Along the runs beside the wall (away from the ends and the bend, where a square corridor's
+    # medial axis leaves the polyline) the centerline is on the corridor's axis.
+    pts, _ = cl.all_points()
+    run_a, run_b = np.asarray(path[0]), np.asarray(path[1])
+    u = (run_b - run_a) / np.linalg.norm(run_b - run_a)
+    for a in (np.asarray(path[0]), np.asarray(path[3])):
+        s_ = (pts - a) @ u
+        d = np.linalg.norm(pts - a - np.outer(s_, u), axis=1)
+        beside = (s_ > 6.0) & (s_ < 34.0) & (d < 2.0)
+        assert beside.sum() > 20 and d[beside].max() <= 0.15 * 2.0
 
 
 def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
