@@ -918,7 +918,12 @@ def _joined_nearby(
     for k0 in range(0, len(pa), chunk):
         a, b = pa[k0 : k0 + chunk], pb[k0 : k0 + chunk]
         lin = np.clip(a[:, None] + box, 0, len(flat) - 1)
-        inside = flat[lin].reshape(-1, w, w, w)
+        # A box reaching past the grid's border would wrap into other rows: those cells are out.
+        c = np.column_stack(np.unravel_index(a, shape))[:, :, None] + np.arange(-steps, steps + 1)  # (n, 3, w)
+        ok = (c >= 0) & (c < np.array(shape)[None, :, None])
+        inside = flat[lin].reshape(-1, w, w, w) & (
+            ok[:, 0, :, None, None] & ok[:, 1, None, :, None] & ok[:, 2, None, None, :]
+        )
         # up[ax][..., i] : the face step from box voxel i to i + 1 along ax is open (no wall).
         up = [~wf[lin].reshape(-1, w, w, w) for wf in wflat]
         reach = np.zeros_like(inside)
