@@ -963,8 +963,8 @@ def separate_channels(
     seen obliquely so that voxels touch at corners across it) would be joined in the mask. A pair
     of face neighbours with the surface between them (``walls``, counted along the grid lines)
     and a pair of diagonal neighbours joined by no face path whose segment meets the surface
-    (tested exactly) each lose the voxel nearer the wall, unless a short path inside joins them
-    anyway (``detour_steps`` face steps: around the apex of the outside wedge between two
+    (tested exactly) each lose one voxel, on the same side of a wall all along it, unless a
+    short path inside joins them anyway (``detour_steps`` face steps: around the apex of the outside wedge between two
     branches, or a wall's free end), where leaving a voxel out would only dent a thin branch.
     Leaving voxels out can expose new diagonal contacts, so the test repeats around what was
     left out until none is found.
