@@ -324,9 +324,14 @@ def main() -> int:
             flush=True,
         )
         rows.append(row)
-    args.out.mkdir(parents=True, exist_ok=True)
     keys = ["case", "faces", "truth", "found", "ok", "pitch_mm", "seconds", "repairs", "error"]
-    with (args.out / "outside.csv").open("w", newline="", encoding="utf-8") as fh:
+    return write_rows(args.out / "outside.csv", keys, rows, bad)
+
+
+def write_rows(path: Path, keys: list[str], rows: list[dict[str, object]], bad: int) -> int:
+    """Write the rows as CSV, print how many were right, and return the exit code (1 if any wrong)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         for r in rows:

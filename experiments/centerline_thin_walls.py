@@ -26,7 +26,6 @@ another checkout to see that code's rows on the same lumens.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 import time
@@ -36,6 +35,7 @@ import manifold3d as m3
 import networkx as nx
 import numpy as np
 import trimesh
+from centerline_outside import write_rows
 
 from autonav.errors import MeshError
 from autonav.geometry import prepare_lumen
@@ -132,6 +132,13 @@ def coil(gap_mm: float, turns: float = 3.0, radius_mm: float = 2.0, coil_mm: flo
     return mesh, [tuple(p) for p in c]
 
 
+def _placed(man: m3.Manifold, path: Path3, rot: np.ndarray) -> tuple[trimesh.Trimesh, Path3]:
+    """The manifold as a mesh and its path, both turned by ``rot``."""
+    mesh = _mesh(man)
+    mesh.vertices = mesh.vertices @ rot.T
+    return mesh, [tuple(rot @ np.array(q)) for q in path]
+
+
 def _pieces(path: Path3, r: float) -> list[TruthPiece]:
     return [TruthPiece(tuple(a), tuple(b), r, r) for a, b in zip(path[:-1], path[1:], strict=True)]
 
@@ -141,19 +148,11 @@ def _cases() -> list[tuple[str, trimesh.Trimesh, list[TruthPiece], tuple[int, in
     for wall in (0.2, 0.5, 1.0):
         for runs, name in ((2, "U"), (4, "serpentine")):
             for deg in (0.0, 17.0, 33.0):
-                man, path = serpentine(runs, wall)
-                rot = _rotation(deg, plane_only=False)
-                mesh = _mesh(man)
-                mesh.vertices = mesh.vertices @ rot.T
-                p = [tuple(rot @ np.array(q)) for q in path]
+                mesh, p = _placed(*serpentine(runs, wall), _rotation(deg, plane_only=False))
                 out.append((f"{name}, wall {wall} mm, tilted {deg:.0f} deg", mesh, _pieces(p, 2.0), (2, 0, 0)))
     for wall in (0.2, 0.5, 1.0):
         for deg in (0.0, 17.0, 33.0, 45.0):
-            man, path = serpentine(4, wall, depth_mm=1.5)
-            rot = _rotation(deg, plane_only=True)
-            mesh = _mesh(man)
-            mesh.vertices = mesh.vertices @ rot.T
-            p = [tuple(rot @ np.array(q)) for q in path]
+            mesh, p = _placed(*serpentine(4, wall, depth_mm=1.5), _rotation(deg, plane_only=True))
             # A flat channel's radius in its plane is its half-width.
             out.append((f"flat serpentine, wall {wall} mm, turned {deg:.0f} deg", mesh, _pieces(p, 2.0), (2, 0, 0)))
     for gap in (0.1, 0.2, 0.35):
@@ -161,11 +160,7 @@ def _cases() -> list[tuple[str, trimesh.Trimesh, list[TruthPiece], tuple[int, in
         out.append((f"coil, turns {gap} mm apart", mesh, _pieces(path, 2.0), (2, 0, 0)))
     for floor in (0.2, 0.5, 1.0):
         for deg in (0.0, 20.0):
-            man, path = two_levels(floor)
-            rot = _rotation(deg, plane_only=False)
-            mesh = _mesh(man)
-            mesh.vertices = mesh.vertices @ rot.T
-            p = [tuple(rot @ np.array(q)) for q in path]
+            mesh, p = _placed(*two_levels(floor), _rotation(deg, plane_only=False))
             # As for the flat serpentines, the radius is the half-width (corners' zones scale with it).
             out.append((f"two flat levels {floor} mm apart, tilted {deg:.0f} deg", mesh, _pieces(p, 2.0), (2, 0, 0)))
     return out
@@ -220,15 +215,8 @@ def main() -> int:
             f"   {mean_rel:6.3f} {max_rel:6.3f} {cl.pitch_mm:6.3f} {dt:5.2f}",
             flush=True,
         )
-    args.out.mkdir(parents=True, exist_ok=True)
     keys = ["lumen", "faces", "truth", "found", "ok", "mean_dev_rel", "max_dev_rel", "pitch_mm", "seconds", "error"]
-    with (args.out / args.csv).open("w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k, "") for k in keys})
-    print(f"{len(rows) - bad} of {len(rows)} right (found/truth as ends/junctions/loops; * marks a wrong one)")
-    return 1 if bad else 0
+    return write_rows(args.out / args.csv, keys, rows, bad)
 
 
 if __name__ == "__main__":
