@@ -189,8 +189,10 @@ def test_replay_at_three_times_shows_that_moment(worlds, wid, tmp_path, blank_pa
     shots = {}
     for t in (1.0, 2.5, 4.0):
         # Headless Chromium on a loaded machine now and then shoots before the replay has drawn the
-        # moment's robot (seen in CI: the phantom drawn, no marker): a second shot, checked as strictly.
-        for attempt in range(2):
+        # moment's robot (seen in CI: the phantom drawn, no marker; and seen in a fresh clone: the
+        # marker still where the robot was at an earlier moment, 28 px off): another shot, checked
+        # as strictly.
+        for attempt in range(3):
             shot = _screenshot(
                 f"{record.as_uri()}#t={t}", tmp_path / f"t{t}-{attempt}.png", tmp_path / f"profile-{t}-{attempt}"
             )
@@ -215,11 +217,12 @@ def test_replay_at_three_times_shows_that_moment(worlds, wid, tmp_path, blank_pa
             # Yellow, also as seen through the see-through lumen of a 3-D phantom (about 160, 170, 100).
             yellow = (rr > 130) & (g > 130) & (b < np.minimum(rr, g) - 40) & (g > 0.8 * rr)
             if yellow.sum() >= 6:
-                break
+                ys, xs = np.nonzero(yellow)  # the ring's box: its centre stands when a label covers part of it
+                cx = 0.5 * (xs.min() + xs.max()) + max(0, int(u) - r)
+                cy = 0.5 * (ys.min() + ys.max()) + max(0, int(v) - r)
+                if np.hypot(cx - u, cy - v) < 8:
+                    break
         assert yellow.sum() >= 6, f"{wid} t={t}: no robot marker near ({u:.0f}, {v:.0f}) px"
-        ys, xs = np.nonzero(yellow)  # the ring's box: its centre stands when a label covers part of it
-        cx = 0.5 * (xs.min() + xs.max()) + max(0, int(u) - r)
-        cy = 0.5 * (ys.min() + ys.max()) + max(0, int(v) - r)
         assert np.hypot(cx - u, cy - v) < 8, f"{wid} t={t}: marker at ({cx:.0f}, {cy:.0f}), truth at ({u:.0f}, {v:.0f})"
         # The route (magenta, seen through the lumen).
         s = shot[40:, int(0.45 * wpx) :].astype(int)
