@@ -712,6 +712,11 @@ def _ray_pass(tri_vox: FloatArray, shape: NDArray[np.int64], axis: int) -> tuple
     return ent, cnt
 
 
+def _strides(shape: Any) -> NDArray[np.int64]:
+    """Steps of a flat (C-order) index for one voxel along x, y and z of a grid of ``shape``."""
+    return np.array([int(shape[1]) * int(shape[2]), int(shape[2]), 1], dtype=np.int64)
+
+
 def _grid(mesh: trimesh.Trimesh, pitch_mm: float, pad: int) -> tuple[FloatArray, NDArray[np.int64], FloatArray]:
     """Origin (centre of voxel 0), shape and the triangles in voxel units of a mesh's grid."""
     lo, hi = mesh.bounds
@@ -776,7 +781,7 @@ def voxelize_with_walls(
     crossings = {axis: _ray_pass(tri_vox, shape, axis) for axis in (2, 0, 1)}
     mask = _inside(shape, *crossings[2])
     flat = mask.ravel()
-    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    strides = _strides(shape)
     walls = []
     boundary = []
     for axis in range(3):
@@ -866,7 +871,7 @@ def _diagonal_only(
 
     flat = mask.ravel()
     wflat = [w.ravel() for w in walls]
-    strides = np.array([mask.shape[1] * mask.shape[2], mask.shape[2], 1])
+    strides = _strides(mask.shape)
     out_a, out_b = [], []
     for step in _DIAGONAL_STEPS:
         b = a + int(step @ strides)
@@ -912,7 +917,7 @@ def _joined_nearby(
     if steps < 1:
         return out
     w = 2 * steps + 1
-    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    strides = _strides(shape)
     box = (np.array(list(np.ndindex(w, w, w))) - steps) @ strides  # (w^3,) flat offsets
     wflat = [x.ravel() for x in walls]
     for k0 in range(0, len(pa), chunk):
@@ -987,7 +992,7 @@ def separate_channels(
     shape = mask.shape
     flat = mask.ravel().copy()
     cut = np.zeros(flat.shape, bool)
-    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    strides = _strides(shape)
 
     def centres(lin: NDArray[np.int64]) -> FloatArray:
         return np.asarray(origin_mm + np.column_stack(np.unravel_index(lin, shape)) * pitch_mm, float)

@@ -35,7 +35,7 @@ import manifold3d as m3
 import networkx as nx
 import numpy as np
 import trimesh
-from centerline_outside import write_rows
+from centerline_outside import _sweep, _tm, write_rows
 
 from autonav.errors import MeshError
 from autonav.geometry import prepare_lumen
@@ -44,11 +44,6 @@ from autonav.planning.compare import score_against_pieces
 from autonav.world import TruthPiece
 
 Path3 = list[tuple[float, float, float]]
-
-
-def _mesh(m: m3.Manifold) -> trimesh.Trimesh:
-    g = m.to_mesh64()
-    return trimesh.Trimesh(np.asarray(g.vert_properties)[:, :3], np.asarray(g.tri_verts), process=False)
 
 
 def _rotation(deg: float, plane_only: bool) -> np.ndarray:
@@ -99,42 +94,17 @@ def two_levels(floor_mm: float, depth_mm: float = 1.5):
     return man, path
 
 
-def coil(gap_mm: float, turns: float = 3.0, radius_mm: float = 2.0, coil_mm: float = 12.0, n: int = 24):
-    """A tube of ``radius_mm`` swept along a helix whose turns' walls are ``gap_mm`` apart."""
+def coil(gap_mm: float, turns: float = 3.0, radius_mm: float = 2.0, coil_mm: float = 12.0):
+    """A tube of ``radius_mm`` swept along a helix whose turns' walls are ``gap_mm`` apart; and the helix."""
     t = np.linspace(0, 2 * np.pi * turns, int(200 * turns))
     rise = 2 * radius_mm + gap_mm
     c = np.column_stack([coil_mm * np.cos(t), coil_mm * np.sin(t), rise * t / (2 * np.pi)])
-    tan = np.gradient(c, axis=0)
-    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
-    ref = np.array([0.0, 0.0, 1.0])
-    u = np.cross(tan, ref)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(tan, u)
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    ring = c[:, None, :] + radius_mm * (
-        np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :]
-    )
-    verts = ring.reshape(-1, 3)
-    m = len(c)
-    faces = []
-    for i in range(m - 1):
-        for j in range(n):
-            a, b = i * n + j, i * n + (j + 1) % n
-            faces += [[a, b, b + n], [a, b + n, a + n]]
-    start, end = len(verts), len(verts) + 1
-    verts = np.vstack([verts, c[0], c[-1]])
-    for j in range(n):
-        faces.append([start, (j + 1) % n, j])
-        faces.append([end, (m - 1) * n + j, (m - 1) * n + (j + 1) % n])
-    mesh = trimesh.Trimesh(verts, np.array(faces), process=False)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh, [tuple(p) for p in c]
+    return _sweep(c, radius_mm), [tuple(p) for p in c]
 
 
 def _placed(man: m3.Manifold, path: Path3, rot: np.ndarray) -> tuple[trimesh.Trimesh, Path3]:
     """The manifold as a mesh and its path, both turned by ``rot``."""
-    mesh = _mesh(man)
+    mesh = _tm(man)
     mesh.vertices = mesh.vertices @ rot.T
     return mesh, [tuple(rot @ np.array(q)) for q in path]
 
