@@ -199,8 +199,11 @@ def test_a_person_at_the_page_drives_the_robot_and_the_run_is_recorded(branch, t
         _until(lambda: b.js(f"location.href === {json.dumps(op.url)} && typeof keys === 'object'"))
         th.start()
         _until(lambda: op.state_json()["mode"] == "teleop", timeout_s=60.0)  # the run has started
-        b.key("keyDown", " ", "Space", 32)
+        # D first, then the deadman: the page samples its keys every animation frame, so Space
+        # sent first can reach the run for a frame before D does (a held frame commanding 0).
         b.key("keyDown", "d", "KeyD", 68)
+        _until(lambda: b.js("keys.has('d')"))
+        b.key("keyDown", " ", "Space", 32)
         time.sleep(2.0)  # a person holding the keys for 2 s of the run's real time
         b.key("keyUp", " ", "Space", 32)
         th.join(timeout=60.0)
