@@ -74,6 +74,10 @@ class CenterlineSettings:
         Point spacing of the output polylines, mm (default: the pitch, at most 0.5 mm).
     refine_iterations : int
         Gradient-ascent steps of the sub-voxel ridge refinement (0 disables it).
+    align_flat : bool
+        Extract a flat lumen that does not lie in the x-y plane (a phantom exported y-up, or
+        tilted) in a frame where it does (:func:`slab_rotation`), so that it is read as a flat
+        phantom; the graph and ``geometry`` are in the mesh's own frame either way.
     """
 
     pitch_mm: float | None = None
@@ -82,6 +86,7 @@ class CenterlineSettings:
     junction_merge_factor: float = 1.0
     spacing_mm: float | None = None
     refine_iterations: int = 40
+    align_flat: bool = True
 
     def __post_init__(self) -> None:
         if self.pitch_mm is not None and not (0 < self.pitch_mm < 50):
@@ -310,7 +315,7 @@ def _is_flat(depth: FloatArray, proj: NDArray[np.bool_]) -> bool:
     if not sk2.any():
         return False
     ratio = depth.max(axis=2)[sk2] / np.maximum(d2[sk2], 1e-9)
-    return bool(np.median(ratio) < 0.6)
+    return bool(np.median(ratio) < 0.7)
 
 
 def _skeleton_flat(mask: NDArray[np.bool_], depth: FloatArray, proj: NDArray[np.bool_]) -> NDArray[np.bool_] | None:
@@ -1230,12 +1235,14 @@ def _reduce_cycles(g: nx.MultiGraph, loops: int, radius: RadiusFn) -> int:
     return removed
 
 
-def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> None:
+def _trim_tips(g: nx.MultiGraph, radius: RadiusFn, max_slope: float = 0.5) -> None:
     """Cut branch tips where the radius grows faster than ``max_slope`` per mm inward.
 
     Near a closed end the skeleton runs into the end wall or one of its corners with
     dr/ds close to 1; a real branch (even a steep cone) has a much smaller slope. So a
-    branch ends where its medial axis does, about one radius before a closed end.
+    branch ends where its medial axis does, about one radius before a closed end. In a flat
+    phantom ``radius`` is the in-plane half-width: its 3-D radius stops growing half a depth
+    from the end wall, where a tip turned into a corner of the end is still in the corner.
     """
     for u, v, _k, d in g.edges(keys=True, data=True):
         if u == v:
@@ -1249,12 +1256,27 @@ def _trim_tips(g: nx.MultiGraph, geo: LumenGeometry, max_slope: float = 0.5) -> 
             m = min(len(p), 400)
             if m < 4:
                 continue
-            r = geo.wall_distance(p[:m])
-            ds = np.linalg.norm(np.diff(p[:m], axis=0), axis=1)
-            slope = np.diff(r) / np.maximum(ds, 1e-9)
-            steep = slope > max_slope
-            cut = int(np.argmin(steep)) if not steep.all() else m - 2
-            cut = min(cut, len(p) - 2)
+            r = radius(p[:m])
+            s_mm = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p[:m], axis=0), axis=1))])
+            # The steepest rise from each point to any point up to ``window`` (and at least two
+            # points) further in: one flat or backward step (a tip that curls at the voxel
+            # scale) does not end the tip.
+            window = 3.0 * float(np.median(np.diff(s_mm)))
+            slope = np.full(m - 1, -np.inf)
+            for k in range(1, m):
+                ahead = s_mm[k:] - s_mm[: m - k]
+                ok = (ahead <= window + 1e-9) | (k <= 2)
+                if not ok.any():
+                    break
+                rise = (r[k:] - r[: m - k]) / np.maximum(ahead, 1e-9)
+                slope[: m - k] = np.where(ok, np.maximum(slope[: m - k], rise), slope[: m - k])
+            # The tip runs while the radius keeps rising (at least half ``max_slope`` on that
+            # window); it ends where the rise above ``max_slope`` per mm is greatest overall, so
+            # a few steps under it (voxel noise in a corner) do not end it early.
+            rising = slope >= 0.5 * max_slope
+            n_tip = int(np.argmin(rising)) if not rising.all() else m - 1
+            gain = r[: n_tip + 1] - max_slope * s_mm[: n_tip + 1]
+            cut = min(int(np.argmax(gain)), len(p) - 2)
             if cut:
                 p = p[cut:]
                 pts = p if starts_here else p[::-1]
@@ -1316,11 +1338,99 @@ def extract_centerline(
     s = settings or CenterlineSettings()
     t0 = time.perf_counter()
     lumen = mesh if isinstance(mesh, LumenMesh) else prepare_lumen(mesh)
-    default = CenterlineSettings()
-    if geometry is not None and geometry.lumen is lumen and s.pitch_mm is None and s.max_voxels == default.max_voxels:
-        geo = geometry  # built by lumen_geometry(lumen) with the same automatic pitch
-    else:
-        geo = lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm))
+    rot = slab_rotation(lumen.mesh) if s.align_flat else None
+    if rot is None:
+        return _extract(lumen, s, geometry, t0)
+    # A flat lumen out of the x-y plane: extracted where it lies in it, then turned back. The
+    # geometry handed on (for planning) is the lumen's own, in its frame.
+    turned = LumenMesh(
+        trimesh.Trimesh(np.asarray(lumen.mesh.vertices) @ rot.T, np.asarray(lumen.mesh.faces), process=False),
+        lumen.repairs,
+        np.asarray(lumen.open_ends_mm, float).reshape(-1, 3) @ rot.T,
+        lumen.source,
+    )
+    cl = _extract(turned, s, None, t0)
+    g = cl.graph
+    for n in g.nodes:
+        g.nodes[n]["position_mm"] = np.asarray(g.nodes[n]["position_mm"]) @ rot
+    for _u, _v, d in g.edges(data=True):
+        pts = np.ascontiguousarray(d["points_mm"] @ rot)
+        pts.setflags(write=False)
+        d["points_mm"] = pts
+    geo = _geometry(lumen, s, geometry)
+    return CenterlineGraph(
+        graph=g,
+        components=cl.components,
+        repairs=cl.repairs,
+        pitch_mm=cl.pitch_mm,
+        seconds=time.perf_counter() - t0,
+        geometry=geo,
+    )
+
+
+def _geometry(lumen: LumenMesh, s: CenterlineSettings, geometry: LumenGeometry | None) -> LumenGeometry:
+    """The lumen's geometry at the pitch ``s`` picks: ``geometry`` where it is that one, else built."""
+    if (
+        geometry is not None
+        and geometry.lumen is lumen
+        and s.pitch_mm is None
+        and s.max_voxels == CenterlineSettings().max_voxels
+    ):
+        return geometry  # built by lumen_geometry(lumen) with the same automatic pitch
+    return lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm))
+
+
+def slab_rotation(mesh: trimesh.Trimesh, max_thickness: float = 0.5) -> FloatArray | None:
+    """A rotation that lays a flat lumen in the x-y plane, or None where it lies there or is not flat.
+
+    The lumen is flat (a slab) when its extent along its axis of largest inertia is at most
+    ``max_thickness`` times its extent along the middle one and at most two channels deep: twice
+    ``4 V / A`` (a round tube's diameter, twice a wide flat channel's depth). So a flat phantom
+    of one layer or two is turned, a 3-D tree or a coil is not. It already lies in the x-y plane
+    when its z extent is within 2 % of that thickness, as a phantom built in the plane does, so
+    such a lumen is never turned. A slab whose normal is a coordinate axis (a phantom exported
+    y-up) is turned by an exact permutation of the axes.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed lumen surface, mm.
+    max_thickness : float
+        Largest thickness of a slab against its middle extent.
+
+    Returns
+    -------
+    (3, 3) float or None
+        ``R`` with ``p_turned = R @ p`` (so ``points @ R.T`` turns rows, ``turned @ R`` turns back).
+    """
+    v = np.asarray(mesh.vertices, float)
+    if len(v) < 4:
+        return None
+    with np.errstate(all="ignore"):
+        axes = np.asarray(mesh.principal_inertia_vectors, float)  # rows, ascending moments
+    if not np.all(np.isfinite(axes)) or abs(abs(float(np.linalg.det(axes))) - 1.0) > 1e-6:
+        return None
+    ext = np.ptp(v @ axes.T, axis=0)
+    normal, mid = axes[2], float(np.sort(ext[:2])[0])
+    thick = float(ext[2])
+    channel = 4.0 * abs(float(mesh.volume)) / max(float(mesh.area), 1e-300)
+    if not (thick <= max_thickness * mid and thick <= 2.0 * channel) or float(np.ptp(v[:, 2])) <= 1.02 * thick:
+        return None
+    k = int(np.argmax(np.abs(normal)))
+    if abs(normal[k]) > 1.0 - 1e-9:
+        # Normal along x or y: a cyclic permutation taking that axis to z (right-handed).
+        order = {0: (1, 2, 0), 1: (2, 0, 1)}[k]
+        return np.eye(3)[list(order)]
+    # In-plane axes by inertia too, so straight corridors of a tilted phantom lie along the grid.
+    r = np.vstack([axes[0], axes[1], normal])
+    if np.linalg.det(r) < 0:
+        r[1] = -r[1]
+    return r
+
+
+def _extract(lumen: LumenMesh, s: CenterlineSettings, geometry: LumenGeometry | None, t0: float) -> CenterlineGraph:
+    """:func:`extract_centerline` in the lumen's own frame."""
+    geo = _geometry(lumen, s, geometry)
     pitch = geo.pitch_mm
     spacing = s.spacing_mm or wall_spacing(pitch)
     # Depth in voxels, from the SDF (inside it is the EDT, corrected near the wall).
@@ -1436,7 +1546,7 @@ def extract_centerline(
             if g.nodes[node]["kind"] != "junction":
                 g.nodes[node]["position_mm"] = p
 
-    _trim_tips(g, geo)
+    _trim_tips(g, radius if flat else geo.wall_distance)
     # A hair that survived the voxel-level pruning collapses in the refinement (to a radius or
     # less: significance about 0.4) while a real end keeps its reach; judge it once more there.
     for n in g.nodes:

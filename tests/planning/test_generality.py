@@ -18,7 +18,7 @@ import trimesh
 
 from autonav.geometry import inscribed_radii, prepare_lumen, read_mesh, thinnest_diameter
 from autonav.meshcheck import self_intersections
-from autonav.planning.centerline import branch_significance, extract_centerline
+from autonav.planning.centerline import branch_significance, extract_centerline, slab_rotation
 from autonav.planning.compare import score_against_pieces
 from autonav.planning.route import plan_route
 from autonav.world import TruthPiece
@@ -515,3 +515,101 @@ def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
     length = float(np.sum(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     # The branch runs the helix's length less about a radius at each rounded end.
     assert 0.9 * length < data["length_mm"] <= length + 0.5
+
+
+_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # the phantom's z along y
+_X_UP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # its z along x
+
+
+def _placed(mesh: trimesh.Trimesh, path: list[tuple[float, float, float]], r: np.ndarray):  # type: ignore[no-untyped-def]
+    m = trimesh.Trimesh(np.asarray(mesh.vertices) @ r.T, np.asarray(mesh.faces), process=False)
+    return m, [tuple(r @ np.asarray(p)) for p in path]
+
+
+@pytest.mark.parametrize(
+    "frame, depth",
+    [("y-up", 1.5), ("x-up", 1.5), ("tilted", 1.5), ("tilted", 2.5), ("z-up", 2.5)],
+    ids=["y-up", "x-up", "tilted-33deg", "tilted-33deg-2.5mm-deep", "z-up-2.5mm-deep"],
+)
+def test_a_flat_phantom_in_any_frame_is_read_as_flat(frame, depth):
+    # A flat U (4 mm wide) exported y-up or x-up came back with 24-38 ends: its medial sheet,
+    # thinned in 3-D, is a comb. Tilted 33 deg out of its plane it was right but up to 0.7 r off
+    # its axis, and a 2.5 mm deep one (depth / width 0.63) had a corner hair as a third end in
+    # any frame, z-up included.
+    r = {
+        "y-up": _Y_UP,
+        "x-up": _X_UP,
+        "tilted": trimesh.transformations.euler_matrix(0.0, math.radians(23.0), math.radians(33.0))[:3, :3],
+        "z-up": np.eye(3),
+    }[frame]
+    mesh, path = _placed(*_u_of_corridors(1.0, depth), r)
+    lumen = prepare_lumen(mesh, "flat U")
+    cl = extract_centerline(lumen)
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (2, 0, 0)
+    pieces = [TruthPiece(a, b, 2.0, 2.0) for a, b in zip(path[:-1], path[1:], strict=True)]
+    sc = score_against_pieces(cl, pieces, junction_zone="overlap")
+    assert sc.max_dev_rel <= 0.05 and sc.coverage >= 0.95
+    # The graph and the geometry handed on are in the mesh's own frame.
+    assert cl.geometry.lumen is lumen
+    mid = 0.5 * (np.asarray(path[0]) + np.asarray(path[1]))
+    assert float(cl.geometry.sdf(mid[None])[0]) > 0.0
+    assert float(cl.geometry.wall_distance(mid[None])[0]) == pytest.approx(0.5 * depth, abs=0.05)
+    for n in cl.endpoints:
+        p = cl.graph.nodes[n]["position_mm"]
+        assert min(np.linalg.norm(p - np.asarray(path[0])), np.linalg.norm(p - np.asarray(path[3]))) < 2.5
+    # Planned in the mesh's frame, 3 mm in from each closed end: 39 + 5 + 39 mm along the axis.
+    start, goal = (r @ np.array([3.0, y, 0.5 * depth]) for y in (2.0, 7.0))
+    route = plan_route(cl, start, goal, 0.5)
+    assert route.length_mm == pytest.approx(83.0, rel=0.1)
+
+
+def test_a_slab_is_turned_into_the_plane_only_when_it_lies_out_of_it():
+    flat = trimesh.creation.box([40.0, 10.0, 2.0])
+    assert slab_rotation(flat) is None  # already in the x-y plane: never turned
+    assert slab_rotation(trimesh.creation.box([40.0, 10.0, 10.0])) is None  # not flat
+    # Two 60 x 60 x 2 mm chambers 10 mm apart, tilted: a slab's shape overall (14 / 60), but
+    # seven channels deep, so a 3-D lumen.
+    sheet = trimesh.creation.box([60.0, 60.0, 2.0])
+    apart = trimesh.util.concatenate([sheet, sheet.copy().apply_translation([0.0, 0.0, 12.0])])
+    apart.apply_transform(trimesh.transformations.euler_matrix(0.3, 0.5, 0.7))
+    assert slab_rotation(apart) is None
+    up = trimesh.Trimesh(np.asarray(flat.vertices) @ _Y_UP.T, flat.faces, process=False)
+    r = slab_rotation(up)
+    assert r is not None and np.array_equal(np.abs(r), np.abs(r).round())  # an exact permutation
+    assert np.ptp(np.asarray(up.vertices) @ r.T, axis=0)[2] == pytest.approx(2.0, abs=1e-9)  # its depth along z
+    tilted = flat.copy()
+    tilted.apply_transform(trimesh.transformations.euler_matrix(0.3, 0.5, 0.7))
+    r = slab_rotation(tilted)
+    assert r is not None and np.linalg.det(r) == pytest.approx(1.0)
+    assert np.ptp(np.asarray(tilted.vertices) @ r.T, axis=0) == pytest.approx([40.0, 10.0, 2.0], abs=1e-6)
+
+
+@pytest.mark.parametrize("deg", [10.0, 59.0])
+def test_a_shallow_mazes_closed_ends_stop_on_its_axis_when_it_is_turned_in_its_plane(tmp_path, deg):
+    # A 3 x 3 maze of 6.3 mm wide, 2.2 mm deep corridors, turned in its plane: the tips of its
+    # two closed ends ran into a corner of the end (3.4-3.9 r off, on the floor), because the tip
+    # was trimmed by the 3-D radius, which stops growing half a depth from the end wall.
+    params = dict(
+        rows=3,
+        cols=3,
+        algorithm="backtracker",
+        cell_mm=10.066,
+        width_mm=6.274,
+        height_mm=2.246,
+        robot_diameter_mm=1.348,
+    )
+    gen, world = _generated_box_maze(tmp_path, 0, **params)
+    r = trimesh.transformations.rotation_matrix(math.radians(deg), [0.0, 0.0, 1.0])[:3, :3]
+    mesh, _ = _placed(world.lumen.mesh, [], r)
+    cl = extract_centerline(mesh)
+    assert (len(cl.endpoints), len(cl.junctions)) == (gen.truth.ends, gen.truth.junctions) == (2, 0)
+    pieces = [
+        TruthPiece(
+            tuple(r @ np.asarray(p.start_mm)), tuple(r @ np.asarray(p.end_mm)), p.radius_start_mm, p.radius_end_mm
+        )
+        for p in world.truth_centerline
+    ]
+    sc = score_against_pieces(cl, pieces, junction_zone="overlap")
+    assert sc.max_dev_rel <= 0.35  # 0.30 r unturned
+    pts, _ = cl.all_points()
+    assert np.ptp(pts[:, 2]) <= 0.1  # mid-depth throughout
