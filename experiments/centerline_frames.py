@@ -12,7 +12,10 @@ centerline into four frames: as generated (z-up), y-up, x-up (exact axis permuta
 tilted by a rotation drawn from the world's id (at least 20 degrees out of the plane). Each is
 extracted as a user's mesh would be (``prepare_lumen`` then ``extract_centerline``) and scored as
 the benchmark scores it (topology against the generator's, deviation outside the junctions'
-overlap zones). ``PYTHONPATH=CHECKOUT`` runs it on other code. Prints per family and frame:
+overlap zones; a shallow maze's radius taken as its corridors' half-width, the generator's
+being the half-depth). With ``--shallow N`` it also generates N mazes of shallow corridors
+(depth 0.25-0.65 of the width, which the suites lack) from seeds ``--shallow-seed`` + k.
+``PYTHONPATH=CHECKOUT`` runs it on other code. Prints per family and frame:
 lumens, topology right, mean deviation over 0.1 r, max over 0.3 r, median and max seconds;
 writes ``frames.csv`` under ``--out``.
 """
@@ -22,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
+import json
 import math
 import statistics
 import sys
@@ -41,6 +45,11 @@ from autonav.planning.compare import score_against_pieces
 from autonav.world import TruthPiece, load_world
 
 FRAMES = ("z-up", "y-up", "x-up", "tilted")
+
+
+def read_params(folder: Path) -> dict[str, float]:
+    """The generator's parameters of a world folder."""
+    return dict(json.loads((folder / "truth.json").read_text())["generator"].get("params", {}))
 
 
 def _tilt(key: str) -> np.ndarray:
@@ -114,12 +123,15 @@ def main() -> int:
         for frame in FRAMES:
             r = _frame(frame, folder.name)
             mesh = trimesh.Trimesh(np.asarray(base.vertices) @ r.T, np.asarray(base.faces), process=False)
+            # A shallow corridor's radius in its plane is its half-width (as for the thin-wall
+            # script's flat serpentines): its corners and ends scale with that, not the depth.
+            half_width = read_params(folder).get("width_mm", 0.0) / 2 if folder.name.startswith("shallow-") else 0.0
             pieces = [
                 TruthPiece(
                     tuple(r @ np.asarray(p.start_mm)),
                     tuple(r @ np.asarray(p.end_mm)),
-                    p.radius_start_mm,
-                    p.radius_end_mm,
+                    max(p.radius_start_mm, half_width),
+                    max(p.radius_end_mm, half_width),
                 )
                 for p in world.truth_centerline
             ]
@@ -142,6 +154,7 @@ def main() -> int:
                 topology_right=found == (truth["ends"], truth["junctions"], truth["loops"]),
                 mean_dev_rel=round(sc.mean_dev_rel, 4),
                 max_dev_rel=round(sc.max_dev_rel, 4),
+                max_dev_mm=round(sc.max_dev_mm, 4),
                 seconds=round(dt, 3),
             )
             rows.append(row)
@@ -174,6 +187,7 @@ def main() -> int:
         "topology_right",
         "mean_dev_rel",
         "max_dev_rel",
+        "max_dev_mm",
         "seconds",
         "error",
     ]

@@ -22,6 +22,7 @@ All positions are mm in the twin frame (the mesh's own frame).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -1271,10 +1272,12 @@ def _trim_tips(g: nx.MultiGraph, radius: RadiusFn, max_slope: float = 0.5) -> No
                 rise = (r[k:] - r[: m - k]) / np.maximum(ahead, 1e-9)
                 slope[: m - k] = np.where(ok, np.maximum(slope[: m - k], rise), slope[: m - k])
             # The tip runs while the radius keeps rising (at least half ``max_slope`` on that
-            # window); it ends where the rise above ``max_slope`` per mm is greatest overall, so
-            # a few steps under it (voxel noise in a corner) do not end it early.
+            # window, with one point's exception: the very tip in a corner rises slowly); it
+            # ends where the rise above ``max_slope`` per mm is greatest overall, so a few steps
+            # under it (voxel noise in a corner) do not end it early.
             rising = slope >= 0.5 * max_slope
-            n_tip = int(np.argmin(rising)) if not rising.all() else m - 1
+            flat2 = ~rising[:-1] & ~rising[1:]
+            n_tip = int(np.argmax(flat2)) if flat2.any() else m - 1
             gain = r[: n_tip + 1] - max_slope * s_mm[: n_tip + 1]
             cut = min(int(np.argmax(gain)), len(p) - 2)
             if cut:
@@ -1421,10 +1424,20 @@ def slab_rotation(mesh: trimesh.Trimesh, max_thickness: float = 0.5) -> FloatArr
         # Normal along x or y: a cyclic permutation taking that axis to z (right-handed).
         order = {0: (1, 2, 0), 1: (2, 0, 1)}[k]
         return np.eye(3)[list(order)]
-    # In-plane axes by inertia too, so straight corridors of a tilted phantom lie along the grid.
     r = np.vstack([axes[0], axes[1], normal])
     if np.linalg.det(r) < 0:
         r[1] = -r[1]
+    # Turned in the plane so that its side walls run along the grid where most of them are at
+    # right angles (a maze, a serpentine): the mean direction of four times the walls' in-plane
+    # angles, weighted by area (a voxelized oblique wall leaves the flat skeleton's tips in corners).
+    fn = np.asarray(mesh.face_normals, float) @ r.T
+    w = np.asarray(mesh.area_faces, float) * (np.abs(fn[:, 2]) < 0.5)
+    a = 4.0 * np.arctan2(fn[:, 1], fn[:, 0])
+    c, s_ = float(np.sum(w * np.cos(a))), float(np.sum(w * np.sin(a)))
+    if math.hypot(c, s_) > 0.25 * float(np.sum(w)) > 0.0:
+        phi = 0.25 * math.atan2(s_, c)
+        turn = np.array([[math.cos(phi), math.sin(phi), 0.0], [-math.sin(phi), math.cos(phi), 0.0], [0.0, 0.0, 1.0]])
+        r = turn @ r
     return r
 
 

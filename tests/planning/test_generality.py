@@ -577,11 +577,18 @@ def test_a_slab_is_turned_into_the_plane_only_when_it_lies_out_of_it():
     r = slab_rotation(up)
     assert r is not None and np.array_equal(np.abs(r), np.abs(r).round())  # an exact permutation
     assert np.ptp(np.asarray(up.vertices) @ r.T, axis=0)[2] == pytest.approx(2.0, abs=1e-9)  # its depth along z
-    tilted = flat.copy()
+    # A tilted L of two corridors (its inertia axes run obliquely to its walls): turned so that
+    # it lies in the plane with its walls along the grid, its bounding box is the L's own.
+    ell = to_mesh(
+        mf.Manifold.batch_boolean(
+            [mf.Manifold.cube((40.0, 4.0, 1.5)), mf.Manifold.cube((4.0, 24.0, 1.5))], mf.OpType.Add
+        )
+    )
+    tilted = ell.copy()
     tilted.apply_transform(trimesh.transformations.euler_matrix(0.3, 0.5, 0.7))
     r = slab_rotation(tilted)
     assert r is not None and np.linalg.det(r) == pytest.approx(1.0)
-    assert np.ptp(np.asarray(tilted.vertices) @ r.T, axis=0) == pytest.approx([40.0, 10.0, 2.0], abs=1e-6)
+    assert np.sort(np.ptp(np.asarray(tilted.vertices) @ r.T, axis=0)) == pytest.approx([1.5, 24.0, 40.0], abs=1e-6)
 
 
 @pytest.mark.parametrize("deg", [10.0, 59.0])
