@@ -22,10 +22,12 @@ All positions are mm in the twin frame (the mesh's own frame).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Protocol
 
 import networkx as nx
@@ -122,7 +124,9 @@ class CenterlineGraph:
     seconds : float
         Wall time of the extraction.
     geometry : LumenGeometry
-        The lumen's voxel mask and distance fields (for planning on the same lumen).
+        The lumen's voxel mask and distance fields (for planning on the same lumen), in the
+        mesh's frame. Where the lumen was extracted in another frame (:func:`slab_rotation`)
+        and no geometry was passed in, it is built on first use, outside ``seconds``.
     """
 
     graph: nx.MultiGraph
@@ -130,7 +134,13 @@ class CenterlineGraph:
     repairs: tuple[str, ...]
     pitch_mm: float
     seconds: float
-    geometry: LumenGeometry = field(repr=False)
+    geometry_source: LumenGeometry | Callable[[], LumenGeometry] = field(repr=False)
+
+    @cached_property
+    def geometry(self) -> LumenGeometry:
+        """The lumen's geometry (see the class's attributes)."""
+        src = self.geometry_source
+        return src if isinstance(src, LumenGeometry) else src()
 
     @property
     def endpoints(self) -> list[int]:
@@ -1360,26 +1370,34 @@ def extract_centerline(
         pts = np.ascontiguousarray(d["points_mm"] @ rot)
         pts.setflags(write=False)
         d["points_mm"] = pts
-    geo = _geometry(lumen, s, geometry)
+    # Built when first asked for (planning), not for a centerline alone.
+    src: LumenGeometry | Callable[[], LumenGeometry] = functools.partial(_geometry, lumen, s, None)
+    if geometry is not None and _reusable(geometry, lumen, s):
+        src = geometry
     return CenterlineGraph(
         graph=g,
         components=cl.components,
         repairs=cl.repairs,
         pitch_mm=cl.pitch_mm,
         seconds=time.perf_counter() - t0,
-        geometry=geo,
+        geometry_source=src,
+    )
+
+
+def _reusable(geometry: LumenGeometry | None, lumen: LumenMesh, s: CenterlineSettings) -> bool:
+    """Whether ``geometry`` is the lumen's at the pitch ``s`` picks (built by ``lumen_geometry(lumen)``)."""
+    return (
+        geometry is not None
+        and geometry.lumen is lumen
+        and s.pitch_mm is None
+        and s.max_voxels == CenterlineSettings().max_voxels
     )
 
 
 def _geometry(lumen: LumenMesh, s: CenterlineSettings, geometry: LumenGeometry | None) -> LumenGeometry:
     """The lumen's geometry at the pitch ``s`` picks: ``geometry`` where it is that one, else built."""
-    if (
-        geometry is not None
-        and geometry.lumen is lumen
-        and s.pitch_mm is None
-        and s.max_voxels == CenterlineSettings().max_voxels
-    ):
-        return geometry  # built by lumen_geometry(lumen) with the same automatic pitch
+    if geometry is not None and _reusable(geometry, lumen, s):
+        return geometry
     return lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm))
 
 
@@ -1621,5 +1639,5 @@ def _extract(lumen: LumenMesh, s: CenterlineSettings, geometry: LumenGeometry | 
         repairs=lumen.repairs,
         pitch_mm=pitch,
         seconds=time.perf_counter() - t0,
-        geometry=geo,
+        geometry_source=geo,
     )
