@@ -491,7 +491,9 @@ def test_corridors_either_side_of_a_wall_thinner_than_a_voxel_stay_apart(wall, d
     sc = score_against_pieces(cl, pieces, junction_zone="overlap")
     assert sc.mean_dev_rel <= 0.05 and sc.coverage >= 0.95
     # Along the runs beside the wall (away from the ends and the bend, where a square corridor's
-    # medial axis leaves the polyline) the centerline is on the corridor's axis.
+    # medial axis leaves the polyline) the centerline is on the corridor's axis: within 0.15 r
+    # where the walls lie along the grid, except beside a 0.2 mm wall, whose one side loses a
+    # column of voxels (0.2 r; a tilted U is turned level first, slab_rotation).
     pts, _ = cl.all_points()
     run_a, run_b = np.asarray(path[0]), np.asarray(path[1])
     u = (run_b - run_a) / np.linalg.norm(run_b - run_a)
@@ -499,7 +501,7 @@ def test_corridors_either_side_of_a_wall_thinner_than_a_voxel_stay_apart(wall, d
         s_ = (pts - a) @ u
         d = np.linalg.norm(pts - a - np.outer(s_, u), axis=1)
         beside = (s_ > 6.0) & (s_ < 34.0) & (d < 2.0)
-        assert beside.sum() > 20 and d[beside].max() <= 0.15 * 2.0
+        assert beside.sum() > 20 and d[beside].max() <= (0.21 if wall < 0.5 else 0.15) * 2.0
 
 
 def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
