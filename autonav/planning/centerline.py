@@ -1410,7 +1410,8 @@ def slab_rotation(mesh: trimesh.Trimesh, max_thickness: float = 0.5) -> FloatArr
     of one layer or two is turned, a 3-D tree or a coil is not. It already lies in the x-y plane
     when its z extent is within 2 % of that thickness, as a phantom built in the plane does, so
     such a lumen is never turned. A slab whose normal is a coordinate axis (a phantom exported
-    y-up) is turned by an exact permutation of the axes.
+    y-up) is turned by an exact permutation of the axes; any other by its inertia axes, then in
+    its plane so that most of its side walls run along x and y.
 
     Parameters
     ----------
