@@ -60,11 +60,14 @@ def _tilt(key: str) -> np.ndarray:
 
 
 def _frame(name: str, key: str) -> np.ndarray:
+    """The rotation of frame ``name`` (one of FRAMES); the tilt is drawn from ``key``."""
+    if name == "tilted":
+        return _tilt(key)
     return {
         "z-up": np.eye(3),
-        "y-up": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
-        "x-up": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
-    }.get(name, _tilt(key) if name == "tilted" else np.eye(3))
+        "y-up": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # the phantom's z along y
+        "x-up": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),  # its z along x
+    }[name]
 
 
 def _flat_worlds(run_dirs: list[Path], per_family: int) -> list[Path]:

@@ -449,12 +449,16 @@ def test_corridors_a_little_taller_than_wide_are_centred(tmp_path):
     assert sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
 
 
+def _placed(mesh: trimesh.Trimesh, path: list[tuple[float, float, float]], r: np.ndarray):  # type: ignore[no-untyped-def]
+    """A mesh and its true path, both turned by the rotation ``r`` (3, 3)."""
+    m = trimesh.Trimesh(np.asarray(mesh.vertices) @ r.T, np.asarray(mesh.faces), process=False)
+    return m, [tuple(r @ np.asarray(p)) for p in path]
+
+
 def _turned(mesh: trimesh.Trimesh, pts: list[tuple[float, float, float]], deg: float, tilt: bool):  # type: ignore[no-untyped-def]
     """Turn a mesh and its true path by ``deg`` about z (and 0.7 ``deg`` about y when ``tilt``)."""
     r = trimesh.transformations.euler_matrix(0.0, math.radians(0.7 * deg) if tilt else 0.0, math.radians(deg))
-    mesh = mesh.copy()
-    mesh.apply_transform(r)
-    return mesh, [tuple(r[:3, :3] @ np.asarray(p)) for p in pts]
+    return _placed(mesh, pts, r[:3, :3])
 
 
 def _u_of_corridors(wall: float, depth: float) -> tuple[trimesh.Trimesh, list[tuple[float, float, float]]]:
@@ -521,11 +525,6 @@ def test_a_coil_whose_turns_are_a_fifth_of_a_voxel_apart_is_one_tube():
 
 _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # the phantom's z along y
 _X_UP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # its z along x
-
-
-def _placed(mesh: trimesh.Trimesh, path: list[tuple[float, float, float]], r: np.ndarray):  # type: ignore[no-untyped-def]
-    m = trimesh.Trimesh(np.asarray(mesh.vertices) @ r.T, np.asarray(mesh.faces), process=False)
-    return m, [tuple(r @ np.asarray(p)) for p in path]
 
 
 @pytest.mark.parametrize(
