@@ -30,10 +30,19 @@ _EXACT_CHECK_FACES = 50_000
 # many samples, the k-d tree's worst case; leaves of 64 made those queries 2-3x faster than the
 # default 16 on boxes, cones, trees and blobs (the nearest sample is the same).
 _WALL_LEAF = 64
-# Voxels across the thinnest channel when the pitch is picked automatically. Four lose a
-# cone's tip and split a joint on the held-out suite (measured); six cost 1.7x the voxels of
+# Voxels across the thinnest channel when the pitch is picked automatically. Four lost a
+# cone's tip and split a joint on the held-out suite (an earlier round's code); six cost 1.7x the voxels of
 # five for deviations under 0.01 r either way.
 CHANNEL_VOXELS = 5.0
+# Where five voxels across the thinnest channel would take a bounding box of more than
+# WORK_VOXELS voxels (a fan of cones or a flat tree whose thinnest tip or twig sets the pitch of
+# a large box), the pitch coarsens toward MIN_CHANNEL_VOXELS across it until the box fits: the
+# voxel stages' time follows the box. Measured on the suites' 81 lumens that took over 1 s: at
+# 260 random pitches between 3.2 and 5 voxels across, every one right (topology, max 0.3 r);
+# at 3.1 one flat tree's twig ran 1 r off (and not 0.1 % of the pitch either side); at 2.0 and
+# under, twigs are lost. Lumens whose box holds five voxels within the budget keep five.
+MIN_CHANNEL_VOXELS = 3.2
+WORK_VOXELS = 2e6
 
 
 @dataclass(frozen=True)
@@ -1322,13 +1331,17 @@ def auto_pitch(
     max_inside_voxels: float = 1.5e6,
     *,
     open_ends_mm: ArrayLike | None = None,
+    work_voxels: float = WORK_VOXELS,
 ) -> float:
     """Voxel pitch that resolves the thinnest channel with ``CHANNEL_VOXELS`` (5) voxels, capped in count.
 
-    Two caps: the dense grid (the bounding box, ``max_voxels``: memory) and the voxels inside
-    the lumen (``max_inside_voxels``: the work of thinning and tracing). A sparse 3-D tree
-    fills little of its box, so the box cap allows it a finer pitch than a compact lumen. The
-    caps that close ``open_ends_mm`` (capped vessel ends) do not measure a channel.
+    Where that grid's bounding box would exceed ``work_voxels``, the pitch coarsens toward
+    ``MIN_CHANNEL_VOXELS`` (3.2) across the thinnest channel, as far as the box needs: the time
+    of the voxel stages follows the box. Two hard caps then: the dense grid (the bounding box,
+    ``max_voxels``: memory) and the voxels inside the lumen (``max_inside_voxels``: the work of
+    thinning and tracing). A sparse 3-D tree fills little of its box, so the box cap allows it a
+    finer pitch than a compact lumen. The caps that close ``open_ends_mm`` (capped vessel ends)
+    do not measure a channel.
     """
     thin = thinnest_diameter(lumen, open_ends_mm=open_ends_mm)
     # At least 0.05 mm, or 5e-4 of the diagonal for a lumen under 100 mm across (a model in
@@ -1336,6 +1349,7 @@ def auto_pitch(
     floor = min(0.05, 5e-4 * float(np.linalg.norm(lumen.extents)))
     pitch = float(np.clip(thin / CHANNEL_VOXELS, floor, 1.0))
     vol_box = float(np.prod(lumen.bounds[1] - lumen.bounds[0]))
+    pitch = max(pitch, min(thin / MIN_CHANNEL_VOXELS, (vol_box / work_voxels) ** (1 / 3), 1.0))
     # The caps win over the 1 mm ceiling, so a lumen metres long still gets a grid that fits.
     return max(pitch, (vol_box / max_voxels) ** (1 / 3), (abs(float(lumen.volume)) / max_inside_voxels) ** (1 / 3))
 

@@ -60,11 +60,15 @@ class CenterlineSettings:
     Attributes
     ----------
     pitch_mm : float or None
-        Voxel edge, mm. None picks a fifth of the thinnest channel diameter (at most 1 mm), coarser
-        where the voxel caps need it.
+        Voxel edge, mm. None picks a fifth of the thinnest channel diameter (at most 1 mm), down
+        to 1 / 3.2 of it where the box would hold over ``work_voxels``, coarser where the voxel
+        caps need it.
     max_voxels : float
         Cap on the voxel count of the dense grid (the bounding box) when the pitch is picked
         automatically; the voxels inside the lumen are capped at 1.5e6 as well.
+    work_voxels : float
+        Box voxel count above which an automatic pitch coarsens from five toward 3.2 voxels
+        across the thinnest channel (:func:`autonav.geometry.auto_pitch`).
     significance : float
         A terminal branch is kept when it reaches at least this many of its own radii beyond
         its junction's inscribed sphere (:func:`branch_significance`); medial-axis hairs into
@@ -85,6 +89,7 @@ class CenterlineSettings:
 
     pitch_mm: float | None = None
     max_voxels: float = 6e6
+    work_voxels: float = 2e6
     significance: float = 2.5
     junction_merge_factor: float = 1.0
     spacing_mm: float | None = None
@@ -94,8 +99,8 @@ class CenterlineSettings:
     def __post_init__(self) -> None:
         if self.pitch_mm is not None and not (0 < self.pitch_mm < 50):
             raise SettingsError(f"pitch_mm must be in (0, 50) mm, got {self.pitch_mm}")
-        if self.max_voxels < 1e4:
-            raise SettingsError(f"max_voxels must be >= 1e4, got {self.max_voxels}")
+        if self.max_voxels < 1e4 or self.work_voxels < 1e4:
+            raise SettingsError(f"max_voxels and work_voxels must be >= 1e4, got {self.max_voxels}, {self.work_voxels}")
         if self.significance < 0 or self.junction_merge_factor < 0:
             raise SettingsError("significance and junction_merge_factor must be non-negative")
         if self.spacing_mm is not None and self.spacing_mm <= 0:
@@ -1391,6 +1396,7 @@ def _reusable(geometry: LumenGeometry | None, lumen: LumenMesh, s: CenterlineSet
         and geometry.lumen is lumen
         and s.pitch_mm is None
         and s.max_voxels == CenterlineSettings().max_voxels
+        and s.work_voxels == CenterlineSettings().work_voxels
     )
 
 
@@ -1398,7 +1404,10 @@ def _geometry(lumen: LumenMesh, s: CenterlineSettings, geometry: LumenGeometry |
     """The lumen's geometry at the pitch ``s`` picks: ``geometry`` where it is that one, else built."""
     if geometry is not None and _reusable(geometry, lumen, s):
         return geometry
-    return lumen_geometry(lumen, s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm))
+    return lumen_geometry(
+        lumen,
+        s.pitch_mm or auto_pitch(lumen.mesh, s.max_voxels, open_ends_mm=lumen.open_ends_mm, work_voxels=s.work_voxels),
+    )
 
 
 def slab_rotation(mesh: trimesh.Trimesh, max_thickness: float = 0.5) -> FloatArray | None:

@@ -362,6 +362,47 @@ def test_a_fan_of_four_cones_is_one_junction_without_small_cycles(tmp_path):
     assert sc.coverage > 0.95 and sc.max_dev_rel <= 0.3
 
 
+def test_a_fan_whose_cone_tips_set_the_pitch_is_coarsened_only_as_far_as_its_box_needs(tmp_path):
+    """Five voxels across this fan's thinnest tip would put 6.6e6 voxels in its 84 x 61 x 5 mm box
+    (over the 6e6 cap); the pitch coarsens toward 3.2 across it until the box holds 2e6, and the
+    tips and the joint stay right."""
+    from autonav.geometry import MIN_CHANNEL_VOXELS, auto_pitch
+    from autonav.worldgen.tree import ConesParams, generate_cones
+
+    gen = generate_cones(
+        ConesParams(
+            n_cones=4,
+            fan_deg=84.0,
+            trunk_length_mm=40.0,
+            trunk_diameter_mm=5.0,
+            cone_length_mm=45.0,
+            tip_diameters_mm=(0.6, 0.9, 1.4, 2.0),
+            junction="sphere",
+            robot_diameter_mm=1.2,
+        ),  # fmt: skip
+        seed=4242,
+    )
+    world = gen.world(tmp_path / "fan")
+    mesh, ends = world.lumen.mesh, world.lumen.open_ends_mm
+    thin = thinnest_diameter(mesh, open_ends_mm=ends)
+    assert 0.6 <= thin < 0.9  # the thinnest tip (0.6 mm at its end) sets the channel
+    box = float(np.prod(mesh.extents))
+    fine = auto_pitch(mesh, 1e12, 1e12, open_ends_mm=ends, work_voxels=1e12)  # no caps
+    pitch = auto_pitch(mesh, open_ends_mm=ends)
+    assert fine == pytest.approx(thin / 5)
+    assert box / fine**3 > 6e6
+    assert fine < pitch < thin / MIN_CHANNEL_VOXELS
+    assert box / pitch**3 == pytest.approx(2e6)
+    cl = extract_centerline(world.lumen)
+    assert cl.pitch_mm == pytest.approx(pitch)
+    assert (len(cl.endpoints), len(cl.junctions), _loops(cl)) == (gen.truth.ends, gen.truth.junctions, 0) == (5, 1, 0)
+    sc = score_against_pieces(cl, world.truth_centerline, junction_zone="overlap")
+    assert sc.coverage > 0.95 and sc.mean_dev_rel <= 0.1 and sc.max_dev_rel <= 0.3
+    # A lumen whose box is small keeps five voxels across its thinnest channel.
+    y = trimesh.creation.cylinder(radius=2.0, height=30.0, sections=48)
+    assert auto_pitch(y) == pytest.approx(thinnest_diameter(y) / 5)
+
+
 def test_a_real_loop_is_kept_when_the_surface_has_a_handle(torus):
     cl = extract_centerline(torus)
     assert _loops(cl) == 1 and len(cl.endpoints) == 0
