@@ -31,8 +31,8 @@ _EXACT_CHECK_FACES = 50_000
 # default 16 on boxes, cones, trees and blobs (the nearest sample is the same).
 _WALL_LEAF = 64
 # Voxels across the thinnest channel when the pitch is picked automatically. Four lost a
-# cone's tip and split a joint on the held-out suite (an earlier round's code); six cost 1.7x the voxels of
-# five for deviations under 0.01 r either way.
+# cone's tip and split a joint on the held-out suite (an earlier round's code); six cost 1.7x
+# the voxels of five for deviations under 0.01 r either way.
 CHANNEL_VOXELS = 5.0
 # Where five voxels across the thinnest channel would take a bounding box of more than
 # WORK_VOXELS voxels (a fan of cones or a flat tree whose thinnest tip or twig sets the pitch of

@@ -38,6 +38,7 @@ from scipy import ndimage, sparse
 
 from autonav.errors import MeshError, SettingsError
 from autonav.geometry import (
+    WORK_VOXELS,
     CoarseWalls,
     LumenGeometry,
     LumenMesh,
@@ -89,7 +90,7 @@ class CenterlineSettings:
 
     pitch_mm: float | None = None
     max_voxels: float = 6e6
-    work_voxels: float = 2e6
+    work_voxels: float = WORK_VOXELS
     significance: float = 2.5
     junction_merge_factor: float = 1.0
     spacing_mm: float | None = None
