@@ -27,23 +27,18 @@ import networkx as nx
 import numpy as np
 import trimesh
 
+from autonav.control.magnetics import perpendicular_basis
 from autonav.geometry import auto_pitch, prepare_lumen
 from autonav.planning.centerline import CenterlineSettings, extract_centerline, slab_rotation
 from autonav.planning.compare import score_against_pieces
 from autonav.world import TruthPiece
 
 
-def _frame(d: np.ndarray) -> np.ndarray:
-    z = d / np.linalg.norm(d)
-    a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
-    x = np.cross(a, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
 def _cone(a: np.ndarray, b: np.ndarray, r0: float, r1: float) -> mf.Manifold:
+    z = (b - a) / np.linalg.norm(b - a)
+    u, v = perpendicular_basis(z)  # (u, v, z) right-handed: the cone stays outward-wound
     m = mf.Manifold.cylinder(float(np.linalg.norm(b - a)), r0, r1, 48)
-    return m.transform(np.column_stack([_frame(b - a), a]))
+    return m.transform(np.column_stack([u, v, z, a]))
 
 
 def _fan(seed: int, planar: bool) -> tuple[trimesh.Trimesh, list[TruthPiece], int]:
