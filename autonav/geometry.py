@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, sparse
 from scipy.spatial import cKDTree
 
-from autonav.errors import MeshError, NonWatertightMeshError, SelfIntersectingMeshError
+from autonav.errors import MeshError, NonWatertightMeshError, SelfIntersectingMeshError, SettingsError
 
 FloatArray = NDArray[np.float64]
 
@@ -43,6 +43,9 @@ CHANNEL_VOXELS = 5.0
 # under, twigs are lost. Lumens whose box holds five voxels within the budget keep five.
 MIN_CHANNEL_VOXELS = 3.2
 WORK_VOXELS = 2e6
+# The most voxels a grid may have at a pitch the caller gives (about 2 GB of dense arrays
+# beside it); the automatic pitch stays within 6e6.
+MAX_GRID_VOXELS = 6e7
 
 
 @dataclass(frozen=True)
@@ -1491,8 +1494,21 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
         Closed, outward-wound lumen.
     pitch_mm : float, optional
         Voxel edge, mm; chosen from the thinnest channel when omitted.
+
+    Raises
+    ------
+    SettingsError
+        A given pitch that would put more than ``MAX_GRID_VOXELS`` (6e7) voxels in the grid.
     """
     pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
+    n_grid = float(np.prod(np.ceil(lumen.mesh.extents / pitch) + 7))  # the box and its padding
+    if n_grid > MAX_GRID_VOXELS:
+        p_min = pitch * (n_grid / MAX_GRID_VOXELS) ** (1 / 3)
+        ext = " x ".join(f"{e:.1f}" for e in lumen.mesh.extents)
+        raise SettingsError(
+            f"{lumen.source}: a {pitch:g} mm pitch puts {n_grid:.3g} voxels in the lumen's {ext} mm box, over the "
+            f"{MAX_GRID_VOXELS:.0e} a grid may hold; give a pitch of about {p_min:.2g} mm or coarser (or none, to pick one)"
+        )
     inside_all, origin, walls, boundary = voxelize_with_walls(lumen.mesh, pitch, pad=3)
     if not inside_all.any():
         raise MeshError(f"{lumen.source}: voxelization at {pitch:.3f} mm found no inside")

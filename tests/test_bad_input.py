@@ -115,6 +115,17 @@ def test_unwritable_outputs_are_refused_before_the_work(tmp_path: Path) -> None:
     refused(["centerline", "straight-v1", "--html", str(missing / "c.html")], "does not exist")
 
 
+def test_a_pitch_out_of_range_or_too_fine_for_the_box_is_refused_by_name() -> None:
+    refused(["centerline", "straight-v1", "--pitch-mm", "0"], "--pitch-mm", "(0, 50) mm")
+    refused(["plan", "maze-v1", "--start", "START", "--goal", "END", "--pitch-mm", "nan"], "--pitch-mm")
+    # 0.01 mm in straight-v1's 186 x 12 x 12 mm box is 2.7e10 voxels: refused before allocating any.
+    err = refused(["centerline", "straight-v1", "--pitch-mm", "0.01"], "0.01 mm pitch puts 2.71e+10 voxels")
+    assert "186.0 x 12.0 x 12.0 mm box" in err and "give a pitch of about 0.077 mm or coarser" in err
+    code, out, err = cli("centerline", "straight-v1", "--pitch-mm", "0.8", "--json")
+    assert code == 0, err
+    assert json.loads(out)["pitch_mm"] == 0.8
+
+
 @pytest.mark.parametrize(
     ("key", "value", "needle"),
     [

@@ -27,10 +27,10 @@ def load_target(arg: str) -> tuple[Any, Any]:
     return w, w.lumen
 
 
-def _graph(lumen: Any) -> Any:
-    from autonav.planning.centerline import extract_centerline
+def _graph(lumen: Any, pitch_mm: float | None = None) -> Any:
+    from autonav.planning.centerline import CenterlineSettings, extract_centerline
 
-    return extract_centerline(lumen)
+    return extract_centerline(lumen, CenterlineSettings(pitch_mm=pitch_mm))
 
 
 def cmd_centerline(a: argparse.Namespace) -> int:
@@ -39,7 +39,7 @@ def cmd_centerline(a: argparse.Namespace) -> int:
 
         check_writable(a.html, "--html")  # before the extraction, not after
     world, lumen = load_target(a.target)
-    cl = _graph(lumen)
+    cl = _graph(lumen, a.pitch_mm)
     out = cl.to_json()
     if a.html:
         from autonav.fileio import write_text_atomic
@@ -94,7 +94,7 @@ def cmd_plan(a: argparse.Namespace) -> int:
         radius = 0.5 * a.robot_diameter
     else:
         radius = world.robot.radius_mm if world is not None else 0.0
-    cl = _graph(lumen)
+    cl = _graph(lumen, a.pitch_mm)
     out: dict[str, Any] = {
         "feasible": False,
         "length_mm": None,
@@ -138,11 +138,23 @@ def cmd_plan(a: argparse.Namespace) -> int:
     return 0
 
 
+def _pitch_arg(p: Any) -> None:
+    p.add_argument(
+        "--pitch-mm",
+        type=arg_number(0, 50, lo_open=True, hi_open=True, unit="mm"),
+        default=None,
+        metavar="MM",
+        help="voxel edge (default: a fifth of the thinnest channel, down to 1/3.2 of it in a large box, "
+        "coarser where the voxel caps need it); finer resolves thin tips and twigs at more time and memory",
+    )
+
+
 def register(sub: Any) -> None:
     p = sub.add_parser("centerline", help="centerline graph of a world's lumen or a mesh file (mm)")
     p.add_argument("target", metavar="WORLD_OR_MESH")
     p.add_argument("--json", action="store_true")
     p.add_argument("--html", metavar="FILE", help="write the twin with its centerline as a static meshcat page")
+    _pitch_arg(p)
     p.set_defaults(func=cmd_centerline)
 
     p = sub.add_parser("plan", help="plan a route; exit 0 found, 3 infeasible, 2 bad input")
@@ -157,5 +169,6 @@ def register(sub: Any) -> None:
         metavar="MM",
         help="clearance beyond the robot radius",
     )
+    _pitch_arg(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
