@@ -1502,7 +1502,7 @@ def lumen_geometry(lumen: LumenMesh, pitch_mm: float | None = None) -> LumenGeom
     """
     pitch = float(pitch_mm) if pitch_mm else auto_pitch(lumen.mesh, open_ends_mm=lumen.open_ends_mm)
     n_grid = float(np.prod(np.ceil(lumen.mesh.extents / pitch) + 7))  # the box and its padding
-    if n_grid > MAX_GRID_VOXELS:
+    if pitch_mm and n_grid > MAX_GRID_VOXELS:  # the automatic pitch has its own caps
         p_min = pitch * (n_grid / MAX_GRID_VOXELS) ** (1 / 3)
         ext = " x ".join(f"{e:.1f}" for e in lumen.mesh.extents)
         raise SettingsError(
