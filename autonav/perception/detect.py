@@ -120,7 +120,11 @@ class ClassicalDetector:
         mf = cv2.GaussianBlur(enh, (0, 0), sig)
         noise = float(np.median(np.abs(mf - np.median(mf)))) * 1.4826 + 1e-6
         _, peak, _, (px, py) = cv2.minMaxLoc(mf)
-        conf = float(peak / noise)
+        # The blurred background rises around a bright object, so the ring just outside a bright
+        # bead (one that needs --invert) reads as dark in ``enh``. A robot is darker than its own
+        # surroundings as well: the confidence is the lesser of the matched filter's and the
+        # contrast against the surroundings, both in noise units.
+        conf = min(float(peak / noise), self._surround_snr(f, px, py))
         if conf < self.s.threshold:
             return Detection(None, None, conf, self.name)
         r = int(np.ceil(1.5 * self.s.robot_radius_px)) + 1
@@ -140,3 +144,47 @@ class ClassicalDetector:
             else (cx + x0 - r, cy + y0 - r, cx + x0 + r, cy + y0 + r)
         )
         return Detection(np.array([cx + x0, cy + y0]), bbox, conf, self.name)
+
+    def _surround_snr(self, f: NDArray[np.float32], px: int, py: int) -> float:
+        """How much darker than its surroundings the place (px, py) is, in noise units of the raw image.
+
+        The contrast is the most, over four directions, by which a disc of 0.7 radii at the
+        place is darker than *both* of its neighbours two radii away along that direction (each
+        a disc of half a radius; one outside the image is left out). A step edge or the rim
+        beside a bright object is never darker than both sides; a bead is, every way, and a
+        helix across its axis. The noise is the pixels' spread within the neighbours (their
+        median absolute deviation), carried to the difference of two disc means.
+        """
+        r = max(1.0, float(self.s.robot_radius_px))
+        h, w = f.shape
+
+        def disc(cx: float, cy: float, rad: float) -> NDArray[np.float32] | None:
+            a = int(np.ceil(rad))
+            x, y = int(round(cx)), int(round(cy))
+            if not (0 <= x < w and 0 <= y < h):
+                return None
+            ya, yb, xa, xb = max(0, y - a), min(h, y + a + 1), max(0, x - a), min(w, x + a + 1)
+            yy, xx = np.mgrid[ya:yb, xa:xb]
+            v = f[ya:yb, xa:xb][np.hypot(xx - cx, yy - cy) <= rad]
+            return v if v.size else f[y : y + 1, x]
+
+        centre = disc(px, py, 0.7 * r)
+        if centre is None:
+            return 0.0
+        c = float(centre.mean())
+        best, spreads, n_side = -np.inf, [], centre.size
+        for ang in (0.0, 0.25 * np.pi, 0.5 * np.pi, 0.75 * np.pi):
+            dx, dy = 2.0 * r * np.cos(ang), 2.0 * r * np.sin(ang)
+            sides = [v for v in (disc(px + dx, py + dy, 0.5 * r), disc(px - dx, py - dy, 0.5 * r)) if v is not None]
+            if not sides:
+                continue
+            means = [float(v.mean()) for v in sides]
+            spreads += [1.4826 * float(np.median(np.abs(v - np.median(v)))) for v in sides]
+            n_side = min(n_side, *(v.size for v in sides))
+            # A robot brighter than its surroundings (--invert) against the brightest side.
+            best = max(best, c - max(means) if self.s.invert else min(means) - c)
+        if not spreads:
+            return 0.0
+        # 8-bit quantization leaves a flat background a spread of 0: at least half a grey level.
+        sigma = max(float(np.median(spreads)), 0.5) * float(np.sqrt(1.0 / centre.size + 1.0 / n_side))
+        return float(best / sigma)
