@@ -77,7 +77,7 @@ class ClassicalSettings:
 
 
 class ClassicalDetector:
-    """Enhancement + matched filter + weighted centroid (OpenCV, model-free)."""
+    """Enhancement + matched filter + weighted centroid (OpenCV, model-free), checked against the surroundings."""
 
     name = "classical"
 
@@ -187,4 +187,4 @@ class ClassicalDetector:
             return 0.0
         # 8-bit quantization leaves a flat background a spread of 0: at least half a grey level.
         sigma = max(float(np.median(spreads)), 0.5) * float(np.sqrt(1.0 / centre.size + 1.0 / n_side))
-        return float(best / sigma)
+        return max(0.0, float(best / sigma))
