@@ -101,7 +101,9 @@ def _candidate_pairs(tri: FloatArray, leaf: int = 4, block: int = 1_000_000) -> 
         b = np.concatenate([s2, s2 + 1, s2 + 1, b2, b2 + 1, b2, b2 + 1])
         ok = (a < len(lv)) & (b < len(lv))
         a, b = a[ok], b[ok]
-        keep = np.all((lv[a] <= hv[b]) & (lv[b] <= hv[a]), axis=1)
+        over = lv[a] <= hv[b]
+        over &= lv[b] <= hv[a]
+        keep = over[:, 0] & over[:, 1] & over[:, 2]
         pi, pj = a[keep], b[keep]
     ui, vi = np.triu_indices(leaf, 1)  # faces of one leaf with each other
     gu, gv = (g.ravel() for g in np.meshgrid(np.arange(leaf), np.arange(leaf), indexing="ij"))
@@ -126,7 +128,9 @@ def _candidate_pairs(tri: FloatArray, leaf: int = 4, block: int = 1_000_000) -> 
 
 def _crosses(d: FloatArray, eps: float) -> NDArray[np.bool_]:
     """Whether each triangle crosses a plane: signed vertex distances ``d`` (k, 3) on both sides."""
-    return np.asarray((d.max(axis=1) > eps) & (d.min(axis=1) < -eps))
+    # Column by column: numpy's reductions over a length-3 axis cost several times this.
+    d0, d1, d2 = d[:, 0], d[:, 1], d[:, 2]
+    return np.asarray(((d0 > eps) | (d1 > eps) | (d2 > eps)) & ((d0 < -eps) | (d1 < -eps) | (d2 < -eps)))
 
 
 def _plane_interval(t: FloatArray, d: FloatArray, direction: FloatArray, eps: float) -> tuple[FloatArray, FloatArray]:
@@ -191,14 +195,20 @@ def self_intersections(
         i, j = pr[:, 0], pr[:, 1]
         # Only pairs where each face crosses the other's plane can cross, and most candidates do
         # not: one plane test first, the other on what it leaves, the shared-vertex test last.
-        d_j = np.einsum("kab,kb->ka", tri[j], n[i]) - c[i][:, None]  # T_j's vertices vs plane i
+        d_j = np.einsum("kab,kb->ka", tri[j], n[i])  # T_j's vertices vs plane i
+        d_j -= c[i][:, None]
         keep = _crosses(d_j, eps)
         pr, i, j, d_j = pr[keep], i[keep], j[keep], d_j[keep]
-        d_i = np.einsum("kab,kb->ka", tri[i], n[j]) - c[j][:, None]
+        d_i = np.einsum("kab,kb->ka", tri[i], n[j])
+        d_i -= c[j][:, None]
         keep = _crosses(d_i, eps)
         pr, i, j, d_i, d_j = pr[keep], i[keep], j[keep], d_i[keep], d_j[keep]
         # Neighbours in the surface share a vertex; their contact is the surface itself.
-        share = (f[i][:, :, None] == f[j][:, None, :]).any(axis=(1, 2))
+        fi, fj = f[i], f[j]
+        share = np.zeros(len(pr), bool)
+        for a in range(3):
+            for b in range(3):
+                share |= fi[:, a] == fj[:, b]
         keep = ~share & good[i] & good[j]
         pr, i, j, d_i, d_j = pr[keep], i[keep], j[keep], d_i[keep], d_j[keep]
         if not len(pr):
