@@ -70,10 +70,15 @@ class ClassicalSettings:
     background_sigma_px: float = 20.0
     threshold: float = 6.0
     invert: bool = False
+    # How the surround check measures "darker than both neighbours": "point" (disc means at the
+    # peak) or "map" (the cascade's surround-contrast map on a patch around it).
+    surround: str = "point"
 
     def __post_init__(self) -> None:
         if self.robot_radius_px <= 0 or self.background_sigma_px <= self.robot_radius_px or self.threshold <= 0:
             raise SettingsError("robot_radius_px > 0, background_sigma_px > robot_radius_px and threshold > 0 required")
+        if self.surround not in ("point", "map"):
+            raise SettingsError(f"surround must be 'point' or 'map', got {self.surround!r}")
 
 
 class ClassicalDetector:
@@ -97,6 +102,7 @@ class ClassicalDetector:
                     background_sigma_px=max(self.s.background_sigma_px * scale, self.s.robot_radius_px * scale + 1),
                     threshold=self.s.threshold,
                     invert=self.s.invert,
+                    surround=self.s.surround,
                 )
             )
             sub_roi = None if roi is None else tuple(int(v * scale) for v in roi)
@@ -124,7 +130,8 @@ class ClassicalDetector:
         # bead (one that needs --invert) reads as dark in ``enh``. A robot is darker than its own
         # surroundings as well: the confidence is the lesser of the matched filter's and the
         # contrast against the surroundings, both in noise units.
-        conf = min(float(peak / noise), self._surround_snr(f, px, py))
+        around = self._surround_map_snr if self.s.surround == "map" else self._surround_snr
+        conf = min(float(peak / noise), around(f, px, py))
         if conf < self.s.threshold:
             return Detection(None, None, conf, self.name)
         r = int(np.ceil(1.5 * self.s.robot_radius_px)) + 1
@@ -188,3 +195,25 @@ class ClassicalDetector:
         # 8-bit quantization leaves a flat background a spread of 0: at least half a grey level.
         sigma = max(float(np.median(spreads)), 0.5) * float(np.sqrt(1.0 / centre.size + 1.0 / n_side))
         return max(0.0, float(best / sigma))
+
+    def _surround_map_snr(self, f: NDArray[np.float32], px: int, py: int) -> float:
+        """The same check through the cascade's surround-contrast map, in that map's noise units.
+
+        A patch of 5 radii around (px, py), smoothed to a third of a radius, goes through
+        :func:`autonav.perception.cascade._surround_contrast` with neighbours two radii away;
+        the answer is the map's greatest value within half a radius of the place, over the
+        patch's own noise unit.
+        """
+        from autonav.perception.cascade import _surround_contrast
+
+        r = max(1.0, float(self.s.robot_radius_px))
+        h, w = f.shape
+        a = int(np.ceil(5.0 * r))
+        ya, yb, xa, xb = max(0, py - a), min(h, py + a + 1), max(0, px - a), min(w, px + a + 1)
+        patch = f[ya:yb, xa:xb]
+        g = cv2.GaussianBlur(patch, (0, 0), max(0.5, r / 3.0))
+        resp, unit = _surround_contrast(-g if self.s.invert else g, max(1, int(round(2.0 * r))))
+        b = max(1, int(round(0.5 * r)))
+        cy, cx = py - ya, px - xa
+        near = resp[max(0, cy - b) : cy + b + 1, max(0, cx - b) : cx + b + 1]
+        return max(0.0, float(near.max()) / unit)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from autonav.errors import FrameError
+from autonav.errors import FrameError, SettingsError
 from autonav.perception.detect import ClassicalDetector, ClassicalSettings
 from autonav.sim.xray import XRayCamera, XRaySettings, world_calibration
 
@@ -102,16 +102,17 @@ def test_camera_reset_repeats_a_fresh_camera(worlds):
         assert np.array_equal(fresh.render(k / 15, k, p, h).image, used.render(k / 15, k, p, h).image)
 
 
+@pytest.mark.parametrize("surround", ["point", "map"])
 @pytest.mark.parametrize(
     ("noise", "radius_px", "hint_px"), [(3.0, 12, 8.0), (8.0, 12, 12.0), (1.0, 12, 8.0), (5.0, 20, 20.0)]
 )
-def test_a_bright_bead_is_no_robot_without_invert_and_found_with_it(noise, radius_px, hint_px):
+def test_a_bright_bead_is_no_robot_without_invert_and_found_with_it(noise, radius_px, hint_px, surround):
     """The blurred background rises around a bright bead, so the ring beside it read as a dark robot."""
     rng = np.random.default_rng(1)
     img = rng.normal(120.0, noise, (480, 640))
     cv2.circle(img, (300, 200), radius_px, 225.0, -1)
     img = np.clip(img, 0, 255).astype(np.uint8)
-    s = {"robot_radius_px": hint_px, "background_sigma_px": max(20.0, 3 * hint_px)}
+    s = {"robot_radius_px": hint_px, "background_sigma_px": max(20.0, 3 * hint_px), "surround": surround}
     assert ClassicalDetector(ClassicalSettings(**s))(img).center_px is None
     for det, frame in (
         (ClassicalDetector(ClassicalSettings(**s, invert=True)), img),
@@ -119,3 +120,8 @@ def test_a_bright_bead_is_no_robot_without_invert_and_found_with_it(noise, radiu
     ):
         d = det(frame)
         assert d.center_px is not None and np.hypot(*(d.center_px - (300.0, 200.0))) < 0.3
+
+
+def test_an_unknown_surround_check_is_refused_by_name():
+    with pytest.raises(SettingsError, match="surround"):
+        ClassicalSettings(surround="ring")
