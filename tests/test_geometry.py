@@ -19,7 +19,7 @@ from autonav.geometry import (
     wind_consistently,
     winding_number,
 )
-from autonav.meshcheck import _candidate_pairs
+from autonav.meshcheck import _candidate_pairs, self_intersections
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +75,26 @@ def test_candidate_pairs_are_exactly_the_overlapping_boxes():
     }
     got = _candidate_pairs(tri)
     assert len(got) == len(brute) and set(map(tuple, got.tolist())) == brute
+
+
+def test_two_crossing_spheres_cross_along_their_circle():
+    # Spheres of 10 mm, centres 10 mm apart: they cross on a circle of radius sqrt(75) mm in the
+    # plane x = 5 mm (exactly: the two icospheres are mirror images across it). The crossing
+    # segments of all face pairs make up that curve (on the polyhedra, a little inside it),
+    # each piece once.
+    a = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    b = a.copy()
+    b.apply_translation([10.0, 0.0, 0.0])
+    both = trimesh.util.concatenate([a, b])
+    hits = self_intersections(both.vertices, both.faces, limit=100_000)
+    rho = np.sqrt(75.0)
+    assert len(hits) > 50
+    assert np.all(np.abs(hits.points_mm[:, 0] - 5.0) < 1e-6)
+    assert np.all(np.abs(np.hypot(hits.points_mm[:, 1], hits.points_mm[:, 2]) - rho) < 0.1)
+    assert abs(hits.total_length_mm - 2 * np.pi * rho) < 0.01 * 2 * np.pi * rho
+    assert len(set(map(tuple, hits.pairs.tolist()))) == len(hits)
+    # Each sphere alone does not cross itself.
+    assert len(self_intersections(a.vertices, a.faces)) == 0
 
 
 def _flipped(mesh: trimesh.Trimesh, share: float, seed: int) -> trimesh.Trimesh:
