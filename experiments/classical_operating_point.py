@@ -12,7 +12,7 @@ renderer (``foreign_xray.py``) that neither the evaluation nor the check uses:
   missed, an answer at a wrong place (robot frames) or an answer on a robot-free frame: each is
   a frame on which a user would be misled or left without the robot.
 - **evaluation** seeds (``--seed-eval``, 0+, the ones the earlier tables use) and **check**
-  seeds (``--seed-check``, 300,000+): the winner and every form at the shipped threshold,
+  seeds (``--seed-check``, 300,000+): the winner and every form at the earlier threshold (6),
   reported per acquisition chain. Nothing is chosen on them.
 
 Each frame is rendered once, saved and read back as a user's file (as
@@ -41,7 +41,7 @@ from bench_detector_domains import read_as_user  # noqa: E402
 
 FORMS = ("point", "map")
 THRESHOLDS = tuple(float(t) for t in np.arange(3.0, 12.01, 0.5))
-SHIPPED = 6.0  # ClassicalSettings.threshold
+EARLIER = 6.0  # ClassicalSettings.threshold before this choice (the point form was chosen there)
 OUT = Path("experiments/out/detector/classical_operating_point")
 
 
@@ -146,7 +146,7 @@ def main() -> None:
     # Fewest errors; ties to fewer misses (a missed robot stops the loop), then the lower threshold.
     best = min(grid, key=lambda s: (s["errors"], s["missed"], s["threshold"]))
     chosen = (best["form"], best["threshold"])
-    points = [chosen] + [(f, SHIPPED) for f in FORMS if (f, SHIPPED) != chosen]
+    points = [chosen] + [(f, EARLIER) for f in FORMS if (f, EARLIER) != chosen]
     lines = [
         f"# classical detector, second renderer, {a.n} frames per chain and split, radius given; "
         f"{time.time() - t0:.0f} s",

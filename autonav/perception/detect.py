@@ -68,11 +68,15 @@ class ClassicalSettings:
 
     robot_radius_px: float = 8.0
     background_sigma_px: float = 20.0
-    threshold: float = 6.0
+    # The threshold and the surround form were chosen together on a tuning split of the second
+    # renderer (experiments/classical_operating_point.py): "map" at 5 answered wrong 24 times and
+    # on 103 per 1,000 robot-free frames of the evaluation seeds, "point" at 6 101 and 423, with
+    # 73 and 74 visible robots missed.
+    threshold: float = 5.0
     invert: bool = False
-    # How the surround check measures "darker than both neighbours": "point" (disc means at the
-    # peak) or "map" (the cascade's surround-contrast map on a patch around it).
-    surround: str = "point"
+    # How the surround check measures "darker than both neighbours": "map" (the cascade's
+    # surround-contrast map on a patch around the peak) or "point" (disc means at the peak).
+    surround: str = "map"
 
     def __post_init__(self) -> None:
         if self.robot_radius_px <= 0 or self.background_sigma_px <= self.robot_radius_px or self.threshold <= 0:
