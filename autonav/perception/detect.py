@@ -3,8 +3,10 @@
 The classical detector needs no model: flat-field the frame with a large blur, keep what is
 darker than its surroundings (dense objects are dark on a C-arm monitor; ``invert`` for the
 other convention), match-filter at the robot's size, take the strongest peak and refine it
-to sub-pixel precision with an intensity-weighted centroid. The confidence is the peak's
-height in units of the image's robust noise, and below a threshold the answer is "none".
+to sub-pixel precision with an intensity-weighted centroid. The confidence is the lesser of
+the peak's height in units of the image's robust noise and how much darker the place is than
+both of its neighbours two radii away (``ClassicalSettings.surround``); below a threshold the
+answer is "none".
 """
 
 from __future__ import annotations
