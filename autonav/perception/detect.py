@@ -12,7 +12,7 @@ answer is "none".
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import cv2
 import numpy as np
@@ -78,7 +78,7 @@ class ClassicalSettings:
     invert: bool = False
     # How the surround check measures "darker than both neighbours": "map" (the cascade's
     # surround-contrast map on a patch around the peak) or "point" (disc means at the peak).
-    surround: str = "map"
+    surround: Literal["map", "point"] = "map"
 
     def __post_init__(self) -> None:
         if self.robot_radius_px <= 0 or self.background_sigma_px <= self.robot_radius_px or self.threshold <= 0:
@@ -217,7 +217,7 @@ class ClassicalDetector:
         a = int(np.ceil(5.0 * r))
         ya, yb, xa, xb = max(0, py - a), min(h, py + a + 1), max(0, px - a), min(w, px + a + 1)
         patch = f[ya:yb, xa:xb]
-        g = cv2.GaussianBlur(patch, (0, 0), max(0.5, r / 3.0))
+        g = np.asarray(cv2.GaussianBlur(patch, (0, 0), max(0.5, r / 3.0)), np.float32)
         resp, unit = _surround_contrast(-g if self.s.invert else g, max(1, int(round(2.0 * r))))
         b = max(1, int(round(0.5 * r)))
         cy, cx = py - ya, px - xa
