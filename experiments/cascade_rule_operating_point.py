@@ -9,20 +9,23 @@ three numbers are chosen again, on frames that no judgement uses:
 
 - **tuning**: the second renderer's seeds 500,000+ (``--n`` per chain) and the own camera's
   seeds 9,000+ (``--n-own``; ``cascade_own.py``'s tuning split). Every rule on the grid is
-  scored on both, and the one with the fewest errors over the two wins. An error is a visible
-  robot (CNR >= 3) missed, an answer at a wrong place, or an answer on a robot-free frame.
+  scored on both: the one with the fewest errors over the two, and the one with the fewest
+  errors among those that miss no more visible robots than the shipped rule. An error is a
+  visible robot (CNR >= 3) missed, an answer at a wrong place, or an answer on a robot-free
+  frame.
 - **evaluation** (second renderer seeds 0+, the earlier tables' frames) and **check** (second
-  renderer seeds 300,000+; own camera seeds 29,000+): the chosen rule and the shipped one,
+  renderer seeds 300,000+; own camera seeds 29,000+): both picks and the shipped rule,
   nothing chosen on them.
 
 Each frame goes once through the cascade with the net's whole-frame pass always run (no early
 exit) and every candidate recorded with its presence and CNR; a rule's answer is then read off
 the candidates (:func:`autonav.perception.cascade.accepts`, :func:`robot_score`). The radius
-hint is left at 8 px, as a user who does not know the robot's size leaves it. The figures for
-the rule finally shipped are then measured again through ``autonav detect``'s own path
-(``bench_detector_domains.py``), early exit included.
+hint is left at 8 px, as a user who does not know the robot's size leaves it. A rule that
+were shipped would be measured again through ``autonav detect``'s own path
+(``bench_detector_domains.py``), early exit included; neither pick was (README, issue 15).
 
-    python experiments/cascade_rule_operating_point.py --n 60 --n-own 120 --jobs 2   # ~15 min on 2 cores
+    python experiments/cascade_rule_operating_point.py --n 60 --n-own 120 --jobs 2   # ~7 min on 2 cores
+    python experiments/cascade_rule_operating_point.py --rescore                       # the saved frames again
 """
 
 from __future__ import annotations
