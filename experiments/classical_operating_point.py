@@ -32,12 +32,14 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_xray  # noqa: E402
 from bench_detector_domains import read_as_user  # noqa: E402
+from cascade_own import own_frame  # noqa: E402
 
 FORMS = ("point", "map")
 THRESHOLDS = tuple(float(t) for t in np.arange(3.0, 12.01, 0.5))
@@ -49,8 +51,15 @@ def _one(job: tuple[str, int, tuple[str, ...]]) -> list[dict]:
     from autonav.perception.detect import ClassicalDetector, ClassicalSettings
 
     domain, seed, forms = job
-    data, suffix, truth = foreign_xray.render(domain, seed)
-    img = read_as_user(data, suffix)
+    if domain == "own":  # the simulator's camera (cascade_own.py's frames)
+        from autonav.perception.cascade import measure_cnr
+
+        img, centre, kind, radius = own_frame(seed)
+        cnr = None if centre is None else measure_cnr(img, float(centre[0]), float(centre[1]), radius)
+        truth = SimpleNamespace(kind=None if centre is None else kind, center_px=centre, radius_px=radius, cnr=cnr)
+    else:
+        data, suffix, truth = foreign_xray.render(domain, seed)
+        img = read_as_user(data, suffix)
     r = float(truth.radius_px) if truth.kind else 8.0
     rows = []
     for form in forms:
@@ -81,12 +90,12 @@ def score(rows: list[dict], form: str, threshold: float) -> dict:
     """Counts at one (form, threshold): visible missed, wrong place, robot-free answered, errors."""
     rs = [r for r in rows if r["form"] == form]
     said = [r for r in rs if r["confidence"] >= threshold]
-    vis = [r for r in rs if r["kind"] and r["cnr"] >= 3.0]
+    vis = [r for r in rs if r["kind"] and r["cnr"] is not None and r["cnr"] >= 3.0]
     missed = sum(1 for r in vis if not (r["confidence"] >= threshold and r["near"]))
     wrong = sum(1 for r in said if r["kind"] and not r["near"])
     free = [r for r in rs if not r["kind"]]
     false = sum(1 for r in free if r["confidence"] >= threshold)
-    hits = [r["error_px"] for r in said if r["kind"] and r["near"] and r["cnr"] >= 3.0]
+    hits = [r["error_px"] for r in said if r in vis and r["near"]]
     return {
         "form": form,
         "threshold": threshold,
@@ -102,8 +111,10 @@ def score(rows: list[dict], form: str, threshold: float) -> dict:
     }
 
 
-def _run(seed0: int, n: int, forms: tuple[str, ...], jobs: int) -> list[dict]:
-    work = [(d, seed0 + i, forms) for d in foreign_xray.DOMAINS for i in range(n)]
+def _run(
+    seed0: int, n: int, forms: tuple[str, ...], jobs: int, domains: tuple[str, ...] = foreign_xray.DOMAINS
+) -> list[dict]:
+    work = [(d, seed0 + i, forms) for d in domains for i in range(n)]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
             return [r for rs in ex.map(_one, work, chunksize=4) for r in rs]
@@ -116,7 +127,8 @@ def _table(title: str, rows: list[dict], points: list[tuple[str, float]]) -> lis
         f"{'chain':9s} {'form':5s} {'thr':>4s} {'visible':>7s} {'missed':>6s} "
         f"{'wrong':>5s} {'free':>4s} {'answered':>8s} {'FP/1k':>6s} {'errors':>6s} {'med px':>6s} {'p95 px':>6s}",
     ]
-    for dom in (*foreign_xray.DOMAINS, "all"):
+    doms = [d for d in (*foreign_xray.DOMAINS, "own") if any(r["domain"] == d for r in rows)]
+    for dom in doms + (["all"] if len(doms) > 1 else []):
         sub = rows if dom == "all" else [r for r in rows if r["domain"] == dom]
         for form, thr in points:
             s = score(sub, form, thr)
@@ -135,9 +147,24 @@ def main() -> None:
     ap.add_argument("--seed-eval", type=int, default=0)
     ap.add_argument("--seed-check", type=int, default=300_000)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--n-own", type=int, default=0, help="own-camera frames (seeds 29,000+) as a further check")
+    ap.add_argument("--own-only", action="store_true", help="only the own-camera check (OUT/own.txt)")
     ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args()
     t0 = time.time()
+    if a.own_only:
+        own = _run(29_000, a.n_own, FORMS, a.jobs, ("own",))
+        points = [("map", 5.0), ("point", EARLIER), ("map", EARLIER)]
+        text = "\n".join(
+            [
+                f"# classical detector, own camera seeds 29,000+, {a.n_own} frames, radius given; {time.time() - t0:.0f} s"
+            ]
+            + _table("own camera check (not chosen on): the chosen pair and both forms at 6", own, points)
+        )
+        print(text)
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "own.txt").write_text(text + "\n")
+        return
     splits = {
         name: _run(seed, a.n, FORMS, a.jobs)
         for name, seed in (("tune", a.seed_tune), ("eval", a.seed_eval), ("check", a.seed_check))
