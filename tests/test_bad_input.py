@@ -126,6 +126,31 @@ def test_a_pitch_out_of_range_or_too_fine_for_the_box_is_refused_by_name() -> No
     assert json.loads(out)["pitch_mm"] == 0.8
 
 
+def test_a_mesh_in_metres_is_noted_and_read_with_mesh_units(tmp_path: Path) -> None:
+    # A 50 mm tube of radius 3 mm, saved once in mm and once in metres.
+    tube = trimesh.creation.cylinder(radius=3.0, height=50.0, sections=48)
+    tube.export(tmp_path / "tube_mm.stl")
+    tube.apply_scale(0.001)
+    tube.export(tmp_path / "tube_m.stl")
+    code, out, err = cli("centerline", str(tmp_path / "tube_mm.stl"), "--json")
+    assert code == 0 and "--mesh-units" not in err
+    in_mm = json.loads(out)["edges"][0]
+    code, out, err = cli("centerline", str(tmp_path / "tube_m.stl"))
+    assert code == 0 and "only 0.05 mm across" in err and "--mesh-units m" in err
+    assert "0.0443 mm" in out  # the branch's length shown, not rounded to 0.0
+    code, out, err = cli("centerline", str(tmp_path / "tube_m.stl"), "--mesh-units", "m", "--json")
+    assert code == 0 and "--mesh-units" not in err
+    in_m = json.loads(out)["edges"][0]
+    assert abs(in_m["length_mm"] - in_mm["length_mm"]) < 1e-3 * in_mm["length_mm"]
+    assert abs(in_m["min_radius_mm"] - in_mm["min_radius_mm"]) < 1e-3 * in_mm["min_radius_mm"]
+    code, out, _ = cli(
+        "plan", str(tmp_path / "tube_m.stl"), "--mesh-units", "m", "--start", "0,0,-20", "--goal", "0,0,20", "--json"
+    )
+    assert code == 0 and abs(json.loads(out)["length_mm"] - 40.0) < 0.5
+    refused(["centerline", "maze-v1", "--mesh-units", "m"], "--mesh-units m", "maze-v1 is a world")
+    refused(["centerline", str(tmp_path / "tube_m.stl"), "--mesh-units", "km"], "--mesh-units")
+
+
 @pytest.mark.parametrize(
     ("key", "value", "needle"),
     [

@@ -13,18 +13,38 @@ from autonav.cli.common import EXIT_INFEASIBLE, arg_number, emit
 from autonav.errors import InfeasibleRouteError, NoRouteError, WorldError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
+MM_PER_UNIT = {"mm": 1.0, "um": 1e-3, "cm": 10.0, "m": 1000.0, "in": 25.4}
+# A lumen smaller than this across is almost surely a mesh in other units (a 5 mm bead
+# needs a lumen wider than itself); said on stderr, never refused.
+SMALL_LUMEN_MM = 1.0
 
 
-def load_target(arg: str) -> tuple[Any, Any]:
-    """(world or None, LumenMesh) from a world id/path or a mesh file (mm)."""
+def load_target(arg: str, mesh_units: str = "mm") -> tuple[Any, Any]:
+    """(world or None, LumenMesh) from a world id/path or a mesh file, scaled to mm from ``mesh_units``."""
     from autonav.geometry import prepare_lumen, read_mesh
     from autonav.world import resolve_world
 
     p = Path(arg)
     if p.suffix.lower() in MESH_SUFFIXES:
-        return None, prepare_lumen(read_mesh(p), source=p.name)
+        mesh = read_mesh(p)
+        if mesh_units != "mm":
+            mesh.apply_scale(MM_PER_UNIT[mesh_units])
+        size = float(np.max(mesh.extents)) if len(mesh.vertices) else 0.0
+        if mesh_units == "mm" and 0.0 < size < SMALL_LUMEN_MM:
+            sys.stderr.write(
+                f"autonav: note: {p.name} is only {size:.3g} mm across as read (meshes are read in mm); "
+                f"if it is in metres, give --mesh-units m (or cm, um, in)\n"
+            )
+        return None, prepare_lumen(mesh, source=p.name)
+    if mesh_units != "mm":
+        raise ValueError(f"--mesh-units {mesh_units}: applies to a mesh file; {arg} is a world, whose meshes are in mm")
     w = resolve_world(arg)
     return w, w.lumen
+
+
+def _mm(v: float) -> str:
+    """A length for the text output: one decimal, more digits where that would show 0.0."""
+    return f"{v:.1f}" if abs(v) >= 1.0 else f"{v:.3g}"
 
 
 def _graph(lumen: Any, pitch_mm: float | None = None) -> Any:
@@ -38,7 +58,7 @@ def cmd_centerline(a: argparse.Namespace) -> int:
         from autonav.fileio import check_writable
 
         check_writable(a.html, "--html")  # before the extraction, not after
-    world, lumen = load_target(a.target)
+    world, lumen = load_target(a.target, a.mesh_units)
     cl = _graph(lumen, a.pitch_mm)
     out = cl.to_json()
     if a.html:
@@ -63,7 +83,9 @@ def cmd_centerline(a: argparse.Namespace) -> int:
         for rep in cl.repairs:
             print(f"  repaired: {rep}")
         for e in out["edges"]:
-            print(f"  branch {e['u']}-{e['v']}: {e['length_mm']:.1f} mm, min radius {e['min_radius_mm']:.2f} mm")
+            r = e["min_radius_mm"]
+            r_txt = f"{r:.2f}" if r >= 0.1 else f"{r:.3g}"
+            print(f"  branch {e['u']}-{e['v']}: {_mm(e['length_mm'])} mm, min radius {r_txt} mm")
     return 0
 
 
@@ -85,7 +107,7 @@ def _point(world: Any, text: str, what: str) -> np.ndarray:
 def cmd_plan(a: argparse.Namespace) -> int:
     from autonav.planning.route import RouteSettings, plan_route
 
-    world, lumen = load_target(a.target)
+    world, lumen = load_target(a.target, a.mesh_units)
     start = _point(world, a.start, "start")
     goal = _point(world, a.goal, "goal")
     if a.robot_diameter is not None:
@@ -138,6 +160,15 @@ def cmd_plan(a: argparse.Namespace) -> int:
     return 0
 
 
+def _units_arg(p: Any) -> None:
+    p.add_argument(
+        "--mesh-units",
+        choices=sorted(MM_PER_UNIT),
+        default="mm",
+        help="length unit of a mesh file, scaled to mm on reading (default mm); coordinates given stay in mm",
+    )
+
+
 def _pitch_arg(p: Any) -> None:
     p.add_argument(
         "--pitch-mm",
@@ -155,6 +186,7 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--html", metavar="FILE", help="write the twin with its centerline as a static meshcat page")
     _pitch_arg(p)
+    _units_arg(p)
     p.set_defaults(func=cmd_centerline)
 
     p = sub.add_parser("plan", help="plan a route; exit 0 found, 3 infeasible, 2 bad input")
@@ -170,5 +202,6 @@ def register(sub: Any) -> None:
         help="clearance beyond the robot radius",
     )
     _pitch_arg(p)
+    _units_arg(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
