@@ -417,6 +417,9 @@ def _fixed(m: trimesh.Trimesh) -> trimesh.Trimesh:
     return c
 
 
+STRAY_AREA_SHARE = 1e-3  # an open shell under this share of the surface's area is a stray fragment
+
+
 def prepare_lumen(
     mesh: trimesh.Trimesh, source: str = "<mesh>", *, cavity: bool | None = None, cap_open_ends: bool = True
 ) -> LumenMesh:
@@ -463,6 +466,18 @@ def prepare_lumen(
             shells = [s for s in shells if not _empty(s)]
             repairs.append(
                 f"dropped {len(empty)} shell(s) that enclose no volume ({sum(len(s.faces) for s in empty)} faces)"
+            )
+    if len(shells) > 1:
+        # Open fragments of a few faces left beside the surface (a clipping tool's slivers): capped,
+        # each would enclose nothing and count as an open end.
+        total = sum(float(s.area) for s in shells)
+        stray = [k for k, s in enumerate(shells) if not s.is_watertight and float(s.area) < STRAY_AREA_SHARE * total]
+        if stray and len(stray) < len(shells):
+            n_faces = sum(len(shells[k].faces) for k in stray)
+            shells = [s for k, s in enumerate(shells) if k not in set(stray)]
+            repairs.append(
+                f"dropped {len(stray)} stray open fragment(s) ({n_faces} faces, each under "
+                f"{100 * STRAY_AREA_SHARE:g} % of the surface's area)"
             )
     open_ends = np.zeros((0, 3))
     if cavity is None:
@@ -512,7 +527,9 @@ def prepare_lumen(
             if not wind_consistently(s):
                 trimesh.repair.fix_winding(s)  # shared by over two faces or one-sided: trimesh's own walk
             repairs.append("made face winding consistent")
-        if s.volume < 0:
+        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a 0 volume
+            vol = float(s.volume)
+        if vol < 0:
             s.invert()
             repairs.append("flipped inward-wound faces")
         fixed.append(s)

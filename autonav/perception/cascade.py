@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from autonav.errors import FrameError, SettingsError
 from autonav.messages import Candidate, Detection
-from autonav.perception.detect import check_image, crop_roi
+from autonav.perception.detect import check_image, crop_roi, surround_contrast
 
 FloatArray = NDArray[np.float64]
 NET_BEAD_RADIUS_PX = 10.5  # the net's training bead: 21 px across (localize.BEAD_PX)
@@ -322,32 +322,6 @@ def _peaks(resp: NDArray[np.float32], k: int, nms_px: int, floor: float) -> list
     return out
 
 
-def _surround_contrast(g: NDArray[np.float32], d: int) -> tuple[NDArray[np.float32], float]:
-    """How much darker each px of ``g`` is than both of its neighbours ``d`` px away, in the best direction.
-
-    For each of four directions the lesser of the two opposite neighbours, less the px itself;
-    the greatest of the four. A blob or a short rod is darker than both sides across it; a step
-    edge (a bone's rim, an occluder's border) is not, in any direction, so it does not respond.
-    Returns the map and its noise unit (the robust std of a one-sided difference, from every
-    third px each way).
-    """
-    h, w = g.shape
-    pad = np.asarray(cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE), np.float32)
-
-    def at(dx: int, dy: int) -> NDArray[np.float32]:
-        return pad[d + dy : d + dy + h, d + dx : d + dx + w]
-
-    e = int(round(d / math.sqrt(2.0)))
-    # OpenCV's min/max, in place: the same float32 values as numpy's, in two thirds of the time.
-    best = cv2.min(at(d, 0), at(-d, 0))
-    for dx, dy in ((0, d), (e, e), (e, -e)):
-        cv2.max(best, cv2.min(at(dx, dy), at(-dx, -dy)), dst=best)
-    resp = cv2.subtract(best, g)
-    one = at(d, 0)[::3, ::3] - g[::3, ::3]
-    noise = float(np.median(np.abs(one - np.median(one)))) * 1.4826 + 1e-6
-    return np.asarray(resp, np.float32), noise
-
-
 _SEARCH_RZ = 3.0  # px: each size is searched on a copy where the blob is this big
 _EXTENDED_WEIGHT = 0.2  # a peak on a line or a rim ranks as a blob of a fifth of its response
 
@@ -419,7 +393,7 @@ def contrast_candidates(
         # Against its own surround, not a low-pass background: a robot on a bright channel is
         # darker than the channel either side of it but not darker than the blurred frame.
         g = np.asarray(cv2.GaussianBlur(f, (0, 0), max(0.7, rz / 2.0)), np.float32)
-        sur, noise = _surround_contrast(g, max(2, int(round(2.0 * rz))))
+        sur, noise = surround_contrast(g, max(2, int(round(2.0 * rz))))
         resp = (sur / noise).astype(np.float32)
         for x, y, v in _peaks(resp, 2 * k, max(2, int(round(1.5 * rz))), 3.0):
             centre = _region_centre(resp, x, y, v, rz)
@@ -463,7 +437,7 @@ def shape_evidence(img: NDArray[np.uint8], x: float, y: float, radius_px: float)
         )
     sx, sy = win.shape[1] / (x1 - x0), win.shape[0] / (y1 - y0)
     g = np.asarray(cv2.GaussianBlur(win, (0, 0), max(0.7, rz / 2.0)), np.float32)
-    resp, _ = _surround_contrast(g, dd)
+    resp, _ = surround_contrast(g, dd)
     hh, ww = resp.shape
     cx = min(ww - 1, max(0, int(round((x - x0 + 0.5) * sx - 0.5))))
     cy = min(hh - 1, max(0, int(round((y - y0 + 0.5) * sy - 0.5))))

@@ -11,6 +11,7 @@ answer is "none".
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -62,6 +63,32 @@ def crop_roi(img: NDArray[np.uint8], roi: tuple[int, int, int, int] | None) -> t
     x0, y0, x1, y1 = (int(v) for v in roi)
     x0, y0 = max(0, x0), max(0, y0)
     return img[y0 : min(img.shape[0], y1), x0 : min(img.shape[1], x1)], x0, y0
+
+
+def surround_contrast(g: NDArray[np.float32], d: int) -> tuple[NDArray[np.float32], float]:
+    """How much darker each px of ``g`` is than both of its neighbours ``d`` px away, in the best direction.
+
+    For each of four directions the lesser of the two opposite neighbours, less the px itself;
+    the greatest of the four. A blob or a short rod is darker than both sides across it; a step
+    edge (a bone's rim, an occluder's border) is not, in any direction, so it does not respond.
+    Returns the map and its noise unit (the robust std of a one-sided difference, from every
+    third px each way).
+    """
+    h, w = g.shape
+    pad = np.asarray(cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE), np.float32)
+
+    def at(dx: int, dy: int) -> NDArray[np.float32]:
+        return pad[d + dy : d + dy + h, d + dx : d + dx + w]
+
+    e = int(round(d / math.sqrt(2.0)))
+    # OpenCV's min/max, in place: the same float32 values as numpy's, in two thirds of the time.
+    best = cv2.min(at(d, 0), at(-d, 0))
+    for dx, dy in ((0, d), (e, e), (e, -e)):
+        cv2.max(best, cv2.min(at(dx, dy), at(-dx, -dy)), dst=best)
+    resp = cv2.subtract(best, g)
+    one = at(d, 0)[::3, ::3] - g[::3, ::3]
+    noise = float(np.median(np.abs(one - np.median(one)))) * 1.4826 + 1e-6
+    return np.asarray(resp, np.float32), noise
 
 
 @dataclass(frozen=True)
@@ -206,19 +233,17 @@ class ClassicalDetector:
         """The same check through the cascade's surround-contrast map, in that map's noise units.
 
         A patch of 5 radii around (px, py), smoothed to a third of a radius, goes through
-        :func:`autonav.perception.cascade._surround_contrast` with neighbours two radii away;
+        :func:`surround_contrast` (the cascade's candidate map) with neighbours two radii away;
         the answer is the map's greatest value within half a radius of the place, over the
         patch's own noise unit.
         """
-        from autonav.perception.cascade import _surround_contrast
-
         r = max(1.0, float(self.s.robot_radius_px))
         h, w = f.shape
         a = int(np.ceil(5.0 * r))
         ya, yb, xa, xb = max(0, py - a), min(h, py + a + 1), max(0, px - a), min(w, px + a + 1)
         patch = f[ya:yb, xa:xb]
         g = np.asarray(cv2.GaussianBlur(patch, (0, 0), max(0.5, r / 3.0)), np.float32)
-        resp, unit = _surround_contrast(-g if self.s.invert else g, max(1, int(round(2.0 * r))))
+        resp, unit = surround_contrast(-g if self.s.invert else g, max(1, int(round(2.0 * r))))
         b = max(1, int(round(0.5 * r)))
         cy, cx = py - ya, px - xa
         near = resp[max(0, cy - b) : cy + b + 1, max(0, cx - b) : cx + b + 1]
