@@ -216,3 +216,25 @@ def test_the_apex_between_two_branches_keeps_its_voxels():
     args = (mask, walls, boundary, origin, pitch, lumen.mesh, cKDTree(wall), faces, wall_spacing(pitch))
     assert separate_channels(*args, detour_steps=0).sum() > 0  # the contacts are there
     assert separate_channels(*args).sum() == 0
+
+
+def test_stray_open_fragments_beside_a_lumen_are_dropped_not_capped(recwarn):
+    # A clipping tool can leave a face or two apart from the surface; capped, each would be a
+    # shell of no volume counted as an open end (and trimesh warns dividing by its volume).
+    tube = trimesh.creation.cylinder(radius=3.0, height=40.0, sections=32)
+    v0 = len(tube.vertices)
+    # Off every plane through the origin, so that each encloses some "volume" with it as trimesh
+    # counts an open shell's (a sliver in such a plane is already dropped as enclosing none).
+    slivers = np.array(
+        [[30.0, 0, 10], [30.5, 0, 10.2], [30.0, 0.5, 10.4], [0, 30.0, 5], [0.4, 30.0, 5.3], [0, 30.4, 5.2]]
+    )
+    mesh = trimesh.Trimesh(
+        np.vstack([tube.vertices, slivers]),
+        np.vstack([tube.faces, [[v0, v0 + 1, v0 + 2], [v0 + 3, v0 + 4, v0 + 5]]]),
+        process=False,
+    )
+    lumen = prepare_lumen(mesh, "tube+slivers.stl")
+    assert any("dropped 2 stray open fragment(s) (2 faces" in r for r in lumen.repairs)
+    assert len(lumen.open_ends_mm) == 0 and lumen.mesh.is_watertight
+    assert abs(lumen.mesh.volume - tube.volume) < 1e-6 * tube.volume
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
