@@ -64,6 +64,15 @@ def read_as_user(data: bytes, suffix: str) -> np.ndarray:
         return _grey(read_image(path), False, str(path))
 
 
+def centre_error(d, truth) -> tuple[float | None, bool]:
+    """A detection's distance from the true centre, px (None: no answer or no robot), and whether
+    it hits: within max(3 px, the robot's radius)."""
+    if d.center_px is None or truth.center_px is None:
+        return None, False
+    err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
+    return err, err <= max(3.0, float(truth.radius_px))
+
+
 def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
     from autonav.errors import AutonavError
 
@@ -81,9 +90,7 @@ def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
         except AutonavError as exc:  # a refusal is a miss, and said
             rows.append({"domain": domain, "seed": seed, "detector": name, "error": str(exc)})
             continue
-        err = None
-        if d.center_px is not None and truth.center_px is not None:
-            err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
+        err, hit = centre_error(d, truth)
         rows.append(
             {
                 "domain": domain,
@@ -94,7 +101,7 @@ def _one(job: tuple[str, int, str, int | None, tuple[str, ...]]) -> list[dict]:
                 "cnr": truth.cnr,
                 "found": d.center_px is not None,
                 "error_px": err,
-                "hit": err is not None and err <= max(3.0, truth.radius_px),
+                "hit": hit,
                 "confidence": d.confidence,
                 "ms": ms,
             }

@@ -38,7 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_xray  # noqa: E402
-from bench_detector_domains import read_as_user  # noqa: E402
+from bench_detector_domains import centre_error, read_as_user  # noqa: E402
 from cascade_own import own_frame  # noqa: E402
 
 FORMS = ("point", "map")
@@ -68,9 +68,7 @@ def _one(job: tuple[str, int, tuple[str, ...]]) -> list[dict]:
             ClassicalSettings(robot_radius_px=r, background_sigma_px=max(3 * r, r + 1), threshold=1e-9, surround=form)
         )
         d = det(img)
-        err = None
-        if d.center_px is not None and truth.center_px is not None:
-            err = float(np.hypot(*(np.asarray(d.center_px) - truth.center_px)))
+        err, near = centre_error(d, truth)
         rows.append(
             {
                 "domain": domain,
@@ -80,7 +78,7 @@ def _one(job: tuple[str, int, tuple[str, ...]]) -> list[dict]:
                 "cnr": truth.cnr,
                 "confidence": float(d.confidence),
                 "error_px": err,
-                "near": err is not None and err <= max(3.0, float(truth.radius_px)),
+                "near": near,
             }
         )
     return rows
