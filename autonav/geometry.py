@@ -405,14 +405,20 @@ def _all_debris(shells: list[trimesh.Trimesh], inner: list[int]) -> bool:
     if not outer:
         return False
     size = max(float(np.max(s.extents)) for s in outer)
-    vol = sum(abs(float(s.volume)) for s in outer)
+    vol = sum(abs(_volume(s)) for s in outer)
     small = all(float(np.max(shells[i].extents)) < 0.1 * size for i in inner)
-    return small and sum(abs(float(shells[i].volume)) for i in inner) < 0.01 * vol
+    return small and sum(abs(_volume(shells[i])) for i in inner) < 0.01 * vol
+
+
+def _volume(m: trimesh.Trimesh) -> float:
+    """Signed volume, mm^3; quiet where trimesh's centre of mass divides by a zero volume."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(m.volume)
 
 
 def _fixed(m: trimesh.Trimesh) -> trimesh.Trimesh:
     c = m.copy()
-    if c.volume < 0:
+    if _volume(c) < 0:
         c.invert()
     return c
 
@@ -456,8 +462,7 @@ def prepare_lumen(
 
     # Shells that enclose nothing (stray slivers, two faces back to back, left by an exporter).
     def _empty(s: trimesh.Trimesh) -> bool:
-        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a 0 volume
-            vol = abs(float(s.volume))
+        vol = abs(_volume(s))
         return bool(vol <= 1e-9 * max(float(s.area), 1e-300) * float(np.linalg.norm(s.extents)))
 
     if len(shells) > 1:
@@ -527,9 +532,7 @@ def prepare_lumen(
             if not wind_consistently(s):
                 trimesh.repair.fix_winding(s)  # shared by over two faces or one-sided: trimesh's own walk
             repairs.append("made face winding consistent")
-        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a 0 volume
-            vol = float(s.volume)
-        if vol < 0:
+        if _volume(s) < 0:
             s.invert()
             repairs.append("flipped inward-wound faces")
         fixed.append(s)
@@ -544,7 +547,7 @@ def prepare_lumen(
     if not fixed:
         raise MeshError(f"{source}: no closed lumen surface left after the repairs")
     out: trimesh.Trimesh = trimesh.util.concatenate(fixed) if len(fixed) > 1 else fixed[0]  # type: ignore[assignment]
-    if out.volume <= 0:
+    if _volume(out) <= 0:
         raise MeshError(f"{source}: lumen has no positive volume")
     return LumenMesh(out, tuple(repairs), open_ends, source)
 

@@ -12,14 +12,16 @@ wheels for CPython 3.12 and 3.13 only)::
 
 ``prepare`` writes the meshes and seeds: the real aorta (``../shared/data/vmtk-aorta``, closed
 and capped, seeded at its inlet and two outlets as VMTK's shipped centerlines were), and
-``--n`` tubes and ``--n`` Murray trees of the ``standard`` suite *cut open at their ends*: at
-each end of the generator's true centerline, the faces beyond the end's plane and within two
-radii of it are removed, leaving an open profile there. The seeds are the ends' centres: the
-first end is VMTK's source, the others its targets. ``autonav`` times autonav on each mesh as a
+``--n`` tubes and ``--n`` Murray trees of up to depth 3 of the ``--suite`` (default ``standard``)
+*cut open at their ends*: at each end of the generator's true centerline, the faces within 3
+radii of it are sliced by the plane a quarter radius inside the end, across the axis, leaving
+an open profile there. The first end is VMTK's source, the others its targets. ``autonav`` times autonav on each mesh as a
 user's file (``prepare_lumen`` + ``extract_centerline``, one process, one core), at the same time
 as ``vmtk`` on the other core.
 
-``vmtk`` runs ``vmtkCenterlines`` (point-list seeds, lines resampled at 0.5 mm) on each mesh and
+``vmtk`` runs ``vmtkCenterlines`` on each mesh (lines resampled at 0.5 mm; the aorta seeded at
+points; the cut meshes remeshed by ``vmtkSurfaceRemeshing`` first and seeded at their open
+profiles, which VMTK caps) and
 keeps the seconds (the centerline step alone, the file read excluded) and the lines with
 VMTK's maximum inscribed sphere radius. ``compare`` scores autonav's graph against VMTK's lines
 (:func:`autonav.planning.compare.score_against_polylines`: points within two radii of a line's
@@ -88,7 +90,7 @@ def _autonav(path: Path) -> tuple[float, list, list]:
     return sec, edges, radii
 
 
-def prepare(out: Path, n: int) -> None:
+def prepare(out: Path, n: int, suite: str = "standard") -> None:
     import shutil
 
     import trimesh
@@ -106,7 +108,7 @@ def prepare(out: Path, n: int) -> None:
     worlds = Path.home() / ".cache" / "autonav" / "suite-worlds"
     taken = {"tube": 0, "murray": 0}
     seen = set()
-    for spec in load_suite("standard").worlds:
+    for spec in load_suite(suite).worlds:
         if spec.family not in taken or taken[spec.family] >= n or spec.key in seen:
             continue
         if spec.family == "murray" and int(spec.params.get("depth", 9)) > 3:
@@ -292,8 +294,13 @@ def main() -> None:
     ap.add_argument("step", choices=["prepare", "autonav", "vmtk", "compare"])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=12, help="tubes and Murray trees each (prepare)")
+    ap.add_argument("--suite", default="standard", help="the benchmark suite the lumens come from (prepare)")
     a = ap.parse_args()
-    steps = {"prepare": lambda: prepare(a.out, a.n), "autonav": lambda: autonav(a.out), "vmtk": lambda: vmtk(a.out)}
+    steps = {
+        "prepare": lambda: prepare(a.out, a.n, a.suite),
+        "autonav": lambda: autonav(a.out),
+        "vmtk": lambda: vmtk(a.out),
+    }
     steps["compare"] = lambda: compare(a.out)
     steps[a.step]()
     sys.stdout.flush()
