@@ -235,12 +235,14 @@ def compare(out: Path) -> None:
         src = np.asarray(c["source"])
         reach = min(float(np.linalg.norm(np.asarray(t) - src)) for t in c["targets"])
         lengths = [float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum()) for q in pts]
-        vmtk_failed = min(lengths) < 0.5 * reach
-        s = score_against_polylines(cl, pts, rad).as_dict()
-        # VMTK's inlet-to-outlet lines cross a bifurcation separately, where the graph has one node.
-        sj = score_against_polylines(cl, pts, rad, exclude_junction_radii=1.0).as_dict()
-        s["max_dev_mm_outside_junctions"] = sj["max_dev_mm"]
-        s["max_dev_rel_outside_junctions"] = sj["max_dev_rel"]
+        vmtk_failed = not lengths or min(lengths) < 0.5 * reach  # no line at all, or one stopped short
+        s: dict = {}
+        if not vmtk_failed:
+            s = score_against_polylines(cl, pts, rad).as_dict()
+            # VMTK's inlet-to-outlet lines cross a bifurcation separately, where the graph has one node.
+            sj = score_against_polylines(cl, pts, rad, exclude_junction_radii=1.0).as_dict()
+            s["max_dev_mm_outside_junctions"] = sj["max_dev_mm"]
+            s["max_dev_rel_outside_junctions"] = sj["max_dev_rel"]
         rows.append(
             {
                 "id": c["id"],
@@ -272,7 +274,7 @@ def compare(out: Path) -> None:
         rs = [r for r in rows if r["family"] == fam and not r["vmtk_failed"]]
         failed = [r["id"] for r in rows if r["family"] == fam and r["vmtk_failed"]]
         if failed:
-            lines.append(f"# {fam}: VMTK's line stopped short on {', '.join(failed)}")
+            lines.append(f"# {fam}: VMTK gave no line or one that stopped short on {', '.join(failed)}")
         if not rs:
             continue
         a_s, v_s, m_s = (sum(r[k] for r in rs) for k in ("autonav_s", "vmtk_s", "vmtk_remesh_s"))
