@@ -479,7 +479,8 @@ def prepare_lumen(
         stray = [k for k, s in enumerate(shells) if not s.is_watertight and float(s.area) < STRAY_AREA_SHARE * total]
         if stray and len(stray) < len(shells):
             n_faces = sum(len(shells[k].faces) for k in stray)
-            shells = [s for k, s in enumerate(shells) if k not in set(stray)]
+            drop = set(stray)
+            shells = [s for k, s in enumerate(shells) if k not in drop]
             repairs.append(
                 f"dropped {len(stray)} stray open fragment(s) ({n_faces} faces, each under "
                 f"{100 * STRAY_AREA_SHARE:g} % of the surface's area)"

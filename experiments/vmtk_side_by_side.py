@@ -77,17 +77,14 @@ def _cut_open(mesh, ends):
     return max(parts, key=lambda s: len(s.faces)) if len(parts) > 1 else m
 
 
-def _autonav(path: Path) -> tuple[float, list, list]:
+def _autonav(path: Path):
+    """autonav on a mesh file as a user's: (seconds, the centerline graph)."""
     from autonav.geometry import prepare_lumen, read_mesh
     from autonav.planning.centerline import extract_centerline
 
     t0 = time.perf_counter()
-    lumen = prepare_lumen(read_mesh(path), source=path.name)
-    cl = extract_centerline(lumen)
-    sec = time.perf_counter() - t0
-    edges = [d["points_mm"].tolist() for _u, _v, d in cl.graph.edges(data=True)]
-    radii = [d["radius_mm"].tolist() for _u, _v, d in cl.graph.edges(data=True)]
-    return sec, edges, radii
+    cl = extract_centerline(prepare_lumen(read_mesh(path), source=path.name))
+    return time.perf_counter() - t0, cl
 
 
 def prepare(out: Path, n: int, suite: str = "standard") -> None:
@@ -139,9 +136,9 @@ def prepare(out: Path, n: int, suite: str = "standard") -> None:
 def autonav(out: Path) -> None:
     """Time autonav on each mesh as a user's file (run beside ``vmtk``, each on its own core)."""
     for c in json.loads((out / "cases.json").read_text()):
-        sec, edges, _ = _autonav(out / c["id"] / "mesh.stl")
+        sec, cl = _autonav(out / c["id"] / "mesh.stl")
         (out / c["id"] / "autonav.json").write_text(json.dumps({"seconds": sec}))
-        print(f"{c['id']:24s} autonav {sec:6.2f} s, {len(edges)} branches", flush=True)
+        print(f"{c['id']:24s} autonav {sec:6.2f} s, {cl.graph.number_of_edges()} branches", flush=True)
 
 
 def vmtk(out: Path) -> None:
@@ -218,16 +215,13 @@ def vmtk(out: Path) -> None:
 def compare(out: Path) -> None:
     import numpy as np
 
-    from autonav.geometry import prepare_lumen, read_mesh
-    from autonav.planning.centerline import extract_centerline
     from autonav.planning.compare import score_against_polylines
 
     cases = json.loads((out / "cases.json").read_text())
     rows = []
     for c in cases:
         v = json.loads((out / c["id"] / "vmtk.json").read_text())
-        path = out / c["id"] / "mesh.stl"
-        cl = extract_centerline(prepare_lumen(read_mesh(path), source=path.name))  # the same graph as prepare's
+        _, cl = _autonav(out / c["id"] / "mesh.stl")  # the same graph as the timed step's (deterministic)
         pts = [np.asarray(ln["points_mm"]) for ln in v["lines"]]
         rad = [np.asarray(ln["radius_mm"]) for ln in v["lines"]]
         # VMTK's backtracing can stop short ("target not reached"): a line shorter than half the

@@ -42,9 +42,9 @@ def load_target(arg: str, mesh_units: str = "mm") -> tuple[Any, Any]:
     return w, w.lumen
 
 
-def _mm(v: float) -> str:
-    """A length for the text output: one decimal, more digits where that would show 0.0."""
-    return f"{v:.1f}" if abs(v) >= 1.0 else f"{v:.3g}"
+def _mm(v: float, decimals: int = 1) -> str:
+    """A length for the text output: ``decimals`` places, 3 significant digits where those would show 0."""
+    return f"{v:.{decimals}f}" if abs(v) >= 10.0 ** (1 - decimals) else f"{v:.3g}"
 
 
 def _graph(lumen: Any, pitch_mm: float | None = None) -> Any:
@@ -83,9 +83,7 @@ def cmd_centerline(a: argparse.Namespace) -> int:
         for rep in cl.repairs:
             print(f"  repaired: {rep}")
         for e in out["edges"]:
-            r = e["min_radius_mm"]
-            r_txt = f"{r:.2f}" if r >= 0.1 else f"{r:.3g}"
-            print(f"  branch {e['u']}-{e['v']}: {_mm(e['length_mm'])} mm, min radius {r_txt} mm")
+            print(f"  branch {e['u']}-{e['v']}: {_mm(e['length_mm'])} mm, min radius {_mm(e['min_radius_mm'], 2)} mm")
     return 0
 
 
